@@ -1,0 +1,3 @@
+//! # tog-engine
+//!
+//! Orchestration of tog's task-oriented grasping pipelines.

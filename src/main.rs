@@ -1,0 +1,6 @@
+//! The `tog` command-line tool.
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    ExitCode::SUCCESS
+}
