@@ -1,6 +1,59 @@
-//! The `tog` command-line tool.
+//! The `tog` command-line tool: a thin layer over `tog-engine`.
+//!
+//! JSON results go to stdout, human messages to stderr. Exit codes: 0 success,
+//! 1 an error (the message names what went wrong and how to fix it), 2 bad
+//! command-line usage (from clap).
+
 use std::process::ExitCode;
 
+use clap::{Parser, Subcommand};
+
+mod commands;
+
+/// Task-oriented grasping: native inference and the TD-TOG benchmark.
+#[derive(Debug, Parser)]
+#[command(name = "tog", version, about, long_about = None)]
+pub struct Cli {
+    /// Global options shared by every command.
+    #[command(flatten)]
+    pub global: GlobalArgs,
+    /// The command to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Options every command accepts.
+#[derive(Debug, clap::Args)]
+pub struct GlobalArgs {
+    /// Directory holding model weights (overrides the hub cache).
+    #[arg(long, global = true, env = "TOG_WEIGHTS_DIR")]
+    pub weights_dir: Option<std::path::PathBuf>,
+    /// Worker threads for parallel work (default: all cores).
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
+}
+
+/// Every `tog` command.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Inspect, validate and extend a knowledge base.
+    #[command(subcommand)]
+    Kb(commands::kb::KbCommand),
+}
+
 fn main() -> ExitCode {
-    ExitCode::SUCCESS
+    let cli = Cli::parse();
+    if let Some(n) = cli.global.threads {
+        if let Err(err) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+            eprintln!("error: cannot set up {n} worker threads: {err}");
+            return ExitCode::FAILURE;
+        }
+    }
+    match commands::run(cli) {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

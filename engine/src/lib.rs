@@ -1,3 +1,11 @@
 //! # tog-engine
 //!
-//! Orchestration of tog's task-oriented grasping pipelines.
+//! Orchestration of tog's task-oriented grasping pipelines: the knowledge
+//! base, the task rules and task regions, the stage traits the model crates
+//! implement, pipeline composition (SSF, crop/pad, affordance alignment,
+//! grasp filtering and selection), a training-free grasp proposer, the
+//! depth → robot-pose conversion and per-stage visualisation.
+
+pub mod error;
+
+pub use error::{EngineError, Result};
