@@ -39,6 +39,14 @@ pub enum Command {
     /// Inspect, validate and extend a knowledge base.
     #[command(subcommand)]
     Kb(commands::kb::KbCommand),
+    /// Turn a planar grasp into a 3-D gripper pose using aligned depth and intrinsics.
+    Pose(commands::pose::PoseArgs),
+    /// Draw a pipeline trace's per-stage overlays as PNGs.
+    Viz(commands::viz::VizArgs),
+    /// Score a predictions file against TD-TOG annotations (markdown + JSON report).
+    Score(commands::score::ScoreArgs),
+    /// Run a pipeline over a TD-TOG split, resumably, and score it.
+    Eval(commands::eval::EvalArgs),
 }
 
 fn main() -> ExitCode {

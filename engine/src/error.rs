@@ -42,6 +42,16 @@ pub enum EngineError {
         /// What went wrong.
         message: String,
     },
+    /// No valid (non-zero) depth around a pixel.
+    #[error("no valid depth in the {window}x{window} window at pixel ({x}, {y}); move the grasp or fill depth holes")]
+    MissingDepth {
+        /// Column of the window centre.
+        x: usize,
+        /// Row of the window centre.
+        y: usize,
+        /// Side of the window searched.
+        window: usize,
+    },
     /// A kernel rejected its input.
     #[error(transparent)]
     Kernel(#[from] tog_kernels::KernelError),
@@ -53,10 +63,16 @@ pub type Result<T> = std::result::Result<T, EngineError>;
 impl EngineError {
     /// An I/O error about `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        EngineError::Io { path: path.into(), source }
+        EngineError::Io {
+            path: path.into(),
+            source,
+        }
     }
     /// A format error about `path`.
     pub fn format(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
-        EngineError::Format { path: path.into(), message: message.into() }
+        EngineError::Format {
+            path: path.into(),
+            message: message.into(),
+        }
     }
 }

@@ -7,5 +7,13 @@
 //! depth → robot-pose conversion and per-stage visualisation.
 
 pub mod error;
+pub mod kb;
+pub mod pipeline;
+pub mod pose;
+pub mod proposer;
+pub mod stages;
+pub mod tasks;
+pub mod types;
+pub mod viz;
 
 pub use error::{EngineError, Result};

@@ -135,6 +135,40 @@ impl BitMask {
         m
     }
 
+    /// A `width × height` mask with exactly the pixels of `rect` set (the
+    /// part of it inside the mask; an empty or outside box gives an empty
+    /// mask).
+    pub fn from_rect(width: usize, height: usize, rect: PixelBox) -> Self {
+        let x0 = (rect.x0 as usize).min(width);
+        let x1 = (rect.x1 as usize).min(width);
+        let y0 = (rect.y0 as usize).min(height);
+        let y1 = (rect.y1 as usize).min(height);
+        let mut m = Self::new(width, height);
+        if x0 < x1 && y0 < y1 {
+            let wpr = m.words_per_row;
+            for y in y0..y1 {
+                let row = &mut m.words[y * wpr..(y + 1) * wpr];
+                for (k, w) in row.iter_mut().enumerate() {
+                    let (lo, hi) = (k * 64, k * 64 + 64);
+                    let (a, b) = (x0.max(lo), x1.min(hi));
+                    if a < b {
+                        let n = b - a;
+                        let bits = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+                        *w |= bits << (a - lo);
+                    }
+                }
+            }
+            m.area = ((x1 - x0) * (y1 - y0)) as u64;
+            m.bbox = Some(PixelBox {
+                x0: x0 as u32,
+                y0: y0 as u32,
+                x1: x1 as u32,
+                y1: y1 as u32,
+            });
+        }
+        m
+    }
+
     /// Builds a mask from a row-major byte buffer: non-zero is set.
     pub fn from_u8(width: usize, height: usize, data: &[u8]) -> Result<Self> {
         check_len(width, height, data.len())?;

@@ -8,9 +8,17 @@
 #![cfg_attr(docsrs, feature(doc_cfg))]
 
 pub mod bitmask;
+pub mod boxes;
+pub mod components;
 pub mod error;
 pub mod pairwise;
+pub mod polygon;
 pub mod popcount;
+pub mod rle;
+pub mod rotated;
+pub mod transform;
 
 pub use bitmask::{BitMask, PixelBox};
 pub use error::{KernelError, Result};
+pub use rle::Rle;
+pub use rotated::RotatedRect;

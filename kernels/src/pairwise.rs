@@ -1,23 +1,216 @@
-//! Pairwise mask statistics: intersections, IoU and subset-ratio matrices.
+//! Pairwise mask statistics: intersections, IoU and subset-ratio matrices,
+//! and the paper's size-subset filter (SSF).
+//!
+//! Every pair is first pruned by bounding boxes: only the rows and words
+//! where both boxes overlap are counted, and disjoint boxes cost nothing.
+//! Rows of a matrix are computed in parallel with rayon. Matrices are
+//! row-major `Vec`s (`m[i * n + j]`).
 
 use crate::bitmask::BitMask;
+use crate::error::Result;
+use crate::popcount::{self, Kernels, Window};
+use rayon::prelude::*;
 
 /// `|a ∧ b|` for two masks of the same size, restricted to the rows and
-/// words where both bounding boxes overlap.
+/// words where both bounding boxes overlap, with the fastest popcount.
 pub(crate) fn intersection_unchecked(a: &BitMask, b: &BitMask) -> u64 {
-    let (Some(ba), Some(bb)) = (a.bbox(), b.bbox()) else {
-        return 0;
-    };
+    intersection_window(popcount::best(), a, b)
+}
+
+/// The word window of `a`'s and `b`'s buffers where both boxes overlap
+/// (`None` when the boxes are disjoint or either mask is empty).
+fn overlap_window(a: &BitMask, b: &BitMask) -> Option<Window> {
+    let (ba, bb) = (a.bbox()?, b.bbox()?);
     if !ba.overlaps(&bb) {
-        return 0;
+        return None;
     }
     let y0 = ba.y0.max(bb.y0) as usize;
     let y1 = ba.y1.min(bb.y1) as usize;
     let w0 = (ba.x0.max(bb.x0) / 64) as usize;
-    let w1 = ((ba.x1.min(bb.x1) as usize) + 63) / 64;
-    let mut total = 0;
-    for y in y0..y1 {
-        total += crate::popcount::and_popcount(&a.row(y)[w0..w1], &b.row(y)[w0..w1]);
+    let w1 = (ba.x1.min(bb.x1) as usize).div_ceil(64);
+    let stride = a.words_per_row();
+    Some(Window {
+        start: y0 * stride + w0,
+        stride,
+        len: w1 - w0,
+        rows: y1 - y0,
+    })
+}
+
+/// Pixel count of the overlap of the two bounding boxes (0 if disjoint):
+/// an upper bound of the intersection.
+fn overlap_box_area(a: &BitMask, b: &BitMask) -> u64 {
+    match (a.bbox(), b.bbox()) {
+        (Some(ba), Some(bb)) if ba.overlaps(&bb) => {
+            let w = (ba.x1.min(bb.x1) - ba.x0.max(bb.x0)) as u64;
+            let h = (ba.y1.min(bb.y1) - ba.y0.max(bb.y0)) as u64;
+            w * h
+        }
+        _ => 0,
     }
-    total
+}
+
+fn intersection_window(k: &Kernels, a: &BitMask, b: &BitMask) -> u64 {
+    match overlap_window(a, b) {
+        Some(w) => (k.and_popcount_window)(a.words(), b.words(), w),
+        None => 0,
+    }
+}
+
+/// `|a ∧ b|` counted with a chosen popcount implementation (for benches and
+/// tests comparing paths); same bounding-box pruning as
+/// [`BitMask::intersection`].
+pub fn intersection_with(kernels: &Kernels, a: &BitMask, b: &BitMask) -> Result<u64> {
+    a.check_same_size(b)?;
+    Ok(intersection_window(kernels, a, b))
+}
+
+/// Fails with `SizeMismatch` unless every mask has the size of the first.
+fn check_sizes<'a>(mut masks: impl Iterator<Item = &'a BitMask>) -> Result<()> {
+    let Some(first) = masks.next() else {
+        return Ok(());
+    };
+    masks.try_for_each(|m| first.check_same_size(m))
+}
+
+/// Intersection over union from counts; 0 when the union is empty.
+fn iou_of(i: u64, a: u64, b: u64) -> f64 {
+    let u = a + b - i;
+    if u == 0 {
+        0.0
+    } else {
+        i as f64 / u as f64
+    }
+}
+
+/// `N×N` matrix of `|m_i ∧ m_j|` (diagonal: the areas). Symmetric; only the
+/// upper triangle is counted.
+pub fn intersection_matrix(masks: &[BitMask]) -> Result<Vec<u64>> {
+    check_sizes(masks.iter())?;
+    let n = masks.len();
+    let mut out = vec![0u64; n * n];
+    out.par_chunks_mut(n.max(1))
+        .enumerate()
+        .for_each(|(i, row)| {
+            let a = &masks[i];
+            row[i] = a.area();
+            for j in i + 1..n {
+                row[j] = intersection_unchecked(a, &masks[j]);
+            }
+        });
+    for i in 0..n {
+        for j in i + 1..n {
+            out[j * n + i] = out[i * n + j];
+        }
+    }
+    Ok(out)
+}
+
+/// `N×N` IoU matrix: symmetric, diagonal 1 for non-empty masks and 0 for
+/// empty ones (IoU of two empty masks is defined as 0).
+pub fn iou_matrix(masks: &[BitMask]) -> Result<Vec<f64>> {
+    let inter = intersection_matrix(masks)?;
+    let n = masks.len();
+    Ok(inter
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| iou_of(i, masks[k / n].area(), masks[k % n].area()))
+        .collect())
+}
+
+/// `N×N` subset-ratio matrix `s[i][j] = |m_i ∧ m_j| / |m_i|` (0 when
+/// `|m_i| = 0`): the share of mask `i` covered by mask `j`. Not symmetric.
+pub fn subset_matrix(masks: &[BitMask]) -> Result<Vec<f64>> {
+    let inter = intersection_matrix(masks)?;
+    let n = masks.len();
+    Ok(inter
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| {
+            let ai = masks[k / n].area();
+            if ai == 0 {
+                0.0
+            } else {
+                i as f64 / ai as f64
+            }
+        })
+        .collect())
+}
+
+/// `|A|×|B|` matrix of `|a_i ∧ b_j|`, row-major over `a`. Every mask of
+/// both lists must have the same size.
+pub fn intersection_matrix_between(a: &[BitMask], b: &[BitMask]) -> Result<Vec<u64>> {
+    check_sizes(a.iter().chain(b))?;
+    let m = b.len();
+    let mut out = vec![0u64; a.len() * m];
+    if m == 0 {
+        return Ok(out);
+    }
+    out.par_chunks_mut(m).zip(a.par_iter()).for_each(|(row, x)| {
+        for (o, y) in row.iter_mut().zip(b) {
+            *o = intersection_unchecked(x, y);
+        }
+    });
+    Ok(out)
+}
+
+/// `|A|×|B|` IoU matrix, row-major over `a` (e.g. predictions × ground
+/// truth); 0 where both masks are empty.
+pub fn iou_matrix_between(a: &[BitMask], b: &[BitMask]) -> Result<Vec<f64>> {
+    let inter = intersection_matrix_between(a, b)?;
+    let m = b.len();
+    Ok(inter
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| iou_of(i, a[k / m].area(), b[k % m].area()))
+        .collect())
+}
+
+/// The paper's size-subset filter (Algorithm 1), returning the kept indices
+/// into `masks`, ascending.
+///
+/// 1. Keep masks whose area `s` satisfies `min_area_exclusive < s <
+///    max_area_exclusive` (the paper uses 400 and 50 000).
+/// 2. Among those survivors, in input order, drop survivor `i` if some later
+///    survivor `j` has `|S_i ∧ S_j| / |S_i| > tau` (the paper uses 0.75),
+///    the ratio computed in `f64` as numpy does. Drops do not affect the
+///    tests of other masks.
+///
+/// Pairs whose bound `min(|S_i|, |S_j|, box overlap) / |S_i|` is not above
+/// `tau` are skipped without counting, and each `i` stops at its first hit.
+/// A NaN `tau` drops nothing in step 2. Masks of different sizes are a
+/// `SizeMismatch` error.
+pub fn size_subset_filter(
+    masks: &[BitMask],
+    min_area_exclusive: u64,
+    max_area_exclusive: u64,
+    tau: f64,
+) -> Result<Vec<usize>> {
+    check_sizes(masks.iter())?;
+    let surv: Vec<usize> = (0..masks.len())
+        .filter(|&i| {
+            let s = masks[i].area();
+            min_area_exclusive < s && s < max_area_exclusive
+        })
+        .collect();
+    let keep: Vec<bool> = surv
+        .par_iter()
+        .enumerate()
+        .map(|(si, &i)| {
+            let a = &masks[i];
+            // area > min_area_exclusive >= 0, so ai >= 1.
+            let ai = a.area() as f64;
+            !surv[si + 1..].iter().any(|&j| {
+                let b = &masks[j];
+                let bound = a.area().min(b.area()).min(overlap_box_area(a, b));
+                // Short-circuit: count only when the bound can exceed tau.
+                bound as f64 / ai > tau && intersection_unchecked(a, b) as f64 / ai > tau
+            })
+        })
+        .collect();
+    Ok(surv
+        .into_iter()
+        .zip(keep)
+        .filter_map(|(i, k)| k.then_some(i))
+        .collect())
 }

@@ -4,11 +4,19 @@ use std::process::ExitCode;
 
 use crate::{Cli, Command};
 
+pub mod eval;
 pub mod kb;
+pub mod pose;
+pub mod score;
+pub mod viz;
 
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Kb(cmd) => kb::run(cmd, &cli.global),
+        Command::Pose(args) => pose::run(args, &cli.global),
+        Command::Viz(args) => viz::run(args, &cli.global),
+        Command::Score(args) => score::run(args, &cli.global),
+        Command::Eval(args) => eval::run(args, &cli.global),
     }
 }

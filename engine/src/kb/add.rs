@@ -1,0 +1,379 @@
+//! `tog kb add`: validate a new entry, then write it atomically.
+//!
+//! Order of work, so that a failure at any point leaves the directory as it
+//! was (byte for byte, and absent if it was absent):
+//! 1. read the manifest (if any) and validate the request completely —
+//!    nothing is written when any problem is found;
+//! 2. write the entry's PNGs into a fresh staging directory inside `DIR`
+//!    and `kb.json.tmp`, each fsynced;
+//! 3. rename the staging directory to `entries/<key>`, then `kb.json.tmp`
+//!    to `kb.json` (the commit point), and fsync the directory.
+//!
+//! A failure in 2–3 undoes what was done (removes the staging directory,
+//! the temporary manifest, `entries/<key>`, an `entries/` or `DIR` it
+//! created). A crash between the two renames leaves an unreferenced
+//! `entries/<key>` directory and the old manifest, which is still valid.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use image::{DynamicImage, GrayImage, ImageFormat, RgbImage};
+use serde_json::Value;
+use tog_kernels::BitMask;
+
+use super::manifest::{
+    read_manifest_value, vocabulary_and_tasks, ManifestEntry, MANIFEST_FILE, MANIFEST_FORMAT,
+    MANIFEST_VERSION,
+};
+use super::problem::{check_grasps, is_valid_key, load_mask, load_rgb};
+use super::{Problem, ProblemKind, Problems};
+use crate::error::{EngineError, Result};
+use crate::tasks::TaskTable;
+
+/// What to add.
+#[derive(Debug, Clone, Default)]
+pub struct AddRequest {
+    /// The new entry's key (a directory name: see [`is_valid_key`]).
+    pub key: String,
+    /// RGB image file (any format the `image` crate reads; stored as PNG).
+    pub image: PathBuf,
+    /// Object mask image (non-zero = object; stored as a 0/255 PNG).
+    pub mask: PathBuf,
+    /// Affordance masks by name.
+    pub affordances: Vec<(String, PathBuf)>,
+    /// Grasps `(cx, cy, w, h, theta_rad)`.
+    pub grasps: Vec<[f64; 5]>,
+    /// Text description (required, non-empty).
+    pub description: String,
+    /// Category; defaults to the key without a trailing `_NN`.
+    pub category: Option<String>,
+    /// Subcategory; defaults to the key.
+    pub subcategory: Option<String>,
+    /// Add affordance names missing from the vocabulary instead of rejecting them.
+    pub extend_vocabulary: bool,
+}
+
+/// The outcome of [`add_entry`].
+#[derive(Debug, Clone)]
+pub enum AddOutcome {
+    /// The entry was written; this is its manifest record.
+    Added(ManifestEntry),
+    /// Validation failed; nothing was written.
+    Rejected(Vec<Problem>),
+}
+
+/// Validates `req` against the knowledge base in `dir` (created with its
+/// `kb.json` if absent) and adds it atomically (see the module docs).
+/// I/O failures while writing are errors, after the directory was restored.
+pub fn add_entry(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
+    let manifest_path = dir.join(MANIFEST_FILE);
+    let mut manifest = if manifest_path.exists() {
+        read_manifest_value(dir)?.1
+    } else {
+        let vocab: Vec<Value> = TaskTable::paper()
+            .affordances()
+            .into_iter()
+            .map(Value::String)
+            .collect();
+        serde_json::json!({
+            "format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
+            "affordances": vocab, "entries": [],
+        })
+    };
+    let mut problems = Problems::default();
+    let Some(top) = manifest.as_object_mut() else {
+        return Err(EngineError::format(
+            &manifest_path,
+            "the manifest must be a JSON object",
+        ));
+    };
+    let format_ok = top.get("format").and_then(Value::as_str) == Some(MANIFEST_FORMAT);
+    if !format_ok || top.get("version").and_then(Value::as_u64) != Some(MANIFEST_VERSION) {
+        return Err(EngineError::format(
+            &manifest_path,
+            format!("not a {MANIFEST_FORMAT} manifest of version {MANIFEST_VERSION}; refusing to modify it"),
+        ));
+    }
+    // Problems of the existing entries do not block an add (`tog kb check` reports them).
+    let mut ignored = Problems::default();
+    let (vocabulary, _) = vocabulary_and_tasks(&manifest_path, top, &mut ignored);
+    let keys: Vec<String> = match top.get("entries") {
+        Some(Value::Array(a)) => a
+            .iter()
+            .filter_map(|e| e.get("key").and_then(Value::as_str).map(str::to_string))
+            .collect(),
+        _ => {
+            return Err(EngineError::format(
+                &manifest_path,
+                "entries: expected a list of entries",
+            ))
+        }
+    };
+
+    let cli = Path::new("(command line)");
+    if !is_valid_key(&req.key) {
+        problems.push(
+            cli,
+            "key",
+            ProblemKind::BadKey,
+            format!(
+                "key {:?}: use ASCII letters, digits, '_', '-', '.', not starting with '.'",
+                req.key
+            ),
+        );
+    }
+    if keys.contains(&req.key) {
+        problems.push(
+            &manifest_path,
+            "key",
+            ProblemKind::DuplicateKey,
+            format!("key {:?} is already in the knowledge base", req.key),
+        );
+    }
+    let rel_dir = format!("entries/{}", req.key);
+    if is_valid_key(&req.key) && dir.join(&rel_dir).exists() {
+        problems.push(
+            dir.join(&rel_dir),
+            "key",
+            ProblemKind::DuplicateKey,
+            "an entry directory of this name already exists; remove it or choose another key",
+        );
+    }
+    if req.description.trim().is_empty() {
+        problems.push(
+            cli,
+            "description",
+            ProblemKind::Malformed,
+            "a non-empty description is required",
+        );
+    }
+    let image = load_rgb(&req.image, "image", &mut problems);
+    let size = image
+        .as_ref()
+        .map(|i| (i.width() as usize, i.height() as usize));
+    let mask = load_mask(&req.mask, "mask", size, &mut problems);
+    let mut affs: Vec<(String, BitMask)> = Vec::new();
+    let mut new_names = Vec::new();
+    for (name, path) in &req.affordances {
+        let field = format!("affordance.{name}");
+        if !is_valid_key(name) {
+            problems.push(
+                cli,
+                &field,
+                ProblemKind::Malformed,
+                "affordance names use ASCII letters, digits, '_', '-', '.'",
+            );
+        }
+        if affs.iter().any(|(n, _)| n == name) {
+            problems.push(
+                cli,
+                &field,
+                ProblemKind::Malformed,
+                "affordance given twice",
+            );
+        }
+        if !vocabulary.contains(name) {
+            if req.extend_vocabulary {
+                new_names.push(name.clone());
+            } else {
+                let known: Vec<&str> = vocabulary.iter().map(String::as_str).collect();
+                problems.push(
+                    path,
+                    &field,
+                    ProblemKind::UnknownAffordance,
+                    format!("'{name}' is not in the vocabulary [{}]; pass --extend-vocabulary to add it", known.join(", ")),
+                );
+            }
+        }
+        if let Some(m) = load_mask(path, &field, size, &mut problems) {
+            affs.push((name.clone(), m));
+        }
+    }
+    check_grasps(&req.grasps, cli, "grasps", &mut problems);
+    let (Some(image), Some(mask)) = (image, mask) else {
+        return Ok(AddOutcome::Rejected(problems.into_vec()));
+    };
+    if !problems.is_empty() {
+        return Ok(AddOutcome::Rejected(problems.into_vec()));
+    }
+
+    let record = ManifestEntry {
+        key: req.key.clone(),
+        category: req
+            .category
+            .clone()
+            .unwrap_or_else(|| super::assemble::category_from_key(&req.key)),
+        subcategory: req.subcategory.clone().unwrap_or_else(|| req.key.clone()),
+        description: req.description.clone(),
+        image: format!("{rel_dir}/image.png"),
+        mask: format!("{rel_dir}/mask.png"),
+        affordances: affs
+            .iter()
+            .map(|(n, _)| (n.clone(), format!("{rel_dir}/aff_{n}.png")))
+            .collect(),
+        grasps: req.grasps.clone(),
+    };
+    let record_json = serde_json::to_value(&record)
+        .map_err(|e| EngineError::format(&manifest_path, format!("cannot encode entry: {e}")))?;
+    if let Some(Value::Array(entries)) = top.get_mut("entries") {
+        entries.push(record_json);
+    }
+    if !new_names.is_empty() {
+        let list = top.entry("affordances").or_insert_with(|| {
+            Value::Array(vocabulary.iter().cloned().map(Value::String).collect())
+        });
+        if let Value::Array(items) = list {
+            items.extend(new_names.into_iter().map(Value::String));
+        }
+    }
+    let text = serde_json::to_string_pretty(&manifest)
+        .map_err(|e| EngineError::format(&manifest_path, format!("cannot encode manifest: {e}")))?;
+
+    let mut tx = Transaction::new(dir);
+    match tx.run(&image, &mask, &affs, &rel_dir, &req.key, text.as_bytes()) {
+        Ok(()) => Ok(AddOutcome::Added(record)),
+        Err(e) => {
+            tx.rollback();
+            Err(e)
+        }
+    }
+}
+
+/// What a write has done so far, to undo it.
+struct Transaction {
+    dir: PathBuf,
+    created_dir: bool,
+    staging: Option<PathBuf>,
+    tmp_manifest: Option<PathBuf>,
+    created_entries: bool,
+    placed: Option<PathBuf>,
+}
+
+impl Transaction {
+    fn new(dir: &Path) -> Self {
+        Transaction {
+            dir: dir.to_path_buf(),
+            created_dir: false,
+            staging: None,
+            tmp_manifest: None,
+            created_entries: false,
+            placed: None,
+        }
+    }
+
+    fn run(
+        &mut self,
+        image: &RgbImage,
+        mask: &BitMask,
+        affs: &[(String, BitMask)],
+        rel_dir: &str,
+        key: &str,
+        manifest: &[u8],
+    ) -> Result<()> {
+        let io = |p: &Path| {
+            let p = p.to_path_buf();
+            move |e| EngineError::io(p, e)
+        };
+        if !self.dir.exists() {
+            fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
+            self.created_dir = true;
+        }
+        let nonce = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        let staging = self
+            .dir
+            .join(format!(".tog-add-{key}-{}-{nonce}", std::process::id()));
+        fs::create_dir(&staging).map_err(io(&staging))?;
+        self.staging = Some(staging.clone());
+        write_png(
+            &staging.join("image.png"),
+            DynamicImage::ImageRgb8(image.clone()),
+        )?;
+        write_png(
+            &staging.join("mask.png"),
+            DynamicImage::ImageLuma8(gray(mask)),
+        )?;
+        for (n, m) in affs {
+            write_png(
+                &staging.join(format!("aff_{n}.png")),
+                DynamicImage::ImageLuma8(gray(m)),
+            )?;
+        }
+        sync_dir(&staging)?;
+        let tmp = self.dir.join(format!("{MANIFEST_FILE}.tmp"));
+        self.tmp_manifest = Some(tmp.clone());
+        write_synced(&tmp, manifest)?;
+        let entries = self.dir.join("entries");
+        if !entries.exists() {
+            fs::create_dir(&entries).map_err(io(&entries))?;
+            self.created_entries = true;
+        }
+        let target = self.dir.join(rel_dir);
+        fs::rename(&staging, &target).map_err(io(&target))?;
+        self.staging = None;
+        self.placed = Some(target);
+        sync_dir(&entries)?;
+        let manifest_path = self.dir.join(MANIFEST_FILE);
+        fs::rename(&tmp, &manifest_path).map_err(io(&manifest_path))?;
+        self.tmp_manifest = None;
+        self.placed = None;
+        self.created_entries = false;
+        self.created_dir = false;
+        sync_dir(&self.dir)
+    }
+
+    /// Undoes everything `run` did; best effort (errors are ignored because
+    /// the original error is the one to report).
+    fn rollback(&mut self) {
+        if let Some(t) = self.tmp_manifest.take() {
+            let _ = fs::remove_file(t);
+        }
+        if let Some(p) = self.placed.take() {
+            let _ = fs::remove_dir_all(p);
+        }
+        if let Some(s) = self.staging.take() {
+            let _ = fs::remove_dir_all(s);
+        }
+        if self.created_entries {
+            let _ = fs::remove_dir(self.dir.join("entries"));
+        }
+        if self.created_dir {
+            let _ = fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn gray(m: &BitMask) -> GrayImage {
+    m.to_gray()
+}
+
+fn write_png(path: &Path, img: DynamicImage) -> Result<()> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut buf, ImageFormat::Png)
+        .map_err(|e| EngineError::Image {
+            path: path.to_path_buf(),
+            message: format!("cannot encode PNG: {e}"),
+        })?;
+    write_synced(path, buf.get_ref())
+}
+
+fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut f = fs::File::create(path).map_err(|e| EngineError::io(path, e))?;
+    f.write_all(bytes).map_err(|e| EngineError::io(path, e))?;
+    f.sync_all().map_err(|e| EngineError::io(path, e))
+}
+
+/// Makes a directory's entries durable (Unix; a no-op elsewhere).
+fn sync_dir(dir: &Path) -> Result<()> {
+    #[cfg(unix)]
+    {
+        let f = fs::File::open(dir).map_err(|e| EngineError::io(dir, e))?;
+        f.sync_all().map_err(|e| EngineError::io(dir, e))?;
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
+    Ok(())
+}

@@ -1,0 +1,426 @@
+//! Pipeline composition: segment → SSF → recognise → crop/pad → align →
+//! affordance recognition → un-crop → grasp filtering and selection.
+//!
+//! [`Pipeline::prepare`] does the scene-level work once (segments, SSF,
+//! masked crops, recognition features) and returns a [`Scene`];
+//! [`Pipeline::query`] answers one (object, task) question on it and returns
+//! the [`Trace`] of every stage. Grasp candidates are computed lazily and
+//! cached in the scene (once per scene for scene-wide proposers, once per
+//! target segment for per-segment ones).
+//!
+//! Failures that are about the question — an object missing from the
+//! knowledge base, an unknown task — are typed errors. Findings about the
+//! scene — no segment, a task that does not apply to the object, an empty
+//! task region, no candidate in the region — give a trace without a grasp
+//! (or with a recorded fallback) and a diagnostic saying why.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+use tog_kernels::BitMask;
+
+use crate::error::{EngineError, Result};
+use crate::kb::{KbEntry, KnowledgeBase};
+use crate::stages::{
+    AffordanceRecognizer, GraspProposer, ObjectRecognizer, ProposalScope, ReferenceView,
+    SceneFeatures, SegmentCrop, Segmenter,
+};
+use crate::tasks::{task_region, RegionBranch, TaskRule};
+use crate::types::{
+    Diagnostic, DiagnosticCode, Grasp, RecognitionTrace, Segment, SsfDecision, Trace,
+};
+
+pub mod align;
+pub mod baseline;
+pub mod crop;
+pub mod select;
+pub mod ssf;
+pub mod testing;
+
+use align::{align_reference, AlignConfig};
+use crop::{CropConfig, CropGeometry};
+use select::FallbackPolicy;
+use ssf::SsfConfig;
+
+/// Every tunable of the composition (the defaults are the paper's).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PipelineConfig {
+    /// Size-subset filtering thresholds.
+    pub ssf: SsfConfig,
+    /// Crop-and-pad sizes.
+    pub crop: CropConfig,
+    /// Affordance alignment.
+    pub align: AlignConfig,
+    /// What to do when no candidate lies in the task region.
+    pub fallback: FallbackPolicy,
+    /// Refuse tasks whose category scope excludes the object's category.
+    pub enforce_task_scope: bool,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        PipelineConfig {
+            ssf: SsfConfig::default(),
+            crop: CropConfig::default(),
+            align: AlignConfig::default(),
+            fallback: FallbackPolicy::ObjectMask,
+            enforce_task_scope: true,
+        }
+    }
+}
+
+/// The scene-level results shared by every query on one image.
+#[derive(Debug)]
+pub struct Scene {
+    image: RgbImage,
+    raw: Vec<Segment>,
+    ssf: Vec<SsfDecision>,
+    kept: Vec<usize>,
+    segments: Vec<Segment>,
+    crops: Vec<SegmentCrop>,
+    features: SceneFeatures,
+    proposals: Mutex<BTreeMap<Option<usize>, Arc<Vec<Grasp>>>>,
+}
+
+impl Scene {
+    /// The scene image.
+    pub fn image(&self) -> &RgbImage {
+        &self.image
+    }
+    /// Segmenter output before SSF.
+    pub fn raw_segments(&self) -> &[Segment] {
+        &self.raw
+    }
+    /// SSF's decision per raw segment.
+    pub fn ssf(&self) -> &[SsfDecision] {
+        &self.ssf
+    }
+    /// The segments SSF kept, in order.
+    pub fn segments(&self) -> &[Segment] {
+        &self.segments
+    }
+    /// Masked, padded crops of the kept segments.
+    pub fn crops(&self) -> &[SegmentCrop] {
+        &self.crops
+    }
+    /// Recognition features of the kept segments.
+    pub fn features(&self) -> &SceneFeatures {
+        &self.features
+    }
+}
+
+/// The four stages and the configuration that joins them.
+pub struct Pipeline {
+    segmenter: Box<dyn Segmenter>,
+    recognizer: Box<dyn ObjectRecognizer>,
+    affordance: Box<dyn AffordanceRecognizer>,
+    proposer: Box<dyn GraspProposer>,
+    config: PipelineConfig,
+}
+
+impl std::fmt::Debug for Pipeline {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pipeline")
+            .field("segmenter", &self.segmenter.name())
+            .field("recognizer", &self.recognizer.name())
+            .field("affordance", &self.affordance.name())
+            .field("proposer", &self.proposer.name())
+            .field("config", &self.config)
+            .finish()
+    }
+}
+
+fn stage_err(stage: &str, message: impl Into<String>) -> EngineError {
+    EngineError::Stage {
+        stage: stage.to_string(),
+        message: message.into(),
+    }
+}
+
+impl Pipeline {
+    /// A pipeline of these stages with the paper's configuration.
+    pub fn new(
+        segmenter: Box<dyn Segmenter>,
+        recognizer: Box<dyn ObjectRecognizer>,
+        affordance: Box<dyn AffordanceRecognizer>,
+        proposer: Box<dyn GraspProposer>,
+    ) -> Self {
+        Pipeline {
+            segmenter,
+            recognizer,
+            affordance,
+            proposer,
+            config: PipelineConfig::default(),
+        }
+    }
+
+    /// Replaces the configuration.
+    pub fn with_config(mut self, config: PipelineConfig) -> Self {
+        self.config = config;
+        self
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PipelineConfig {
+        &self.config
+    }
+
+    /// Segments `image` and does the scene-level work.
+    pub fn prepare(&self, image: RgbImage) -> Result<Scene> {
+        let raw = self.segmenter.segment(&image)?;
+        self.prepare_with_segments(image, raw)
+    }
+
+    /// Scene-level work on segments from elsewhere (e.g. ground-truth masks).
+    pub fn prepare_with_segments(&self, image: RgbImage, raw: Vec<Segment>) -> Result<Scene> {
+        let dims = (image.width() as usize, image.height() as usize);
+        if let Some((i, s)) = raw.iter().enumerate().find(|(_, s)| s.mask.dims() != dims) {
+            return Err(stage_err(
+                self.segmenter.name(),
+                format!("segment {i} is {:?}, the image is {dims:?}", s.mask.dims()),
+            ));
+        }
+        let masks: Vec<BitMask> = raw.iter().map(|s| s.mask.clone()).collect();
+        let decisions = ssf::size_subset_filter(&masks, &self.config.ssf)?;
+        let kept = ssf::kept_indices(&decisions);
+        let segments: Vec<Segment> = kept.iter().map(|&i| raw[i].clone()).collect();
+        let crops = segments
+            .iter()
+            .map(|s| {
+                let geometry = CropGeometry::for_mask(&s.mask, self.config.crop)?;
+                Ok(SegmentCrop {
+                    image: geometry.crop_image(&image, Some(&s.mask))?,
+                    mask: geometry.crop_mask(&s.mask)?,
+                    geometry,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let features = if segments.is_empty() {
+            SceneFeatures::default()
+        } else {
+            self.recognizer.prepare(&image, &segments, &crops)?
+        };
+        Ok(Scene {
+            image,
+            raw,
+            ssf: decisions,
+            kept,
+            segments,
+            crops,
+            features,
+            proposals: Mutex::new(BTreeMap::new()),
+        })
+    }
+
+    /// Grasp candidates for `target` (cached in the scene).
+    pub fn candidates(&self, scene: &Scene, target: usize) -> Result<Arc<Vec<Grasp>>> {
+        let key = match self.proposer.scope() {
+            ProposalScope::Scene => None,
+            ProposalScope::Segment => Some(target),
+        };
+        let poisoned = || stage_err(self.proposer.name(), "candidate cache lock poisoned");
+        if let Some(c) = scene.proposals.lock().map_err(|_| poisoned())?.get(&key) {
+            return Ok(c.clone());
+        }
+        let c = Arc::new(self.proposer.propose(&scene.image, &scene.segments, key)?);
+        scene
+            .proposals
+            .lock()
+            .map_err(|_| poisoned())?
+            .insert(key, c.clone());
+        Ok(c)
+    }
+
+    /// Answers "grasp `object` for `task`" on `scene`.
+    ///
+    /// Errors: `object` not in `kb`, `task` not in its task table, or a stage failing.
+    pub fn query(
+        &self,
+        scene: &Scene,
+        kb: &KnowledgeBase,
+        object: &str,
+        task: &str,
+    ) -> Result<Trace> {
+        let entry = kb.entry(object)?;
+        let rule = kb.tasks().rule(task)?.clone();
+        let (w, h) = (scene.image.width() as usize, scene.image.height() as usize);
+        let mut trace = Trace::new(w, h, object, task);
+        trace.segments_raw = scene.raw.clone();
+        trace.ssf = scene.ssf.clone();
+        trace.kept = scene.kept.clone();
+        let diag =
+            |t: &mut Trace, code, msg: String| t.diagnostics.push(Diagnostic::new(code, msg));
+
+        if self.config.enforce_task_scope {
+            let admitted = kb
+                .tasks()
+                .get(task)
+                .is_some_and(|d| d.scope.admits(&entry.category));
+            if !admitted {
+                let msg = format!(
+                    "task {task:?} does not apply to category {:?} of {object:?}",
+                    entry.category
+                );
+                diag(&mut trace, DiagnosticCode::TaskNotApplicable, msg);
+                return Ok(trace);
+            }
+        }
+        if scene.segments.is_empty() {
+            let msg = format!(
+                "no segment survived SSF ({} from the segmenter)",
+                scene.raw.len()
+            );
+            diag(&mut trace, DiagnosticCode::NoSegments, msg);
+            return Ok(trace);
+        }
+        let chosen = self.recognise(scene, entry, &mut trace)?;
+        let target = &scene.segments[chosen];
+        trace.object_mask = Some(target.mask.clone());
+
+        let region = task_region(&entry.object_mask, &entry.affordances, &rule)?;
+        for d in &region.diagnostics {
+            let code = match region.branch {
+                RegionBranch::SubtractFallbackWhole(_) => DiagnosticCode::MissingAffordance,
+                RegionBranch::NotApplicable(_) => DiagnosticCode::TaskNotApplicable,
+                _ => DiagnosticCode::Note,
+            };
+            diag(&mut trace, code, format!("{object}/{task}: {d}"));
+        }
+        if !region.is_applicable() {
+            return Ok(trace);
+        }
+        let q_hat = if rule == TaskRule::Whole {
+            let msg = format!(
+                "task {task:?} has no affordance rule: the task region is the chosen segment"
+            );
+            diag(&mut trace, DiagnosticCode::RuleWithoutAffordance, msg);
+            target.mask.clone()
+        } else if region.is_empty() {
+            let msg = format!("reference task region of {object:?} for {task:?} is empty");
+            diag(&mut trace, DiagnosticCode::EmptyReferenceRegion, msg);
+            BitMask::new(w, h)
+        } else {
+            self.transfer(
+                scene,
+                chosen,
+                entry,
+                rule.affordance(),
+                &region.mask,
+                &mut trace,
+            )?
+        };
+        if q_hat.is_empty() {
+            diag(
+                &mut trace,
+                DiagnosticCode::EmptyTaskRegion,
+                "the predicted task region is empty".into(),
+            );
+        }
+
+        let candidates = self.candidates(scene, chosen)?;
+        trace.candidates = candidates.as_ref().clone();
+        if candidates.is_empty() {
+            let msg = format!("proposer {:?} returned no candidate", self.proposer.name());
+            diag(&mut trace, DiagnosticCode::NoCandidates, msg);
+        }
+        let sel = select::select(
+            &candidates,
+            &q_hat,
+            &target.mask,
+            self.config.fallback,
+            &mut trace.diagnostics,
+        );
+        trace.in_region = sel.in_region;
+        if let Some((i, how)) = sel.chosen {
+            trace.grasp = Some(candidates[i]);
+            trace.selection = Some(how);
+        }
+        trace.task_region = Some(q_hat);
+        Ok(trace)
+    }
+
+    /// Scores the kept segments for `entry` and returns the argmax (first on ties).
+    fn recognise(&self, scene: &Scene, entry: &KbEntry, trace: &mut Trace) -> Result<usize> {
+        let scores = self.recognizer.score(&scene.features, entry)?;
+        if scores.len() != scene.segments.len() {
+            return Err(stage_err(
+                self.recognizer.name(),
+                format!(
+                    "returned {} scores for {} segments",
+                    scores.len(),
+                    scene.segments.len()
+                ),
+            ));
+        }
+        let mut chosen: Option<usize> = None;
+        for (i, s) in scores.iter().enumerate() {
+            if !s.is_finite() {
+                trace.diagnostics.push(Diagnostic::new(
+                    DiagnosticCode::BadScore,
+                    format!(
+                        "recogniser {:?} scored segment {i} {s}; ignored",
+                        self.recognizer.name()
+                    ),
+                ));
+            } else if chosen.map_or(true, |c| *s > scores[c]) {
+                chosen = Some(i);
+            }
+        }
+        let chosen = chosen.ok_or_else(|| {
+            stage_err(
+                self.recognizer.name(),
+                format!("no finite score for {:?}", entry.key),
+            )
+        })?;
+        trace.recognition = Some(RecognitionTrace { scores, chosen });
+        Ok(chosen)
+    }
+
+    /// Crops and aligns the reference, runs affordance recognition on the
+    /// target crop and maps the result back to the scene.
+    fn transfer(
+        &self,
+        scene: &Scene,
+        chosen: usize,
+        entry: &KbEntry,
+        affordance: Option<&str>,
+        q: &BitMask,
+        trace: &mut Trace,
+    ) -> Result<BitMask> {
+        let target = &scene.crops[chosen];
+        let geom = CropGeometry::for_mask(&entry.object_mask, self.config.crop)?;
+        let ref_image = geom.crop_image(&entry.image, Some(&entry.object_mask))?;
+        let ref_object = geom.crop_mask(&entry.object_mask)?;
+        let ref_task = geom.crop_mask(q)?;
+        let aligned = align_reference(
+            &target.image,
+            &ref_image,
+            &ref_object,
+            &ref_task,
+            &self.config.align,
+        )?;
+        let view = ReferenceView {
+            entry,
+            affordance,
+            image: aligned.image,
+            object_mask: aligned.object_mask,
+            task_mask: aligned.task_mask,
+            rotation_deg: aligned.trace.chosen_deg,
+        };
+        trace.alignment = Some(aligned.trace);
+        let crop_q = self.affordance.recognise(&view, target)?;
+        if crop_q.dims() != target.mask.dims() {
+            return Err(stage_err(
+                self.affordance.name(),
+                format!(
+                    "returned a {:?} mask for a {:?} crop",
+                    crop_q.dims(),
+                    target.mask.dims()
+                ),
+            ));
+        }
+        target.geometry.uncrop_mask(&crop_q)
+    }
+}

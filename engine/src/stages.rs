@@ -1,0 +1,124 @@
+//! The four stage traits the model crates implement, and the values they exchange.
+//!
+//! A pipeline is `Segmenter → (SSF) → ObjectRecognizer → AffordanceRecognizer
+//! → GraspProposer → selection`. Scene-level work — segments, their masked
+//! 256² crops, per-segment recognition features and scene-wide grasp
+//! candidates — is computed once per scene (see [`crate::pipeline::Scene`])
+//! and reused by every (object, task) query on it.
+
+use std::any::Any;
+use std::sync::Arc;
+
+use image::RgbImage;
+use tog_kernels::BitMask;
+
+use crate::error::Result;
+use crate::kb::KbEntry;
+use crate::pipeline::crop::CropGeometry;
+use crate::types::{Grasp, Segment};
+
+/// Proposes segments of a scene (e.g. SAM's automatic mask generator, Mask R-CNN).
+pub trait Segmenter: Send + Sync {
+    /// Short name recorded as [`Segment::source`] and in errors.
+    fn name(&self) -> &str;
+    /// Segments `image`; every mask is image-sized.
+    fn segment(&self, image: &RgbImage) -> Result<Vec<Segment>>;
+}
+
+/// A segment's masked crop, centre-padded to a square (`c_ĉ` in the paper).
+#[derive(Debug, Clone)]
+pub struct SegmentCrop {
+    /// The masked, cropped, padded (and possibly resized) image; black outside the mask.
+    pub image: RgbImage,
+    /// The segment's mask in the crop frame.
+    pub mask: BitMask,
+    /// How to map crop pixels back to the scene.
+    pub geometry: CropGeometry,
+}
+
+/// Per-scene recognition features, computed once by [`ObjectRecognizer::prepare`].
+#[derive(Clone, Default)]
+pub struct SceneFeatures {
+    /// One feature vector per (kept) segment, in segment order: CLIP image
+    /// embeddings, N-net embeddings, classifier probabilities, …
+    pub per_segment: Vec<Vec<f32>>,
+    /// Anything else a recogniser wants to keep per scene.
+    pub extra: Option<Arc<dyn Any + Send + Sync>>,
+}
+
+impl std::fmt::Debug for SceneFeatures {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SceneFeatures")
+            .field("per_segment", &self.per_segment.len())
+            .field("extra", &self.extra.is_some())
+            .finish()
+    }
+}
+
+/// Scores how likely each segment is the target object.
+pub trait ObjectRecognizer: Send + Sync {
+    /// Short name for traces and errors.
+    fn name(&self) -> &str;
+    /// Computes per-segment features once per scene. `crops[i]` is the
+    /// masked, padded crop of `segments[i]`.
+    fn prepare(
+        &self,
+        image: &RgbImage,
+        segments: &[Segment],
+        crops: &[SegmentCrop],
+    ) -> Result<SceneFeatures>;
+    /// One score per segment for the knowledge-base entry `entry` (higher =
+    /// more likely; e.g. softmax probabilities, or negative distances).
+    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>>;
+}
+
+/// The knowledge-base reference after crop/pad and alignment, in the target crop's frame.
+#[derive(Debug, Clone)]
+pub struct ReferenceView<'a> {
+    /// The entry the reference comes from.
+    pub entry: &'a KbEntry,
+    /// The rule's affordance, if the rule names one.
+    pub affordance: Option<&'a str>,
+    /// The reference crop `c_I` (masked by the object mask), rotated by the alignment.
+    pub image: RgbImage,
+    /// The reference object mask in the crop frame, rotated.
+    pub object_mask: BitMask,
+    /// The reference task region `c_Q`, rotated.
+    pub task_mask: BitMask,
+    /// The rotation the alignment applied, degrees counter-clockwise.
+    pub rotation_deg: f64,
+}
+
+/// Transfers the reference task region onto the target crop (`c_Q̂`).
+pub trait AffordanceRecognizer: Send + Sync {
+    /// Short name for traces and errors.
+    fn name(&self) -> &str;
+    /// The task region in the target crop's frame (same size as `target.mask`).
+    fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask>;
+}
+
+/// Whether a proposer's candidates depend on the target segment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProposalScope {
+    /// Candidates for the whole scene (e.g. S²A-Net); computed once per scene.
+    Scene,
+    /// Candidates for one target segment (e.g. the antipodal proposer); cached per segment.
+    Segment,
+}
+
+/// Proposes grasp candidates in scene coordinates.
+pub trait GraspProposer: Send + Sync {
+    /// Short name for traces and errors.
+    fn name(&self) -> &str;
+    /// Whether candidates depend on the target segment.
+    fn scope(&self) -> ProposalScope;
+    /// Candidates for `image`. `segments` are the kept segments; `target`
+    /// indexes the chosen one when [`GraspProposer::scope`] is `Segment`
+    /// (`None` for scene-wide proposers).
+    fn propose(
+        &self,
+        image: &RgbImage,
+        segments: &[Segment],
+        target: Option<usize>,
+    ) -> Result<Vec<Grasp>>;
+}

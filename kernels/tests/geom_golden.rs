@@ -1,0 +1,126 @@
+//! Boxes (torchvision) and rotated rectangles (shapely) parity, fixtures
+//! from tools/parity/kernels_geom.py.
+
+use serde_json::Value;
+use tog_kernels::boxes::{batched_nms, box_iou, nms, BoxCoord};
+use tog_kernels::rotated::{intersection_area, rotated_iou, rotated_nms};
+use tog_kernels::{BitMask, RotatedRect};
+
+fn fixture(name: &str) -> Value {
+    let p = format!(
+        "{}/../tests/fixtures/kernels/geom/{name}.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap()
+}
+
+fn f64s(v: &Value) -> Vec<f64> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+fn usizes(v: &Value) -> Vec<usize> {
+    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as usize).collect()
+}
+
+fn boxes<T: BoxCoord>(v: &Value, cast: fn(f64) -> T) -> Vec<[T; 4]> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|b| {
+            let b = f64s(b);
+            [cast(b[0]), cast(b[1]), cast(b[2]), cast(b[3])]
+        })
+        .collect()
+}
+
+fn check_boxes<T: BoxCoord>(f: &Value, cast: fn(f64) -> T) -> (usize, usize) {
+    let a = boxes(&f["a"], cast);
+    let b = boxes(&f["b"], cast);
+    let want: Vec<f64> = f["iou"].as_array().unwrap().iter().flat_map(f64s).collect();
+    let got = box_iou(&a, &b).unwrap();
+    assert_eq!(got.len(), want.len());
+    for (k, (g, e)) in got.iter().zip(&want).enumerate() {
+        assert!((g.to_f64() - e).abs() <= 1e-9, "box_iou entry {k}: {g:?} vs {e}");
+    }
+    let mut kept = 0;
+    let cases = f["nms"].as_array().unwrap();
+    for (ci, c) in cases.iter().enumerate() {
+        let bx = boxes(&c["boxes"], cast);
+        let sc: Vec<T> = f64s(&c["scores"]).into_iter().map(cast).collect();
+        let cls: Vec<i64> = c["classes"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect();
+        let thr = c["thr"].as_f64().unwrap();
+        let keep = nms(&bx, &sc, thr).unwrap();
+        assert_eq!(keep, usizes(&c["keep"]), "nms case {ci}");
+        let bkeep = batched_nms(&bx, &sc, &cls, thr).unwrap();
+        assert_eq!(bkeep, usizes(&c["batched_keep"]), "batched_nms case {ci}");
+        kept += keep.len() + bkeep.len();
+    }
+    (want.len(), kept)
+}
+
+#[test]
+fn boxes_match_torchvision_f32() {
+    let f = fixture("boxes");
+    let (n, kept) = check_boxes::<f32>(&f["f32"], |v| v as f32);
+    assert!(n >= 400 && kept > 100);
+}
+
+#[test]
+fn boxes_match_torchvision_f64() {
+    let f = fixture("boxes");
+    let (n, kept) = check_boxes::<f64>(&f["f64"], |v| v);
+    assert!(n >= 400 && kept > 100);
+}
+
+fn rect(v: &Value) -> RotatedRect {
+    let r = f64s(v);
+    RotatedRect::new(r[0], r[1], r[2], r[3], r[4])
+}
+
+#[test]
+fn rotated_iou_matches_shapely() {
+    let f = fixture("rotated");
+    let pairs = f["pairs"].as_array().unwrap();
+    assert!(pairs.len() > 300);
+    let mut nonzero = 0;
+    for (i, p) in pairs.iter().enumerate() {
+        let (a, b) = (rect(&p["a"]), rect(&p["b"]));
+        let inter = intersection_area(&a, &b).unwrap();
+        let iou = rotated_iou(&a, &b).unwrap();
+        let (wi, wu) = (p["inter"].as_f64().unwrap(), p["iou"].as_f64().unwrap());
+        let tol = 1e-9 * (1.0 + wi);
+        assert!((inter - wi).abs() <= tol, "pair {i} ({}): inter {inter} vs {wi}", p["note"]);
+        assert!((iou - wu).abs() <= 1e-9, "pair {i} ({}): iou {iou} vs {wu}", p["note"]);
+        // Symmetric.
+        assert!((rotated_iou(&b, &a).unwrap() - iou).abs() <= 1e-12);
+        nonzero += (wu > 0.0) as usize;
+    }
+    assert!(nonzero > 100);
+}
+
+#[test]
+fn rotated_nms_matches_shapely_greedy() {
+    let f = fixture("rotated");
+    for (ci, c) in f["nms"].as_array().unwrap().iter().enumerate() {
+        let rects: Vec<RotatedRect> = c["rects"].as_array().unwrap().iter().map(rect).collect();
+        let scores = f64s(&c["scores"]);
+        let keep = rotated_nms(&rects, &scores, c["thr"].as_f64().unwrap()).unwrap();
+        assert_eq!(keep, usizes(&c["keep"]), "rotated nms case {ci}");
+    }
+}
+
+#[test]
+fn rasterisation_matches_shapely_pixel_centres() {
+    let f = fixture("rotated");
+    for (ci, c) in f["raster"].as_array().unwrap().iter().enumerate() {
+        let (h, w) = (c["h"].as_u64().unwrap() as usize, c["w"].as_u64().unwrap() as usize);
+        let hex = c["mask"].as_str().unwrap();
+        let bytes: Vec<u8> = (0..hex.len() / 2)
+            .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
+            .collect();
+        let px: Vec<u8> = (0..h * w).map(|i| (bytes[i / 8] >> (7 - i % 8)) & 1).collect();
+        let want = BitMask::from_u8(w, h, &px).unwrap();
+        let got = rect(&c["rect"]).rasterize(w, h).unwrap();
+        assert_eq!(got, want, "raster case {ci}: area {} vs {}", got.area(), want.area());
+    }
+}

@@ -1,0 +1,63 @@
+//! Times full-size CLIP ViT-B/32 (random weights) on the CPU; used by
+//! `tools/bench/clip_vs_torch.sh`. Prints one JSON line per case with the
+//! median seconds. Threads: rayon's pool (`RAYON_NUM_THREADS`).
+
+use candle_core::{DType, Device, Shape, Tensor};
+use candle_nn::var_builder::SimpleBackend;
+use candle_nn::{Init, VarBuilder};
+use std::time::Instant;
+use tog_clip::{ClipConfig, ClipModel};
+
+/// Serves random N(0, 0.02) values for every tensor a model asks for.
+struct Random;
+
+impl SimpleBackend for Random {
+    fn get(&self, s: Shape, _: &str, _: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        Tensor::randn(0f32, 0.02, s, dev)?.to_dtype(dtype)
+    }
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        Err(candle_core::Error::CannotFindTensor { path: name.to_string() })
+    }
+    fn contains_tensor(&self, _: &str) -> bool {
+        true
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time(runs: usize, mut f: impl FnMut() -> candle_core::Result<()>) -> candle_core::Result<f64> {
+    f()?;
+    let mut t = Vec::new();
+    for _ in 0..runs {
+        let s = Instant::now();
+        f()?;
+        t.push(s.elapsed().as_secs_f64());
+    }
+    Ok(median(t))
+}
+
+fn main() -> candle_core::Result<()> {
+    let cfg = ClipConfig::vit_base_patch32();
+    let vb = VarBuilder::from_backend(Box::new(Random), DType::F32, Device::Cpu);
+    let model = ClipModel::new(&cfg, vb)?;
+    let threads = rayon::current_num_threads();
+    let runs: usize = std::env::var("BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10);
+    for batch in [1usize, 32] {
+        let px = Tensor::randn(0f32, 1.0, (batch, 3, 224, 224), &Device::Cpu)?;
+        let r = if batch == 1 { runs } else { runs.div_ceil(3).max(3) };
+        let s = time(r, || model.get_image_features(&px).map(|_| ()))?;
+        println!("{{\"impl\":\"tog\",\"case\":\"image_b{batch}\",\"threads\":{threads},\"median_s\":{s:.5}}}");
+    }
+    for len in [77usize, 8] {
+        // <|startoftext|> tokens… <|endoftext|>: the EOS is the last token, so all `len` positions count.
+        let mut ids: Vec<u32> = (0..len as u32).map(|i| 320 + i * 7).collect();
+        ids[0] = 49406;
+        ids[len - 1] = 49407;
+        let s = time(runs, || model.text_features_from_ids(&ids, 1, len).map(|_| ()))?;
+        println!("{{\"impl\":\"tog\",\"case\":\"text_b1_len{len}\",\"threads\":{threads},\"median_s\":{s:.5}}}");
+    }
+    Ok(())
+}

@@ -1,0 +1,294 @@
+//! CLIP's vision and text towers, projections and logit scale.
+//!
+//! Key names are transformers' (`vision_model.pre_layrnorm`, …) so the hub's
+//! `model.safetensors` loads as is. Both towers run on `tog_nn::dense`.
+
+use crate::config::{ClipConfig, ClipTextConfig, ClipVisionConfig};
+use candle_core::{bail, DType, Device, Result, Tensor};
+use candle_nn::VarBuilder;
+use tog_nn::dense::{add_assign, multi_head_attention, quick_gelu, to_vec, AttentionShape, LayerNorm, Linear};
+
+/// One pre-norm transformer block (`encoder.layers.N`).
+#[derive(Clone, Debug)]
+struct EncoderLayer {
+    layer_norm1: LayerNorm,
+    qkv: Linear,
+    out_proj: Linear,
+    layer_norm2: LayerNorm,
+    fc1: Linear,
+    fc2: Linear,
+    heads: usize,
+}
+
+impl EncoderLayer {
+    fn new(width: usize, mlp: usize, heads: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        let attn = vb.pp("self_attn");
+        // q, k, v share their input: one product of the stacked weights.
+        let qkv = Linear::concat(&[
+            Linear::load(width, width, true, attn.pp("q_proj"))?,
+            Linear::load(width, width, true, attn.pp("k_proj"))?,
+            Linear::load(width, width, true, attn.pp("v_proj"))?,
+        ])?;
+        Ok(Self {
+            layer_norm1: LayerNorm::load(width, eps as f32, vb.pp("layer_norm1"))?,
+            qkv,
+            out_proj: Linear::load(width, width, true, attn.pp("out_proj"))?,
+            layer_norm2: LayerNorm::load(width, eps as f32, vb.pp("layer_norm2"))?,
+            fc1: Linear::load(width, mlp, true, vb.pp("mlp").pp("fc1"))?,
+            fc2: Linear::load(mlp, width, true, vb.pp("mlp").pp("fc2"))?,
+            heads,
+        })
+    }
+
+    /// `x`: `(batch·seq) × width`, updated in place.
+    fn forward(&self, x: &mut [f32], batch: usize, seq: usize, causal: bool) -> Result<()> {
+        let width = self.out_proj.out_dim();
+        let rows = batch * seq;
+        let h = self.layer_norm1.forward(x)?;
+        let qkv = self.qkv.forward(&h, rows)?;
+        let shape = AttentionShape { batch, seq, heads: self.heads, head_dim: width / self.heads, causal };
+        let a = multi_head_attention(&qkv, shape)?;
+        add_assign(x, &self.out_proj.forward(&a, rows)?)?;
+        let h = self.layer_norm2.forward(x)?;
+        let mut f = self.fc1.forward(&h, rows)?;
+        quick_gelu(&mut f);
+        add_assign(x, &self.fc2.forward(&f, rows)?)
+    }
+}
+
+fn encoder(layers: usize, width: usize, mlp: usize, heads: usize, eps: f64, vb: VarBuilder) -> Result<Vec<EncoderLayer>> {
+    let vb = vb.pp("encoder").pp("layers");
+    (0..layers).map(|i| EncoderLayer::new(width, mlp, heads, eps, vb.pp(i))).collect()
+}
+
+/// `vision_model`: patch embedding, class token, pre-norm, encoder, post-norm of the class token.
+#[derive(Clone, Debug)]
+pub struct VisionTransformer {
+    patch_embedding: Linear,
+    class_embedding: Vec<f32>,
+    position_embedding: Vec<f32>,
+    pre_layrnorm: LayerNorm,
+    layers: Vec<EncoderLayer>,
+    post_layernorm: LayerNorm,
+    cfg: ClipVisionConfig,
+}
+
+impl VisionTransformer {
+    /// Loads `vision_model.*` from `vb` (already prefixed).
+    pub fn new(c: &ClipVisionConfig, vb: VarBuilder) -> Result<Self> {
+        let (d, p, ch) = (c.hidden_size, c.patch_size, c.num_channels);
+        let positions = (c.image_size / p).pow(2) + 1;
+        let emb = vb.pp("embeddings");
+        // A stride-p p×p convolution is a matmul over flattened patches.
+        let conv = to_vec(&emb.pp("patch_embedding").get((d, ch, p, p), "weight")?)?;
+        Ok(Self {
+            patch_embedding: Linear::from_parts(conv, None, ch * p * p, d)?,
+            class_embedding: to_vec(&emb.get(d, "class_embedding")?)?,
+            position_embedding: to_vec(&emb.pp("position_embedding").get((positions, d), "weight")?)?,
+            pre_layrnorm: LayerNorm::load(d, c.layer_norm_eps as f32, vb.pp("pre_layrnorm"))?,
+            layers: encoder(c.num_hidden_layers, d, c.intermediate_size, c.num_attention_heads, c.layer_norm_eps, vb.clone())?,
+            post_layernorm: LayerNorm::load(d, c.layer_norm_eps as f32, vb.pp("post_layernorm"))?,
+            cfg: c.clone(),
+        })
+    }
+
+    /// `(B, C, S, S)` normalised pixels → `(B·width)` pooled (post-normed class token) values.
+    pub fn forward_pooled(&self, pixel_values: &Tensor) -> Result<(usize, Vec<f32>)> {
+        let c = &self.cfg;
+        let (b, ch, hgt, wid) = pixel_values.dims4()?;
+        if ch != c.num_channels || hgt != c.image_size || wid != c.image_size {
+            bail!("vision input is {:?}, expected (B, {}, {s}, {s})", pixel_values.dims(), c.num_channels, s = c.image_size);
+        }
+        let (p, g, d) = (c.patch_size, c.image_size / c.patch_size, c.hidden_size);
+        let np = g * g;
+        let patches = pixel_values
+            .to_dtype(DType::F32)?
+            .reshape((b, ch, g, p, g, p))?
+            .permute((0, 2, 4, 1, 3, 5))?
+            .contiguous()?;
+        let patches = to_vec(&patches)?;
+        let embedded = self.patch_embedding.forward(&patches, b * np)?;
+        let seq = np + 1;
+        let mut x = Vec::with_capacity(b * seq * d);
+        for img in 0..b {
+            x.extend(self.class_embedding.iter().zip(&self.position_embedding[..d]).map(|(a, b)| a + b));
+            let rows = &embedded[img * np * d..(img + 1) * np * d];
+            x.extend(rows.iter().zip(&self.position_embedding[d..]).map(|(a, b)| a + b));
+        }
+        let mut x = self.pre_layrnorm.forward(&x)?;
+        for layer in &self.layers {
+            layer.forward(&mut x, b, seq, false)?;
+        }
+        let cls: Vec<f32> = (0..b).flat_map(|i| x[i * seq * d..i * seq * d + d].iter().copied()).collect();
+        Ok((b, self.post_layernorm.forward(&cls)?))
+    }
+}
+
+/// `text_model`: token + position embeddings, causal encoder, final norm at the end-of-text token.
+#[derive(Clone, Debug)]
+pub struct TextTransformer {
+    token_embedding: Vec<f32>,
+    position_embedding: Vec<f32>,
+    layers: Vec<EncoderLayer>,
+    final_layer_norm: LayerNorm,
+    cfg: ClipTextConfig,
+}
+
+impl TextTransformer {
+    /// Loads `text_model.*` from `vb` (already prefixed).
+    pub fn new(c: &ClipTextConfig, vb: VarBuilder) -> Result<Self> {
+        let d = c.hidden_size;
+        let emb = vb.pp("embeddings");
+        Ok(Self {
+            token_embedding: to_vec(&emb.pp("token_embedding").get((c.vocab_size, d), "weight")?)?,
+            position_embedding: to_vec(&emb.pp("position_embedding").get((c.max_position_embeddings, d), "weight")?)?,
+            layers: encoder(c.num_hidden_layers, d, c.intermediate_size, c.num_attention_heads, c.layer_norm_eps, vb.clone())?,
+            final_layer_norm: LayerNorm::load(d, c.layer_norm_eps as f32, vb.pp("final_layer_norm"))?,
+            cfg: c.clone(),
+        })
+    }
+
+    /// Index of the pooled token in one sequence, as transformers chooses it:
+    /// the first maximal id when `eos_token_id == 2` (legacy configs, incl. the
+    /// OpenAI checkpoints), else the first `eos_token_id`.
+    pub fn pooled_position(&self, ids: &[u32]) -> Result<usize> {
+        let pos = if self.cfg.eos_token_id == 2 {
+            ids.iter().enumerate().fold(None, |best: Option<(usize, u32)>, (i, &v)| match best {
+                Some((_, bv)) if bv >= v => best,
+                _ => Some((i, v)),
+            })
+            .map(|(i, _)| i)
+        } else {
+            ids.iter().position(|&v| v == self.cfg.eos_token_id)
+        };
+        match pos {
+            Some(p) => Ok(p),
+            None => bail!("token sequence {ids:?} has no end-of-text token {}", self.cfg.eos_token_id),
+        }
+    }
+
+    /// `batch` sequences of `seq` ids (row-major) → `(batch·width)` pooled values.
+    ///
+    /// Tokens after the latest pooled position cannot influence any pooled
+    /// output (causal attention), so they are not computed.
+    pub fn forward_pooled(&self, ids: &[u32], batch: usize, seq: usize) -> Result<Vec<f32>> {
+        let c = &self.cfg;
+        let d = c.hidden_size;
+        if ids.len() != batch * seq || seq == 0 || seq > c.max_position_embeddings {
+            bail!("text input has {} ids for {batch} x {seq} (context {})", ids.len(), c.max_position_embeddings);
+        }
+        if let Some(&bad) = ids.iter().find(|&&v| v as usize >= c.vocab_size) {
+            bail!("token id {bad} is outside the vocabulary of {}", c.vocab_size);
+        }
+        let pooled: Vec<usize> = ids.chunks(seq).map(|s| self.pooled_position(s)).collect::<Result<_>>()?;
+        let used = pooled.iter().max().map_or(seq, |&m| m + 1);
+        let mut x = Vec::with_capacity(batch * used * d);
+        for row in ids.chunks(seq) {
+            for (t, &id) in row[..used].iter().enumerate() {
+                let tok = &self.token_embedding[id as usize * d..(id as usize + 1) * d];
+                x.extend(tok.iter().zip(&self.position_embedding[t * d..(t + 1) * d]).map(|(a, b)| a + b));
+            }
+        }
+        for layer in &self.layers {
+            layer.forward(&mut x, batch, used, true)?;
+        }
+        let sel: Vec<f32> = pooled.iter().enumerate().flat_map(|(b, &p)| x[(b * used + p) * d..(b * used + p + 1) * d].iter().copied()).collect();
+        self.final_layer_norm.forward(&sel)
+    }
+}
+
+/// The whole CLIP model.
+#[derive(Clone, Debug)]
+pub struct ClipModel {
+    vision_model: VisionTransformer,
+    text_model: TextTransformer,
+    visual_projection: Linear,
+    text_projection: Linear,
+    logit_scale: f32,
+    cfg: ClipConfig,
+}
+
+impl ClipModel {
+    /// Loads every tensor of a transformers `CLIPModel` checkpoint from `vb`; a missing
+    /// or mis-shaped tensor is an error naming it.
+    pub fn new(cfg: &ClipConfig, vb: VarBuilder) -> Result<Self> {
+        let (t, v) = (&cfg.text_config, &cfg.vision_config);
+        Ok(Self {
+            vision_model: VisionTransformer::new(v, vb.pp("vision_model"))?,
+            text_model: TextTransformer::new(t, vb.pp("text_model"))?,
+            visual_projection: Linear::load(v.hidden_size, cfg.projection_dim, false, vb.pp("visual_projection"))?,
+            text_projection: Linear::load(t.hidden_size, cfg.projection_dim, false, vb.pp("text_projection"))?,
+            logit_scale: vb.get((), "logit_scale")?.to_dtype(DType::F32)?.to_scalar::<f32>()?,
+            cfg: cfg.clone(),
+        })
+    }
+
+    /// The configuration the model was built with.
+    pub fn config(&self) -> &ClipConfig {
+        &self.cfg
+    }
+
+    /// `exp(logit_scale)` (100 for the OpenAI checkpoints).
+    pub fn logit_scale(&self) -> f32 {
+        self.logit_scale.exp()
+    }
+
+    /// The text tower (pooling rules, pooled outputs).
+    pub fn text_model(&self) -> &TextTransformer {
+        &self.text_model
+    }
+
+    /// `(B, 3, S, S)` → `(B, width)` post-normed class tokens (transformers' `pooler_output`).
+    pub fn vision_pooled(&self, pixel_values: &Tensor) -> Result<Tensor> {
+        let (b, v) = self.vision_model.forward_pooled(pixel_values)?;
+        Tensor::from_vec(v, (b, self.cfg.vision_config.hidden_size), &Device::Cpu)
+    }
+
+    /// `(B, S, S)` normalised pixels → `(B, projection_dim)` image features (not normalised).
+    pub fn get_image_features(&self, pixel_values: &Tensor) -> Result<Tensor> {
+        let (b, v) = self.vision_model.forward_pooled(pixel_values)?;
+        let f = self.visual_projection.forward(&v, b)?;
+        Tensor::from_vec(f, (b, self.cfg.projection_dim), &Device::Cpu)
+    }
+
+    /// `(B, L)` integer ids → `(B, width)` pooled text states (transformers' `pooler_output`).
+    pub fn text_pooled(&self, input_ids: &Tensor) -> Result<Tensor> {
+        let (b, l) = input_ids.dims2()?;
+        let ids = ids_u32(input_ids)?;
+        let v = self.text_model.forward_pooled(&ids, b, l)?;
+        Tensor::from_vec(v, (b, self.cfg.text_config.hidden_size), &Device::Cpu)
+    }
+
+    /// `(B, L)` integer ids → `(B, projection_dim)` text features (not normalised).
+    pub fn get_text_features(&self, input_ids: &Tensor) -> Result<Tensor> {
+        let (b, l) = input_ids.dims2()?;
+        let ids = ids_u32(input_ids)?;
+        self.text_features_from_ids(&ids, b, l)
+    }
+
+    /// Text features from `batch` row-major id sequences of length `seq`.
+    pub fn text_features_from_ids(&self, ids: &[u32], batch: usize, seq: usize) -> Result<Tensor> {
+        let v = self.text_model.forward_pooled(ids, batch, seq)?;
+        let f = self.text_projection.forward(&v, batch)?;
+        Tensor::from_vec(f, (batch, self.cfg.projection_dim), &Device::Cpu)
+    }
+
+    /// `(Bi, P)` image and `(Bt, P)` text features → `(Bi, Bt)` `logit_scale · cos`.
+    pub fn logits_per_image(&self, image_features: &Tensor, text_features: &Tensor) -> Result<Tensor> {
+        let i = l2_normalize(image_features)?;
+        let t = l2_normalize(text_features)?;
+        i.matmul(&t.t()?)? * f64::from(self.logit_scale())
+    }
+}
+
+/// Divides each row by its Euclidean norm.
+pub fn l2_normalize(x: &Tensor) -> Result<Tensor> {
+    x.broadcast_div(&x.sqr()?.sum_keepdim(candle_core::D::Minus1)?.sqrt()?)
+}
+
+fn ids_u32(t: &Tensor) -> Result<Vec<u32>> {
+    let v = t.to_dtype(DType::I64)?.flatten_all()?.to_vec1::<i64>()?;
+    v.into_iter()
+        .map(|x| u32::try_from(x).map_err(|_| candle_core::Error::Msg(format!("token id {x} is negative or too large"))))
+        .collect()
+}

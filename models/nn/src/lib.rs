@@ -1,0 +1,23 @@
+//! tog-nn: the neural-network building blocks tog's model crates share.
+//!
+//! candle gives us tensors, safetensors loading and `VarBuilder`; this crate
+//! adds what it lacks or does slowly on CPU:
+//!
+//! - [`gemm`]: a bounds-checked, strided f32 matrix product on the `gemm` crate
+//!   (runtime AVX2/AVX-512 dispatch), with optional accumulation so a bias can
+//!   be fused into the product;
+//! - [`dense`]: transformer layers on plain row-major `f32` buffers
+//!   (linear with fused bias, fused QKV, layer norm, QuickGELU, residual add,
+//!   multi-head attention without materialised head transposes);
+//! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
+//! - [`testing`] (feature `testing`): the parity-test comparison helper with
+//!   the tolerance tiers of DESIGN.md.
+
+pub mod dense;
+pub mod gemm;
+pub mod resize;
+#[cfg(feature = "testing")]
+pub mod testing;
+
+pub use candle_core;
+pub use candle_nn;

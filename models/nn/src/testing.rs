@@ -1,0 +1,181 @@
+//! Parity-test helpers: compare our tensors with a reference implementation's.
+//!
+//! Tolerance tiers follow DESIGN.md: exact for integers and masks, `1e-5`
+//! for single layers, `1e-4` absolute / `1e-3` relative for full encoders.
+//! A failure names the worst element (flat and multi-dimensional index, our
+//! value, the reference value) so a broken layer is easy to find.
+
+use candle_core::{DType, Device, Tensor};
+use std::collections::HashMap;
+use std::fmt;
+use std::path::Path;
+
+/// An accepted difference: `|ours - reference| <= abs + rel * |reference|`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tolerance {
+    /// Absolute part.
+    pub abs: f64,
+    /// Relative part (scaled by the reference value's magnitude).
+    pub rel: f64,
+}
+
+impl Tolerance {
+    /// Integers and masks: bit-for-bit.
+    pub const EXACT: Tolerance = Tolerance { abs: 0.0, rel: 0.0 };
+    /// One layer in f32.
+    pub const LAYER: Tolerance = Tolerance { abs: 1e-5, rel: 0.0 };
+    /// A full encoder in f32.
+    pub const ENCODER: Tolerance = Tolerance { abs: 1e-4, rel: 1e-3 };
+    /// A tolerance of `abs` alone.
+    pub const fn abs(abs: f64) -> Self {
+        Tolerance { abs, rel: 0.0 }
+    }
+}
+
+/// The outcome of a comparison: where the largest excess over tolerance is.
+#[derive(Clone, Debug)]
+pub struct Report {
+    /// What was compared.
+    pub name: String,
+    /// Shape of both tensors.
+    pub shape: Vec<usize>,
+    /// Number of elements outside tolerance.
+    pub failures: usize,
+    /// Flat index of the worst element.
+    pub worst_index: usize,
+    /// Our value there.
+    pub ours: f64,
+    /// The reference value there.
+    pub reference: f64,
+    /// Largest absolute difference anywhere.
+    pub max_abs: f64,
+    /// Mean absolute difference.
+    pub mean_abs: f64,
+}
+
+impl Report {
+    /// The multi-dimensional index of the worst element.
+    pub fn worst_position(&self) -> Vec<usize> {
+        let mut rest = self.worst_index;
+        let mut pos = vec![0; self.shape.len()];
+        for (p, d) in pos.iter_mut().zip(&self.shape).rev() {
+            *p = rest % d.max(&1);
+            rest /= d.max(&1);
+        }
+        pos
+    }
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}: {} of {} elements out of tolerance; worst at {:?} (flat {}): ours {} vs reference {}; max |Δ| {:.3e}, mean |Δ| {:.3e}",
+            self.name,
+            self.failures,
+            self.shape.iter().product::<usize>(),
+            self.worst_position(),
+            self.worst_index,
+            self.ours,
+            self.reference,
+            self.max_abs,
+            self.mean_abs
+        )
+    }
+}
+
+/// Compares two tensors element-wise. Errors (as text) on a shape mismatch.
+pub fn compare(name: &str, ours: &Tensor, reference: &Tensor, tol: Tolerance) -> Result<Report, String> {
+    if ours.dims() != reference.dims() {
+        return Err(format!("{name}: shape {:?} vs reference {:?}", ours.dims(), reference.dims()));
+    }
+    let flat = |t: &Tensor| -> Result<Vec<f64>, String> {
+        t.to_dtype(DType::F64).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1::<f64>()).map_err(|e| format!("{name}: {e}"))
+    };
+    let (a, b) = (flat(ours)?, flat(reference)?);
+    let mut report = Report {
+        name: name.to_string(),
+        shape: ours.dims().to_vec(),
+        failures: 0,
+        worst_index: 0,
+        ours: a.first().copied().unwrap_or(0.0),
+        reference: b.first().copied().unwrap_or(0.0),
+        max_abs: 0.0,
+        mean_abs: 0.0,
+    };
+    let mut worst_excess = f64::NEG_INFINITY;
+    let mut sum = 0.0;
+    for (i, (&x, &y)) in a.iter().zip(&b).enumerate() {
+        let d = (x - y).abs();
+        let d = if d.is_nan() { f64::INFINITY } else { d };
+        sum += d;
+        report.max_abs = report.max_abs.max(d);
+        let excess = d - (tol.abs + tol.rel * y.abs());
+        if excess > 0.0 {
+            report.failures += 1;
+        }
+        if excess > worst_excess {
+            worst_excess = excess;
+            report.worst_index = i;
+            report.ours = x;
+            report.reference = y;
+        }
+    }
+    report.mean_abs = if a.is_empty() { 0.0 } else { sum / a.len() as f64 };
+    Ok(report)
+}
+
+/// Panics with the worst element when `ours` and `reference` differ beyond `tol`
+/// (for tests); returns the report so the caller can print the error statistics.
+#[allow(clippy::panic)]
+pub fn assert_close(name: &str, ours: &Tensor, reference: &Tensor, tol: Tolerance) -> Report {
+    match compare(name, ours, reference, tol) {
+        Ok(r) if r.failures == 0 => r,
+        Ok(r) => panic!("{r}"),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+/// Loads every tensor of a safetensors fixture onto the CPU; panics naming the file on failure.
+#[allow(clippy::panic)]
+pub fn load_fixture(path: impl AsRef<Path>) -> HashMap<String, Tensor> {
+    let path = path.as_ref();
+    match candle_core::safetensors::load(path, &Device::Cpu) {
+        Ok(t) => t,
+        Err(e) => panic!("cannot load fixture {}: {e}", path.display()),
+    }
+}
+
+/// Path of a workspace fixture, `tests/fixtures/<rel>`, from a member crate at `manifest_dir`
+/// (pass `env!("CARGO_MANIFEST_DIR")`); works for crates one or two levels below the root.
+pub fn fixture_path(manifest_dir: &str, rel: &str) -> std::path::PathBuf {
+    let mut dir = Path::new(manifest_dir).to_path_buf();
+    for _ in 0..3 {
+        let candidate = dir.join("tests").join("fixtures");
+        if candidate.is_dir() {
+            return candidate.join(rel);
+        }
+        if !dir.pop() {
+            break;
+        }
+    }
+    Path::new(manifest_dir).join("../tests/fixtures").join(rel)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reports_the_worst_element() {
+        let a = Tensor::new(&[[1.0f32, 2.0], [3.0, 4.0]], &Device::Cpu).unwrap();
+        let b = Tensor::new(&[[1.0f32, 2.0], [3.5, 4.00001]], &Device::Cpu).unwrap();
+        let r = compare("t", &a, &b, Tolerance::ENCODER).unwrap();
+        assert_eq!(r.failures, 1);
+        assert_eq!(r.worst_position(), vec![1, 0]);
+        assert_eq!((r.ours, r.reference), (3.0, 3.5));
+        assert!(r.to_string().contains("[1, 0]"));
+        assert!(compare("t", &a, &a.t().unwrap().reshape(4).unwrap(), Tolerance::EXACT).is_err());
+        assert_eq!(compare("t", &a, &a, Tolerance::EXACT).unwrap().failures, 0);
+    }
+}

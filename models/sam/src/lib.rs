@@ -1,0 +1,30 @@
+//! tog-sam: Segment Anything (ViT-B/L/H) on candle, exact with Meta's
+//! `segment-anything` and faster on CPU.
+//!
+//! - [`config`]: presets `SamConfig::vit_b/vit_l/vit_h`;
+//! - [`sam::Sam`]: the networks ([`image_encoder`], [`prompt_encoder`], [`mask_decoder`]);
+//! - [`processor`]: `ResizeLongestSide` (Pillow-exact bilinear), normalisation, padding,
+//!   coordinate maps and logit upsampling;
+//! - [`predictor::SamPredictor`]: caches the image embedding, decodes point/box prompts;
+//! - [`amg`]: `SamAutomaticMaskGenerator` with all its parameters;
+//! - [`weights_map`]: the rename map from the hub's transformers naming to Meta's.
+//!
+//! All tensors are f32 on the CPU.
+
+pub mod config;
+pub mod error;
+pub mod image_encoder;
+mod layers;
+pub mod mask_decoder;
+pub mod predictor;
+pub mod processor;
+pub mod prompt_encoder;
+pub mod sam;
+mod transformer;
+
+pub use config::{EncoderConfig, SamConfig};
+pub use error::{Result, SamError};
+pub use predictor::{ImageEmbedding, Prediction, Prompt, SamPredictor};
+pub use processor::RgbImage;
+pub use prompt_encoder::PointLabel;
+pub use sam::Sam;

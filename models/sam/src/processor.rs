@@ -1,0 +1,331 @@
+//! Pre- and post-processing around the networks: segment-anything's
+//! `ResizeLongestSide` (Pillow bilinear resize of 8-bit RGB), normalisation
+//! and zero padding, the coordinate maps, and the upsampling of low-resolution
+//! logits back to the image (`Sam.postprocess_masks`).
+
+use crate::error::{input, Result};
+use candle_core::{Device, Tensor};
+
+/// `ResizeLongestSide.get_preprocess_shape`: `(h, w)` scaled so the longer
+/// side is `target`, each rounded half up.
+pub fn preprocess_shape(h: usize, w: usize, target: usize) -> (usize, usize) {
+    let scale = target as f64 / h.max(w).max(1) as f64;
+    let (nh, nw) = (h as f64 * scale, w as f64 * scale);
+    ((nh + 0.5) as usize, (nw + 0.5) as usize)
+}
+
+/// Maps `(x, y)` in an `orig (h, w)` image to the resized-input frame (`apply_coords`).
+pub fn apply_coords(p: [f64; 2], orig: (usize, usize), target: usize) -> [f64; 2] {
+    let (nh, nw) = preprocess_shape(orig.0, orig.1, target);
+    [p[0] * (nw as f64 / orig.1 as f64), p[1] * (nh as f64 / orig.0 as f64)]
+}
+
+/// Maps an `[x0, y0, x1, y1]` box to the resized-input frame (`apply_boxes`).
+pub fn apply_box(b: [f64; 4], orig: (usize, usize), target: usize) -> [f64; 4] {
+    let a = apply_coords([b[0], b[1]], orig, target);
+    let c = apply_coords([b[2], b[3]], orig, target);
+    [a[0], a[1], c[0], c[1]]
+}
+
+const PRECISION_BITS: u32 = 32 - 8 - 2;
+
+/// Pillow's resampling coefficients for the bilinear (triangle) filter:
+/// support 1 stretched by the downscale factor, weights normalised per output
+/// pixel and converted to 22-bit fixed point.
+fn bilinear_coeffs(in_size: usize, out_size: usize) -> (Vec<usize>, usize, Vec<i32>) {
+    let scale = in_size as f64 / out_size as f64;
+    let filterscale = scale.max(1.0);
+    let support = filterscale;
+    let taps = support.ceil() as usize * 2 + 1;
+    let ss = 1.0 / filterscale;
+    let mut starts = Vec::with_capacity(out_size);
+    let mut weights = vec![0i32; out_size * taps];
+    let mut k = vec![0.0f64; taps];
+    for xx in 0..out_size {
+        let center = (xx as f64 + 0.5) * scale;
+        let xmin = (center - support + 0.5).max(0.0) as usize;
+        let xmax = ((center + support + 0.5) as usize).min(in_size).saturating_sub(xmin).min(taps);
+        let mut ww = 0.0;
+        for (x, kx) in k.iter_mut().enumerate().take(xmax) {
+            let t = ((x + xmin) as f64 - center + 0.5) * ss;
+            let w = if t.abs() < 1.0 { 1.0 - t.abs() } else { 0.0 };
+            *kx = w;
+            ww += w;
+        }
+        let row = &mut weights[xx * taps..(xx + 1) * taps];
+        for (x, slot) in row.iter_mut().enumerate() {
+            let w = if x < xmax { if ww != 0.0 { k[x] / ww } else { k[x] } } else { 0.0 };
+            let fixed = w * f64::from(1u32 << PRECISION_BITS);
+            *slot = if fixed < 0.0 { (fixed - 0.5) as i32 } else { (fixed + 0.5) as i32 };
+        }
+        starts.push(xmin);
+    }
+    (starts, taps, weights)
+}
+
+#[inline]
+fn clip8(acc: i64) -> u8 {
+    (acc >> PRECISION_BITS).clamp(0, 255) as u8
+}
+
+/// Resizes interleaved RGB8 (`w × h × 3`) as Pillow's `Image.resize(…, BILINEAR)`:
+/// horizontal pass, rounding to 8 bits, vertical pass.
+pub fn resize_bilinear_rgb8(src: &[u8], w: usize, h: usize, ow: usize, oh: usize) -> Result<Vec<u8>> {
+    if src.len() != w * h * 3 || w == 0 || h == 0 || ow == 0 || oh == 0 {
+        return Err(input(format!("resize: {} bytes is not a non-empty {w}x{h} RGB image (→ {ow}x{oh})", src.len())));
+    }
+    let round = 1i64 << (PRECISION_BITS - 1);
+    let horiz = if ow != w {
+        let (starts, taps, wt) = bilinear_coeffs(w, ow);
+        let mut out = vec![0u8; ow * h * 3];
+        for y in 0..h {
+            let row = &src[y * w * 3..(y + 1) * w * 3];
+            for xx in 0..ow {
+                let k = &wt[xx * taps..(xx + 1) * taps];
+                for ch in 0..3 {
+                    let mut acc = round;
+                    for (t, &kt) in k.iter().enumerate() {
+                        if let Some(&p) = row.get((starts[xx] + t) * 3 + ch) {
+                            acc += i64::from(p) * i64::from(kt);
+                        }
+                    }
+                    out[(y * ow + xx) * 3 + ch] = clip8(acc);
+                }
+            }
+        }
+        out
+    } else {
+        src.to_vec()
+    };
+    if oh == h {
+        return Ok(horiz);
+    }
+    let (starts, taps, wt) = bilinear_coeffs(h, oh);
+    let stride = ow * 3;
+    let mut out = vec![0u8; oh * stride];
+    for yy in 0..oh {
+        let k = &wt[yy * taps..(yy + 1) * taps];
+        for (i, d) in out[yy * stride..(yy + 1) * stride].iter_mut().enumerate() {
+            let mut acc = round;
+            for (t, &kt) in k.iter().enumerate() {
+                let y = starts[yy] + t;
+                if y < h && kt != 0 {
+                    acc += i64::from(horiz[y * stride + i]) * i64::from(kt);
+                }
+            }
+            *d = clip8(acc);
+        }
+    }
+    Ok(out)
+}
+
+/// An 8-bit RGB image, row-major interleaved.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RgbImage {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// `height × width × 3` bytes.
+    pub data: Vec<u8>,
+}
+
+/// Smallest side accepted (smaller images give degenerate embeddings and are rejected).
+pub const MIN_SIDE: usize = 8;
+
+impl RgbImage {
+    /// Wraps RGB8 bytes, checking the size.
+    pub fn new(width: usize, height: usize, data: Vec<u8>) -> Result<Self> {
+        if data.len() != width * height * 3 {
+            return Err(input(format!("{} bytes is not a {width}x{height} RGB8 image", data.len())));
+        }
+        if width < MIN_SIDE || height < MIN_SIDE {
+            return Err(input(format!(
+                "image is {width}x{height}; SAM needs at least {MIN_SIDE} pixels per side (upscale it first)"
+            )));
+        }
+        Ok(RgbImage { width, height, data })
+    }
+
+    /// Converts gray (1 channel), gray+alpha (2), RGB (3) or RGBA (4) 8-bit
+    /// data: gray is replicated to RGB; alpha is dropped (not composited),
+    /// which is what segment-anything's callers do with `image[..., :3]`.
+    pub fn from_channels(width: usize, height: usize, channels: usize, data: &[u8]) -> Result<Self> {
+        if data.len() != width * height * channels {
+            return Err(input(format!("{} bytes is not a {width}x{height}x{channels} image", data.len())));
+        }
+        let rgb: Vec<u8> = match channels {
+            1 => data.iter().flat_map(|&g| [g, g, g]).collect(),
+            2 => data.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0]]).collect(),
+            3 => data.to_vec(),
+            4 => data.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
+            c => return Err(input(format!("{c}-channel images are not supported; give 1, 2, 3 or 4 channels"))),
+        };
+        Self::new(width, height, rgb)
+    }
+
+    /// Converts 16-bit samples by keeping the high byte (`v >> 8`, Pillow's
+    /// `I;16 → L` rule), then as [`RgbImage::from_channels`].
+    pub fn from_u16(width: usize, height: usize, channels: usize, data: &[u16]) -> Result<Self> {
+        let bytes: Vec<u8> = data.iter().map(|&v| (v >> 8) as u8).collect();
+        Self::from_channels(width, height, channels, &bytes)
+    }
+
+    /// The pixels of `[x0, x1) × [y0, y1)`.
+    pub fn crop(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Result<Self> {
+        if x1 > self.width || y1 > self.height || x0 >= x1 || y0 >= y1 {
+            return Err(input(format!("crop [{x0}, {y0}, {x1}, {y1}] outside {}x{}", self.width, self.height)));
+        }
+        let mut data = Vec::with_capacity((x1 - x0) * (y1 - y0) * 3);
+        for y in y0..y1 {
+            data.extend_from_slice(&self.data[(y * self.width + x0) * 3..(y * self.width + x1) * 3]);
+        }
+        Ok(RgbImage { width: x1 - x0, height: y1 - y0, data })
+    }
+}
+
+/// The network input for one image: `(1, 3, S, S)` normalised and padded,
+/// plus the sizes needed to undo it.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// `(1, 3, S, S)` f32.
+    pub tensor: Tensor,
+    /// `(h, w)` of the original image.
+    pub original_size: (usize, usize),
+    /// `(h, w)` after the longest-side resize.
+    pub input_size: (usize, usize),
+}
+
+/// `ResizeLongestSide(S).apply_image`, then `(x - mean) / std` in f32 and
+/// zero padding to `S × S` (`Sam.preprocess`).
+pub fn prepare(img: &RgbImage, s: usize, mean: [f32; 3], std: [f32; 3], dev: &Device) -> Result<Prepared> {
+    let (nh, nw) = preprocess_shape(img.height, img.width, s);
+    let resized = resize_bilinear_rgb8(&img.data, img.width, img.height, nw, nh)?;
+    let mut t = vec![0f32; 3 * s * s];
+    for y in 0..nh {
+        for x in 0..nw {
+            for c in 0..3 {
+                t[c * s * s + y * s + x] = (f32::from(resized[(y * nw + x) * 3 + c]) - mean[c]) / std[c];
+            }
+        }
+    }
+    Ok(Prepared {
+        tensor: Tensor::from_vec(t, (1, 3, s, s), dev)?,
+        original_size: (img.height, img.width),
+        input_size: (nh, nw),
+    })
+}
+
+/// Source indices and weights of PyTorch's bilinear interpolation
+/// (`align_corners=False`) along one axis, computed in f32 as upstream.
+#[derive(Debug, Clone)]
+pub(crate) struct Axis {
+    pub(crate) i0: Vec<usize>,
+    pub(crate) i1: Vec<usize>,
+    pub(crate) w0: Vec<f32>,
+    pub(crate) w1: Vec<f32>,
+}
+
+impl Axis {
+    pub(crate) fn new(in_size: usize, out_size: usize) -> Self {
+        let scale = in_size as f32 / out_size as f32;
+        let mut a = Axis { i0: vec![], i1: vec![], w0: vec![], w1: vec![] };
+        for o in 0..out_size {
+            let src = (scale * (o as f32 + 0.5) - 0.5).max(0.0);
+            let i0 = (src as usize).min(in_size - 1);
+            let i1 = (i0 + 1).min(in_size - 1);
+            let l1 = src - i0 as f32;
+            a.i0.push(i0);
+            a.i1.push(i1);
+            a.w0.push(1.0 - l1);
+            a.w1.push(l1);
+        }
+        a
+    }
+}
+
+/// One bilinear resize of a row-major `h × w` plane, only for the output rows
+/// and columns whose flags are set (others stay 0), in PyTorch's order:
+/// width first, then `row0 · w0 + row1 · w1`.
+fn bilinear_plane(src: &[f32], w: usize, ax_y: &Axis, ax_x: &Axis, rows: Option<&[bool]>, cols: Option<&[bool]>) -> Vec<f32> {
+    let (ow, oh) = (ax_x.i0.len(), ax_y.i0.len());
+    let mut need_src = vec![false; src.len() / w.max(1)];
+    for y in 0..oh {
+        if rows.is_none_or(|r| r[y]) {
+            need_src[ax_y.i0[y]] = true;
+            need_src[ax_y.i1[y]] = true;
+        }
+    }
+    let mut tmp = vec![0f32; need_src.len() * ow];
+    for (r, _) in need_src.iter().enumerate().filter(|(_, n)| **n) {
+        let s = &src[r * w..(r + 1) * w];
+        let d = &mut tmp[r * ow..(r + 1) * ow];
+        for x in 0..ow {
+            if cols.is_none_or(|c| c[x]) {
+                d[x] = s[ax_x.i0[x]] * ax_x.w0[x] + s[ax_x.i1[x]] * ax_x.w1[x];
+            }
+        }
+    }
+    let mut out = vec![0f32; oh * ow];
+    for y in 0..oh {
+        if rows.is_some_and(|r| !r[y]) {
+            continue;
+        }
+        let (a, b) = (&tmp[ax_y.i0[y] * ow..][..ow], &tmp[ax_y.i1[y] * ow..][..ow]);
+        let (h0, h1) = (ax_y.w0[y], ax_y.w1[y]);
+        for (x, o) in out[y * ow..(y + 1) * ow].iter_mut().enumerate() {
+            *o = a[x] * h0 + b[x] * h1;
+        }
+    }
+    out
+}
+
+/// `Sam.postprocess_masks` for one low-res logit plane (`lh × lw`, 4g on a side):
+/// bilinear to `S × S`, crop to the resized input, bilinear to the original
+/// size. Only the intermediate pixels that the second resize reads are computed.
+#[derive(Debug, Clone)]
+pub struct Upsampler {
+    first_y: Axis,
+    first_x: Axis,
+    second_y: Axis,
+    second_x: Axis,
+    need_rows: Vec<bool>,
+    need_cols: Vec<bool>,
+    s: usize,
+    low: usize,
+    /// `(h, w)` of the output.
+    pub original_size: (usize, usize),
+}
+
+impl Upsampler {
+    /// For low-res side `low`, network side `s`, resized input `(h, w)` and original `(h, w)`.
+    pub fn new(low: usize, s: usize, input_size: (usize, usize), original_size: (usize, usize)) -> Self {
+        let second_y = Axis::new(input_size.0, original_size.0);
+        let second_x = Axis::new(input_size.1, original_size.1);
+        let mut need_rows = vec![false; s];
+        let mut need_cols = vec![false; s];
+        for (a, need) in [(&second_y, &mut need_rows), (&second_x, &mut need_cols)] {
+            for (&i0, &i1) in a.i0.iter().zip(&a.i1) {
+                need[i0] = true;
+                need[i1] = true;
+            }
+        }
+        Upsampler {
+            first_y: Axis::new(low, s),
+            first_x: Axis::new(low, s),
+            second_y,
+            second_x,
+            need_rows,
+            need_cols,
+            s,
+            low,
+            original_size,
+        }
+    }
+
+    /// Full-resolution logits (`h × w`, row-major) of one low-res plane.
+    pub fn apply(&self, low_res: &[f32]) -> Vec<f32> {
+        let big = bilinear_plane(low_res, self.low, &self.first_y, &self.first_x, Some(&self.need_rows), Some(&self.need_cols));
+        bilinear_plane(&big, self.s, &self.second_y, &self.second_x, None, None)
+    }
+}

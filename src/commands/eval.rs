@@ -1,0 +1,182 @@
+//! `tog eval`: run a pipeline over a TD-TOG split (resumably) and score it.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use tog_engine::kb::{KbSource, KnowledgeBase};
+use tog_engine::pipeline::baseline::AlignedTransfer;
+use tog_engine::pipeline::testing::{FixedSegmenter, MeanColourRecognizer};
+use tog_engine::proposer::AntipodalProposer;
+use tog_eval::annotations::Dataset;
+use tog_eval::engine_pipeline::{EnginePipeline, SegmentSource};
+use tog_eval::pipeline::{OraclePipeline, Pipeline};
+use tog_eval::trials::enumerate_trials;
+
+use super::score::{write_json, ScoringArgs};
+use crate::GlobalArgs;
+
+/// Pipelines `tog eval` can run.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum PipelineArg {
+    /// Answers from the ground truth (no weights): tests the evaluator end to end.
+    Oracle,
+    /// The engine's pipeline with no network: ground-truth object masks as
+    /// segments, mean-colour recognition against the knowledge base, the
+    /// aligned reference task region, the antipodal grasp proposer. Needs a
+    /// knowledge base and the scene images.
+    GtSegmentsBaseline,
+}
+
+/// `tog eval` arguments.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Split directory (images relative to it, and its annotation JSON).
+    #[arg(long)]
+    pub split: PathBuf,
+    /// Annotation file (default: `annotations.json` in the split, or its only `*.json`).
+    #[arg(long)]
+    pub annotations: Option<PathBuf>,
+    /// Pipeline to run.
+    #[arg(long, value_enum)]
+    pub pipeline: PipelineArg,
+    /// Output directory: predictions.jsonl (appended, resumable), report.json, report.md.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Knowledge base directory (with kb.json), for engine pipelines.
+    #[arg(long, value_name = "DIR")]
+    pub kb: Option<PathBuf>,
+    /// Knowledge base from an OS-TOG database JSON.
+    #[arg(long, value_name = "FILE")]
+    pub kb_os_tog: Option<PathBuf>,
+    /// Knowledge base from a TD-TOG reference-split annotation JSON.
+    #[arg(long, value_name = "JSON")]
+    pub kb_td_tog: Option<PathBuf>,
+    /// Image directory of `--kb-td-tog` (default: the JSON's directory).
+    #[arg(long, value_name = "DIR", requires = "kb_td_tog")]
+    pub kb_images: Option<PathBuf>,
+    /// Stop after this many new trials (the run can be resumed later).
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Scoring options.
+    #[command(flatten)]
+    pub scoring: ScoringArgs,
+}
+
+/// The knowledge-base source named by the flags.
+fn kb_source(args: &EvalArgs) -> anyhow::Result<KbSource> {
+    Ok(match (&args.kb, &args.kb_os_tog, &args.kb_td_tog) {
+        (Some(d), None, None) => KbSource::Dir(d.clone()),
+        (None, Some(f), None) => KbSource::OsTog(f.clone()),
+        (None, None, Some(j)) => KbSource::TdTog {
+            json: j.clone(),
+            images: match &args.kb_images {
+                Some(i) => i.clone(),
+                None => j.parent().map(PathBuf::from).unwrap_or_else(|| PathBuf::from(".")),
+            },
+        },
+        _ => anyhow::bail!("this pipeline needs a knowledge base: give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON"),
+    })
+}
+
+/// The annotation file of a split directory.
+fn find_annotations(split: &Path) -> anyhow::Result<PathBuf> {
+    let default = split.join("annotations.json");
+    if default.is_file() {
+        return Ok(default);
+    }
+    let mut found = Vec::new();
+    for e in std::fs::read_dir(split)
+        .with_context(|| format!("reading split directory {}", split.display()))?
+    {
+        let p = e
+            .with_context(|| format!("reading split directory {}", split.display()))?
+            .path();
+        if p.extension().is_some_and(|x| x == "json") {
+            found.push(p);
+        }
+    }
+    match found.len() {
+        1 => Ok(found.remove(0)),
+        0 => anyhow::bail!(
+            "no annotation JSON in {}; pass --annotations",
+            split.display()
+        ),
+        n => anyhow::bail!(
+            "{n} JSON files in {}; pass --annotations to pick one",
+            split.display()
+        ),
+    }
+}
+
+/// Runs `tog eval`.
+pub fn run(args: EvalArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
+    let opts = args.scoring.options()?;
+    let ann_path = match &args.annotations {
+        Some(p) => p.clone(),
+        None => find_annotations(&args.split)?,
+    };
+    let ds = Dataset::load(&ann_path)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let pred_path = args.out.join("predictions.jsonl");
+    let trials = enumerate_trials(&ds, &opts.tasks, &opts.split);
+    let mut pipeline: Box<dyn Pipeline> = match args.pipeline {
+        PipelineArg::Oracle => Box::new(OraclePipeline::new(opts.tasks.clone())),
+        PipelineArg::GtSegmentsBaseline => {
+            let mut kb =
+                KnowledgeBase::open(&kb_source(&args)?).context("opening the knowledge base")?;
+            kb.set_tasks(opts.tasks.clone());
+            let core = tog_engine::pipeline::Pipeline::new(
+                Box::new(FixedSegmenter::default()),
+                Box::new(MeanColourRecognizer),
+                Box::new(AlignedTransfer::default()),
+                Box::new(AntipodalProposer::default()),
+            );
+            Box::new(EnginePipeline::new(
+                "gt-segments-baseline",
+                core,
+                kb,
+                SegmentSource::GroundTruth,
+            ))
+        }
+    };
+    let bar = indicatif::ProgressBar::new(trials.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} trials ({eta} left)",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let summary = tog_eval::pipeline::run(
+        &ds,
+        &args.split,
+        &trials,
+        pipeline.as_mut(),
+        &pred_path,
+        args.limit,
+        &mut |done, _| bar.set_position(done as u64),
+    )?;
+    bar.finish_and_clear();
+    if summary.repaired_truncated_line {
+        eprintln!(
+            "note: cut a truncated last line from {} (an interrupted run)",
+            pred_path.display()
+        );
+    }
+    eprintln!(
+        "{} trials: {} already done, {} run now, {} left",
+        summary.total,
+        summary.already_done,
+        summary.ran,
+        summary.total - summary.already_done - summary.ran
+    );
+    let preds = tog_eval::predictions::read(&pred_path, &ds, false)?;
+    let report = tog_eval::score::score(&ds, &preds, &opts)?;
+    let md = report.to_markdown();
+    std::fs::write(args.out.join("report.md"), &md)
+        .with_context(|| format!("writing {}", args.out.join("report.md").display()))?;
+    write_json(&report, &args.out.join("report.json"))?;
+    print!("{md}");
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,49 @@
+//! `tog viz`: draw a trace's per-stage overlays as PNGs.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use serde_json::Value;
+use tog_engine::types::Trace;
+use tog_engine::viz::write_overlays;
+
+use crate::GlobalArgs;
+
+/// Arguments of `tog viz`.
+#[derive(Debug, clap::Args)]
+pub struct VizArgs {
+    /// The scene image the trace was computed on.
+    #[arg(long)]
+    pub image: PathBuf,
+    /// Trace JSON (as `tog predict` prints it; a bare trace or an object with a `trace` field).
+    #[arg(long)]
+    pub trace: PathBuf,
+    /// Output directory (created if missing); five PNGs are written into it atomically.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs `tog viz`; prints `{"written": [paths]}`.
+pub fn run(args: VizArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
+    let text = std::fs::read_to_string(&args.trace)
+        .with_context(|| format!("reading the trace file {}", args.trace.display()))?;
+    let v: Value = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not valid JSON", args.trace.display()))?;
+    let v = v.get("trace").cloned().unwrap_or(v);
+    let trace: Trace = serde_json::from_value(v)
+        .with_context(|| format!("{}: not a pipeline trace", args.trace.display()))?;
+    let image = image::open(&args.image)
+        .with_context(|| format!("reading the image {}", args.image.display()))?
+        .to_rgb8();
+    let written = write_overlays(&args.out, &image, &trace).with_context(|| {
+        format!(
+            "drawing {} on {}",
+            args.trace.display(),
+            args.image.display()
+        )
+    })?;
+    let paths: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
+    println!("{}", serde_json::json!({ "written": paths }));
+    Ok(ExitCode::SUCCESS)
+}

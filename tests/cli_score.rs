@@ -1,0 +1,212 @@
+//! `tog score` and `tog eval` through the binary: the report of the parity
+//! fixture, resumption after an interruption, and error messages.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn tog(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tog"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/eval")
+        .join(name)
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "tog failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+#[test]
+fn score_prints_markdown_and_writes_the_pycocotools_numbers() {
+    let dir = tempfile::tempdir().unwrap();
+    let json_out = dir.path().join("r.json");
+    let out = tog(&[
+        "score",
+        "--annotations",
+        p(&fixture("category.annotations.json")),
+        "--predictions",
+        p(&fixture("category.predictions.jsonl")),
+        "--json-out",
+        p(&json_out),
+    ]);
+    ok(&out);
+    let md = String::from_utf8_lossy(&out.stdout);
+    assert!(md.contains("| Scenes | N | IoU | AP |"), "{md}");
+    assert!(md.contains("| KC-KSC |"), "{md}");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
+    let expected: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("category.expected.json")).unwrap())
+            .unwrap();
+    let ap = report["segmentation"]["all"]["coco"]["ap"]
+        .as_f64()
+        .unwrap();
+    let want = expected["segmentation"]["all"]["coco_class_agnostic"][0]
+        .as_f64()
+        .unwrap();
+    assert!((ap - want).abs() < 1e-6, "{ap} vs {want}");
+    let tog_acc = report["trial_metrics"]["all"]["tog_accuracy"]
+        .as_f64()
+        .unwrap();
+    let want = expected["trial_metrics"]["all"]["tog_accuracy"]
+        .as_f64()
+        .unwrap();
+    assert!((tog_acc - want).abs() < 1e-9);
+    assert_eq!(report["split_kind"], "category");
+}
+
+fn split_dir() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        fixture("category.annotations.json"),
+        dir.path().join("annotations.json"),
+    )
+    .unwrap();
+    dir
+}
+
+fn eval(split: &Path, out: &Path, limit: Option<&str>) -> Output {
+    let mut args = vec![
+        "eval",
+        "--split",
+        p(split),
+        "--pipeline",
+        "oracle",
+        "--out",
+        p(out),
+    ];
+    if let Some(l) = limit {
+        args.extend(["--limit", l]);
+    }
+    tog(&args)
+}
+
+#[test]
+fn interrupted_eval_resumes_to_the_same_report() {
+    let split = split_dir();
+    let full = tempfile::tempdir().unwrap();
+    ok(&eval(split.path(), full.path(), None));
+    let full_report = std::fs::read_to_string(full.path().join("report.json")).unwrap();
+    let full_preds = std::fs::read_to_string(full.path().join("predictions.jsonl")).unwrap();
+
+    // The oracle reaches every ground-truth metric.
+    let r: Value = serde_json::from_str(&full_report).unwrap();
+    let all = &r["trial_metrics"]["all"];
+    assert_eq!(all["trials"], 67);
+    assert_eq!(all["recognition_accuracy"], 1.0);
+    assert_eq!(all["affordance_f1"], 1.0);
+    assert_eq!(all["grasp_accuracy"], 1.0);
+    assert_eq!(r["trials_predicted"], 67);
+
+    // Stop after 7 trials, then cut the last record in half (a kill mid-write).
+    let part = tempfile::tempdir().unwrap();
+    ok(&eval(split.path(), part.path(), Some("7")));
+    let preds = part.path().join("predictions.jsonl");
+    let text = std::fs::read_to_string(&preds).unwrap();
+    assert_eq!(text.lines().count(), 7);
+    let partial: Value =
+        serde_json::from_str(&std::fs::read_to_string(part.path().join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(partial["trials_predicted"], 7);
+    let cut = text.len() - text.lines().last().unwrap().len() / 2 - 1;
+    std::fs::write(&preds, &text.as_bytes()[..cut]).unwrap();
+    // Scoring the damaged file tolerates the truncated tail.
+    let scored = tog(&[
+        "score",
+        "--annotations",
+        p(&split.path().join("annotations.json")),
+        "--predictions",
+        p(&preds),
+    ]);
+    ok(&scored);
+    assert!(String::from_utf8_lossy(&scored.stderr).contains("line 7 is truncated"));
+    // Resume in two steps.
+    ok(&eval(split.path(), part.path(), Some("20")));
+    let out = eval(split.path(), part.path(), None);
+    ok(&out);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("26 already done"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(part.path().join("report.json")).unwrap(),
+        full_report
+    );
+    assert_eq!(std::fs::read_to_string(&preds).unwrap(), full_preds);
+    // A finished run resumed does nothing and reports the same.
+    let again = eval(split.path(), part.path(), None);
+    ok(&again);
+    assert!(String::from_utf8_lossy(&again.stderr).contains("0 run now"));
+    assert_eq!(
+        std::fs::read_to_string(part.path().join("report.json")).unwrap(),
+        full_report
+    );
+}
+
+#[test]
+fn malformed_predictions_name_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let preds = dir.path().join("p.jsonl");
+    let good = std::fs::read_to_string(fixture("category.predictions.jsonl")).unwrap();
+    let first = good.lines().next().unwrap();
+    let mut bad: Value = serde_json::from_str(first).unwrap();
+    bad["grasp"] =
+        serde_json::json!({"cx": 1.0, "cy": 2.0, "w": 3.0, "h": "wide", "theta_rad": 0.0});
+    std::fs::write(&preds, format!("{first}\n{bad}\n")).unwrap();
+    let out = tog(&[
+        "score",
+        "--annotations",
+        p(&fixture("category.annotations.json")),
+        "--predictions",
+        p(&preds),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("line 2") && err.contains("grasp.h") && err.contains("image 1"),
+        "{err}"
+    );
+}
+
+#[test]
+fn malformed_annotations_name_record_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut ds: Value = serde_json::from_str(
+        &std::fs::read_to_string(fixture("category.annotations.json")).unwrap(),
+    )
+    .unwrap();
+    ds["annotations"][3]["grasps"][1] = serde_json::json!([10.0, 10.0, 5.0, 2.0]);
+    let ann = dir.path().join("a.json");
+    std::fs::write(&ann, ds.to_string()).unwrap();
+    let out = tog(&[
+        "score",
+        "--annotations",
+        p(&ann),
+        "--predictions",
+        p(&fixture("category.predictions.jsonl")),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("annotations[3] (id 4, image_id 4)") && err.contains("grasps[1]"),
+        "{err}"
+    );
+}

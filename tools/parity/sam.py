@@ -1,0 +1,313 @@
+#!/usr/bin/env python3
+"""Fixtures for tog-sam, generated with Meta's `segment-anything` package.
+
+Run from the repository root:
+
+    /work/venv/bin/python tools/parity/sam.py [--steps N]
+
+Builds a tiny SAM (ViT: img_size 256, patch 16, width 64, depth 2, 4 heads,
+window 5 with global attention at block 1; prompt/decoder width 64), trains it
+for a fixed number of steps (seeded, CPU, 2 threads) on synthetic scenes of
+coloured shapes so that the automatic mask generator yields many distinct
+masks (a random-weight SAM predicts one mask for every prompt), then writes
+
+- tests/fixtures/sam/tiny_sam.safetensors   the checkpoint (Meta key names)
+- tests/fixtures/sam/net.safetensors        preprocessing, embedding, decoder outputs
+- tests/fixtures/sam/amg.json               automatic-mask-generator outputs
+- tests/fixtures/sam/amg_images.safetensors the generator's input images
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from functools import partial
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors.torch import save_file
+
+from segment_anything import SamAutomaticMaskGenerator, SamPredictor
+from segment_anything.modeling import (
+    ImageEncoderViT,
+    MaskDecoder,
+    PromptEncoder,
+    Sam,
+    TwoWayTransformer,
+)
+
+OUT = "tests/fixtures/sam"
+IMG = 256
+PATCH = 16
+DIM = 64  # prompt / decoder width
+PTS = 12  # training prompts per image
+
+
+def build():
+    grid = IMG // PATCH
+    enc = ImageEncoderViT(
+        img_size=IMG,
+        patch_size=PATCH,
+        embed_dim=64,
+        depth=2,
+        num_heads=4,
+        mlp_ratio=4,
+        out_chans=DIM,
+        qkv_bias=True,
+        norm_layer=partial(torch.nn.LayerNorm, eps=1e-6),
+        use_rel_pos=True,
+        window_size=5,
+        global_attn_indexes=(1,),
+    )
+    pe = PromptEncoder(
+        embed_dim=DIM,
+        image_embedding_size=(grid, grid),
+        input_image_size=(IMG, IMG),
+        mask_in_chans=16,
+    )
+    dec = MaskDecoder(
+        num_multimask_outputs=3,
+        transformer=TwoWayTransformer(depth=2, embedding_dim=DIM, mlp_dim=256, num_heads=4),
+        transformer_dim=DIM,
+        iou_head_depth=3,
+        iou_head_hidden_dim=64,
+    )
+    sam = Sam(enc, pe, dec, pixel_mean=[123.675, 116.28, 103.53], pixel_std=[58.395, 57.12, 57.375])
+    # Zero-initialised parameters (positions, norms) get random values so
+    # every term of the forward pass is exercised.
+    with torch.no_grad():
+        for name, p in sam.named_parameters():
+            if "rel_pos" in name or "pos_embed" in name:
+                p.copy_(torch.randn_like(p) * 0.1)
+            elif "norm" in name and name.endswith("weight"):
+                p.copy_(1.0 + 0.1 * torch.randn_like(p))
+            elif "norm" in name and name.endswith("bias"):
+                p.copy_(0.1 * torch.randn_like(p))
+    return sam
+
+
+# ---------------------------------------------------------------- scenes
+
+def scene(rng, h, w, n_shapes):
+    """An RGB uint8 scene of coloured shapes and the per-shape visible masks."""
+    bg = rng.integers(30, 220, size=3)
+    img = np.empty((h, w, 3), np.float64)
+    img[:] = bg
+    img += rng.normal(0, 4, size=(h, w, 3))
+    yy, xx = np.mgrid[0:h, 0:w]
+    label = np.zeros((h, w), np.int32)
+    for k in range(1, n_shapes + 1):
+        kind = rng.integers(0, 3)
+        cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+        s = rng.uniform(0.06, 0.22) * min(h, w)
+        if kind == 0:
+            m = (xx - cx) ** 2 / (s * rng.uniform(0.6, 1.4)) ** 2 + (yy - cy) ** 2 / (s * rng.uniform(0.6, 1.4)) ** 2 < 1
+        elif kind == 1:
+            a, b = s * rng.uniform(0.6, 1.5), s * rng.uniform(0.6, 1.5)
+            m = (np.abs(xx - cx) < a) & (np.abs(yy - cy) < b)
+        else:
+            t = rng.uniform(0, 2 * np.pi)
+            pts = [(cx + 1.3 * s * np.cos(t + i * 2 * np.pi / 3), cy + 1.3 * s * np.sin(t + i * 2 * np.pi / 3)) for i in range(3)]
+            m = np.ones((h, w), bool)
+            for i in range(3):
+                (x0, y0), (x1, y1) = pts[i], pts[(i + 1) % 3]
+                m &= (x1 - x0) * (yy - y0) - (y1 - y0) * (xx - x0) > 0
+        color = rng.integers(0, 256, size=3)
+        img[m] = color + rng.normal(0, 4, size=(int(m.sum()), 3))
+        label[m] = k
+    img = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    masks = [label == k for k in range(0, n_shapes + 1) if (label == k).sum() > 30]
+    return img, masks
+
+
+def train(sam, steps, rng):
+    torch.manual_seed(1)
+    opt = torch.optim.AdamW(sam.parameters(), lr=2e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=2e-3, total_steps=steps, pct_start=0.1)
+    sam.train()
+    t0 = time.time()
+    for step in range(steps):
+        imgs, targets, points, owners = [], [], [], []
+        for b in range(4):
+            h, w = (IMG, int(rng.integers(160, IMG + 1))) if rng.random() < 0.5 else (int(rng.integers(160, IMG + 1)), IMG)
+            img, masks = scene(rng, h, w, int(rng.integers(6, 16)))
+            x = torch.as_tensor(img).permute(2, 0, 1).float()
+            imgs.append(sam.preprocess(x[None])[0])
+            for _ in range(PTS):
+                m = masks[int(rng.integers(0, len(masks)))]
+                ys, xs = np.nonzero(m)
+                i = int(rng.integers(0, len(ys)))
+                points.append((xs[i] + rng.uniform(0, 1) - 0.5, ys[i] + rng.uniform(0, 1) - 0.5))
+                t = np.zeros((IMG, IMG), np.float32)
+                t[:h, :w] = m
+                valid = np.zeros((IMG, IMG), np.float32)
+                valid[:h, :w] = 1
+                targets.append(np.stack([t, valid]))
+                owners.append(b)
+        emb = sam.image_encoder(torch.stack(imgs))
+        coords = torch.tensor(points, dtype=torch.float32)[:, None, :]
+        labels = torch.ones(len(points), 1, dtype=torch.int)
+        sparse, dense = sam.prompt_encoder(points=(coords, labels), boxes=None, masks=None)
+        lows, ious = [], []
+        for b in range(len(imgs)):
+            lo, io = sam.mask_decoder(
+                image_embeddings=emb[b : b + 1],
+                image_pe=sam.prompt_encoder.get_dense_pe(),
+                sparse_prompt_embeddings=sparse[PTS * b : PTS * (b + 1)],
+                dense_prompt_embeddings=dense[PTS * b : PTS * (b + 1)],
+                multimask_output=True,
+            )
+            lows.append(lo)
+            ious.append(io)
+        low = torch.cat(lows)  # (P, 3, 64, 64)
+        iou_pred = torch.cat(ious)
+        logits = low
+        tg = F.avg_pool2d(torch.as_tensor(np.stack(targets)), 4)
+        t, valid = tg[:, :1], (tg[:, 1:] > 0.5).float()
+        bce = F.binary_cross_entropy_with_logits(logits, t.expand_as(logits), reduction="none")
+        bce = (bce * valid).sum((2, 3)) / valid.sum((2, 3))
+        p = torch.sigmoid(logits) * valid
+        dice = 1 - (2 * (p * t).sum((2, 3)) + 1) / (p.sum((2, 3)) + t.sum((2, 3)) + 1)
+        per = bce + dice
+        best = per.min(1).values.mean()
+        with torch.no_grad():
+            hard = (logits > 0).float() * valid
+            th = (t > 0.5).float()
+            inter = (hard * th).sum((2, 3))
+            union = ((hard + th) > 0).float().sum((2, 3))
+            actual = inter / union.clamp(min=1)
+        loss = best + F.mse_loss(iou_pred, actual)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 100 == 0 or step == steps - 1:
+            print(f"step {step} loss {loss.item():.4f} best {best.item():.4f} ({time.time() - t0:.0f}s)", flush=True)
+    sam.eval()
+
+
+# ---------------------------------------------------------------- fixtures
+
+def net_fixture(sam, rng):
+    out = {}
+    img, _ = scene(rng, 90, 120, 8)
+    big, _ = scene(rng, 200, 300, 8)
+    out["image"] = torch.as_tensor(img)
+    out["big_image"] = torch.as_tensor(big)
+    pred = SamPredictor(sam)
+    out["big_resized"] = torch.as_tensor(pred.transform.apply_image(big))
+    out["resized"] = torch.as_tensor(pred.transform.apply_image(img))
+    pred.set_image(img)
+    x = pred.transform.apply_image(img)
+    out["input"] = sam.preprocess(torch.as_tensor(x).permute(2, 0, 1)[None].contiguous())
+    out["embedding"] = pred.get_image_embedding()
+    cases = {
+        "p0": dict(point_coords=np.array([[60.0, 40.0]]), point_labels=np.array([1]), multimask_output=True),
+        "p1": dict(point_coords=np.array([[30.5, 70.25], [90.0, 20.0]]), point_labels=np.array([1, 0]), multimask_output=False),
+        "p2": dict(box=np.array([10.0, 15.0, 80.0, 70.0]), multimask_output=True),
+        "p3": dict(point_coords=np.array([[50.0, 50.0]]), point_labels=np.array([1]), box=np.array([20.0, 20.0, 100.0, 85.0]), multimask_output=False),
+    }
+    meta = {}
+    for k, kw in cases.items():
+        masks, iou, low = pred.predict(return_logits=True, **kw)
+        out[f"{k}_logits"] = torch.as_tensor(masks)
+        out[f"{k}_iou"] = torch.as_tensor(iou)
+        out[f"{k}_low"] = torch.as_tensor(low)
+        meta[k] = {kk: (v.tolist() if isinstance(v, np.ndarray) else v) for kk, v in kw.items()}
+    # A batch of single-point prompts as the automatic generator sends them (f64 coords).
+    pts = np.array([[5.0, 5.0], [60.0, 45.0], [110.0, 80.0], [20.0, 70.0], [100.0, 10.0], [64.3, 12.7]])
+    tp = pred.transform.apply_coords(pts, pred.original_size)
+    ip = torch.as_tensor(tp)
+    lbl = torch.ones(len(pts), dtype=torch.int)
+    masks, iou, low = pred.predict_torch(ip[:, None, :], lbl[:, None], multimask_output=True, return_logits=True)
+    out["batch_points"] = torch.as_tensor(pts)
+    out["batch_iou"] = iou
+    out["batch_low"] = low
+    out["batch_stability"] = torch.stack(
+        [((masks > 1.0).sum((-1, -2)).float() / (masks > -1.0).sum((-1, -2)).float())]
+    )[0]
+    save_file({k: v.contiguous() for k, v in out.items()}, f"{OUT}/net.safetensors")
+    return meta
+
+
+def amg_fixture(sam, rng):
+    images = {}
+    img_a, _ = scene(rng, 192, 256, 12)
+    img_b, _ = scene(rng, 240, 200, 10)
+    images["a"] = img_a
+    images["b"] = img_b
+    configs = {
+        "default": dict(points_per_side=16),
+        "relaxed": dict(points_per_side=16, pred_iou_thresh=0.6, stability_score_thresh=0.8),
+        "crops": dict(points_per_side=16, crop_n_layers=1, crop_n_points_downscale_factor=2),
+        "crops_relaxed_small": dict(
+            points_per_side=12,
+            crop_n_layers=1,
+            pred_iou_thresh=0.6,
+            stability_score_thresh=0.8,
+            min_mask_region_area=40,
+            points_per_batch=50,
+        ),
+    }
+    cases = []
+    for iname, img in images.items():
+        for cname, kw in configs.items():
+            gen = SamAutomaticMaskGenerator(sam, output_mode="coco_rle", **kw)
+            anns = gen.generate(img)
+            print(f"image {iname} config {cname}: {len(anns)} masks", flush=True)
+            cases.append(
+                {
+                    "image": iname,
+                    "config_name": cname,
+                    "config": kw,
+                    "masks": [
+                        {
+                            "counts": a["segmentation"]["counts"],
+                            "size": a["segmentation"]["size"],
+                            "area": int(a["area"]),
+                            "bbox": [float(v) for v in a["bbox"]],
+                            "predicted_iou": float(a["predicted_iou"]),
+                            "stability_score": float(a["stability_score"]),
+                            "point_coords": [[float(v) for v in p] for p in a["point_coords"]],
+                            "crop_box": [float(v) for v in a["crop_box"]],
+                        }
+                        for a in anns
+                    ],
+                }
+            )
+    save_file({k: torch.as_tensor(v) for k, v in images.items()}, f"{OUT}/amg_images.safetensors")
+    return cases
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=1500)
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    os.makedirs(OUT, exist_ok=True)
+    sam = build()
+    train(sam, args.steps, rng)
+    sd = {k: v.detach().contiguous() for k, v in sam.state_dict().items() if k not in ("pixel_mean", "pixel_std")}
+    save_file(sd, f"{OUT}/tiny_sam.safetensors")
+    with torch.no_grad():
+        meta = net_fixture(sam, np.random.default_rng(1))
+        cases = amg_fixture(sam, np.random.default_rng(2))
+    with open(f"{OUT}/amg.json", "w") as f:
+        json.dump(
+            {
+                "generator": "tools/parity/sam.py --steps %d" % args.steps,
+                "segment_anything": "1.0",
+                "net_prompts": meta,
+                "cases": cases,
+            },
+            f,
+        )
+    print("wrote", OUT)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

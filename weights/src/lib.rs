@@ -1,0 +1,22 @@
+//! tog-weights: which checkpoint each model uses, where it is on disk, and
+//! loading it with a report of what matched.
+//!
+//! - [`manifest`]: model id → hub repository, revision, files, format;
+//! - [`resolve`]: finds the files in an explicit directory, then in the
+//!   Hugging Face hub cache, and (feature `download`, on explicit request
+//!   only) downloads them;
+//! - [`load`]: builds a model from safetensors files through a recording
+//!   `VarBuilder` backend and returns a [`LoadReport`]; missing and mis-shaped
+//!   tensors are errors that name every tensor and the files searched.
+//!
+//! Model crates never depend on this crate; the engine and CLI do.
+
+pub mod error;
+pub mod load;
+pub mod manifest;
+pub mod resolve;
+
+pub use error::{Result, WeightsError};
+pub use load::{load_safetensors, LoadReport, Mismatch};
+pub use manifest::{entry, ModelEntry, WeightFormat, MANIFEST};
+pub use resolve::{hub_cache_dir, ResolvedFiles, Resolver};

@@ -1,0 +1,70 @@
+//! The weights tog knows: id → hub repository, revision and files.
+
+use crate::error::{Result, WeightsError};
+
+/// How a checkpoint is stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightFormat {
+    /// safetensors with transformers' key names.
+    SafetensorsTransformers,
+}
+
+/// One model's weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ModelEntry {
+    /// tog's id for the model (`clip-vit-b32`).
+    pub id: &'static str,
+    /// Hugging Face hub repository.
+    pub repo: &'static str,
+    /// Branch or commit to fetch.
+    pub revision: &'static str,
+    /// The checkpoint file(s) (tensors).
+    pub weights: &'static [&'static str],
+    /// Other files the model needs (tokenizer, config).
+    pub extra: &'static [&'static str],
+    /// SHA-256 of each weights file, where known (same order as `weights`).
+    pub sha256: &'static [Option<&'static str>],
+    /// Storage format.
+    pub format: WeightFormat,
+}
+
+impl ModelEntry {
+    /// Every file of the entry, weights first.
+    pub fn files(&self) -> impl Iterator<Item = &'static str> {
+        self.weights.iter().chain(self.extra.iter()).copied()
+    }
+}
+
+/// Everything tog can load.
+// The revision is the branch: its commit could not be verified offline when
+// this entry was written; `tog weights verify` should pin it with the sha256.
+pub const MANIFEST: &[ModelEntry] = &[ModelEntry {
+    id: "clip-vit-b32",
+    repo: "openai/clip-vit-base-patch32",
+    revision: "main",
+    weights: &["model.safetensors"],
+    extra: &["tokenizer.json", "config.json"],
+    sha256: &[None],
+    format: WeightFormat::SafetensorsTransformers,
+}];
+
+/// The manifest entry of `id`.
+pub fn entry(id: &str) -> Result<&'static ModelEntry> {
+    MANIFEST.iter().find(|e| e.id == id).ok_or_else(|| WeightsError::UnknownModel {
+        id: id.to_string(),
+        known: MANIFEST.iter().map(|e| e.id).collect::<Vec<_>>().join(", "),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clip_entry_and_unknown_id() {
+        let e = entry("clip-vit-b32").unwrap();
+        assert_eq!(e.repo, "openai/clip-vit-base-patch32");
+        assert_eq!(e.files().collect::<Vec<_>>(), ["model.safetensors", "tokenizer.json", "config.json"]);
+        assert!(entry("nope").unwrap_err().to_string().contains("clip-vit-b32"));
+    }
+}
