@@ -210,3 +210,106 @@ fn malformed_annotations_name_record_and_field() {
         "{err}"
     );
 }
+
+/// Writes a one-scene split at `dir`: each object is a filled rectangle
+/// `[x0, y0, x1, y1)` of one colour, with a `grasp` affordance on its left half.
+fn write_rect_split(dir: &Path, objects: &[(&str, [u32; 4], [u8; 3])]) {
+    let (w, h) = (96u32, 64u32);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([240, 240, 240]));
+    let mut anns = Vec::new();
+    let mut cats = Vec::new();
+    let poly = |r: [u32; 4]| {
+        let (a, b, c, d) = (
+            r[0] as f64,
+            r[1] as f64,
+            r[2] as f64 - 1.0,
+            r[3] as f64 - 1.0,
+        );
+        vec![a, b, c, b, c, d, a, d]
+    };
+    for (i, (name, r, c)) in objects.iter().enumerate() {
+        for y in r[1]..r[3] {
+            for x in r[0]..r[2] {
+                img.put_pixel(x, y, image::Rgb(*c));
+            }
+        }
+        let (cx, cy) = ((r[0] + r[2]) as f64 / 2.0, (r[1] + r[3]) as f64 / 2.0);
+        cats.push(serde_json::json!({"id": i + 1, "name": name}));
+        anns.push(serde_json::json!({
+            "id": i + 1, "image_id": 1, "category_id": i + 1, "iscrowd": 0,
+            "segmentation": [poly(*r)],
+            "affordances": [{"aff_id": 1, "segmentation": [poly([r[0], r[1], (r[0] + r[2]) / 2, r[3]])]}],
+            "grasps": [[cx, cy, 30.0, 8.0, 0.0]]
+        }));
+    }
+    std::fs::create_dir_all(dir).unwrap();
+    img.save(dir.join("scene.png")).unwrap();
+    let ds = serde_json::json!({
+        "images": [{"id": 1, "width": w, "height": h, "file_name": "scene.png"}],
+        "categories": cats, "affordances": [{"id": 1, "name": "grasp"}], "annotations": anns
+    });
+    std::fs::write(dir.join("annotations.json"), ds.to_string()).unwrap();
+}
+
+#[test]
+fn eval_runs_the_engine_baseline_against_a_td_tog_reference_kb() {
+    let root = tempfile::tempdir().unwrap();
+    let (red, blue) = ([200, 30, 30], [30, 40, 210]);
+    // The reference split holds one single-object scene per subcategory; one
+    // file is enough here (two objects, far apart).
+    write_rect_split(
+        &root.path().join("ref"),
+        &[
+            ("hammer_01", [4, 4, 40, 30], red),
+            ("spoon_04", [50, 30, 90, 60], blue),
+        ],
+    );
+    write_rect_split(
+        &root.path().join("test"),
+        &[
+            ("spoon_04", [6, 6, 46, 30], blue),
+            ("hammer_01", [52, 28, 88, 54], red),
+        ],
+    );
+    let out = root.path().join("out");
+    let (test_dir, ref_json) = (
+        root.path().join("test"),
+        root.path().join("ref/annotations.json"),
+    );
+    let args = [
+        "eval",
+        "--split",
+        p(&test_dir),
+        "--pipeline",
+        "gt-segments-baseline",
+        "--kb-td-tog",
+        p(&ref_json),
+        "--out",
+        p(&out),
+    ];
+    let res = tog(&args);
+    ok(&res);
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(r["trials"], 6);
+    assert_eq!(r["trials_predicted"], 6);
+    // Mean colour tells the two objects apart.
+    assert_eq!(r["trial_metrics"]["all"]["recognition_accuracy"], 1.0);
+    assert_eq!(r["segmentation"]["all"]["mean_best_iou"], 1.0);
+    let preds = std::fs::read_to_string(out.join("predictions.jsonl")).unwrap();
+    assert!(preds
+        .lines()
+        .all(|l| l.contains("\"pipeline\":\"gt-segments-baseline\"")));
+    // Without a knowledge base the pipeline refuses to start.
+    let bad = tog(&[
+        "eval",
+        "--split",
+        p(&root.path().join("test")),
+        "--pipeline",
+        "gt-segments-baseline",
+        "--out",
+        p(&out),
+    ]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("needs a knowledge base"));
+}

@@ -17,7 +17,10 @@ use crate::types::Segment;
 const NAME: &str = "clip-zero-shot";
 
 fn stage_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage { stage: NAME.to_string(), message: e.to_string() }
+    EngineError::Stage {
+        stage: NAME.to_string(),
+        message: e.to_string(),
+    }
 }
 
 /// CLIP zero-shot recogniser for the pipelines.
@@ -41,7 +44,9 @@ impl ClipRecognizer {
             Some(p) => ClipConfig::from_json_file(p).map_err(stage_err)?,
             None => ClipConfig::vit_base_patch32(),
         };
-        let tokenizer_path = files.path("tokenizer.json").ok_or_else(|| stage_err("tokenizer.json not resolved"))?;
+        let tokenizer_path = files
+            .path("tokenizer.json")
+            .ok_or_else(|| stage_err("tokenizer.json not resolved"))?;
         let tokenizer = ClipTokenizer::from_file(tokenizer_path).map_err(stage_err)?;
         let (model, report) = tog_weights::load_safetensors(
             &files.weights(),
@@ -64,14 +69,100 @@ impl ObjectRecognizer for ClipRecognizer {
         NAME
     }
 
-    fn prepare(&self, _image: &RgbImage, _segments: &[Segment], crops: &[SegmentCrop]) -> Result<SceneFeatures> {
+    fn prepare(
+        &self,
+        _image: &RgbImage,
+        _segments: &[Segment],
+        crops: &[SegmentCrop],
+    ) -> Result<SceneFeatures> {
         let images: Vec<RgbImage> = crops.iter().map(|c| c.image.clone()).collect();
         let per_segment = self.inner.image_features(&images).map_err(stage_err)?;
-        Ok(SceneFeatures { per_segment, extra: None })
+        Ok(SceneFeatures {
+            per_segment,
+            extra: None,
+        })
     }
 
     fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {
-        let s = self.inner.score_features(&features.per_segment, &entry.description).map_err(stage_err)?;
+        let s = self
+            .inner
+            .score_features(&features.per_segment, &entry.description)
+            .map_err(stage_err)?;
         Ok(s.scores.into_iter().map(f64::from).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::crop::{CropConfig, CropGeometry};
+    use std::collections::BTreeMap;
+    use std::path::PathBuf;
+    use tog_kernels::BitMask;
+
+    fn fixture(rel: &str) -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/fixtures/clip")
+            .join(rel)
+    }
+
+    /// The engine's own crop/pad feeding the adapter reproduces the reference
+    /// pipeline's scores (tools/parity/clip.py, tiny random CLIP).
+    #[test]
+    fn engine_crops_through_the_adapter_match_the_reference_scores() {
+        let cfg = ClipConfig::from_json_file(fixture("tiny/config.json")).unwrap();
+        let (model, _) = tog_weights::load_safetensors(
+            &[fixture("tiny/model.safetensors")],
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+            |vb| ClipModel::new(&cfg, vb),
+        )
+        .unwrap();
+        let tok = ClipTokenizer::from_file(fixture("tiny/tokenizer.json")).unwrap();
+        let rec = ClipRecognizer::new(ZeroShotRecognizer::new(model, tok));
+        let expected = candle_core::safetensors::load(
+            fixture("recognizer/expected.safetensors"),
+            &candle_core::Device::Cpu,
+        )
+        .unwrap();
+        let masks = expected["masks"]
+            .to_dtype(candle_core::DType::U8)
+            .unwrap()
+            .to_vec3::<u8>()
+            .unwrap();
+        let want = expected["scores"].to_vec1::<f32>().unwrap();
+        let scene = image::open(fixture("recognizer/scene.png"))
+            .unwrap()
+            .to_rgb8();
+        let (w, h) = (scene.width() as usize, scene.height() as usize);
+        let mut segments = Vec::new();
+        let mut crops = Vec::new();
+        for m in &masks {
+            let mask = BitMask::from_fn(w, h, |x, y| m[y][x] != 0);
+            let geometry = CropGeometry::for_mask(&mask, CropConfig::default()).unwrap();
+            crops.push(SegmentCrop {
+                image: geometry.crop_image(&scene, Some(&mask)).unwrap(),
+                mask: geometry.crop_mask(&mask).unwrap(),
+                geometry,
+            });
+            segments.push(Segment::new(mask, 1.0, "fixture"));
+        }
+        let features = rec.prepare(&scene, &segments, &crops).unwrap();
+        let entry = KbEntry {
+            key: "mug_01".into(),
+            category: "mug".into(),
+            subcategory: "mug_01".into(),
+            description: std::fs::read_to_string(fixture("recognizer/description.txt")).unwrap(),
+            image_path: PathBuf::new(),
+            image: scene.clone(),
+            object_mask: BitMask::new(w, h),
+            affordances: BTreeMap::new(),
+            grasps: Vec::new(),
+        };
+        let got = rec.score(&features, &entry).unwrap();
+        assert_eq!(got.len(), want.len());
+        for (g, e) in got.iter().zip(&want) {
+            assert!((g - f64::from(*e)).abs() < 1e-4, "{got:?} vs {want:?}");
+        }
     }
 }

@@ -241,6 +241,12 @@ pub fn grasp_pose(
             "intrinsics need positive fx, fy; got {k:?}"
         )));
     }
+    let fields = [grasp.cx, grasp.cy, grasp.w, grasp.h, grasp.theta_rad];
+    if fields.iter().any(|v| !v.is_finite()) || grasp.w < 0.0 {
+        return Err(EngineError::Input(format!(
+            "grasp needs finite fields and w >= 0: {grasp:?}"
+        )));
+    }
     let (x, y) = grasp
         .centre_pixel(depth.width, depth.height)
         .ok_or_else(|| {

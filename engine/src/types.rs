@@ -218,6 +218,9 @@ pub struct Trace {
     /// The chosen segment's mask (scene coordinates).
     #[serde(with = "opt_mask_rle")]
     pub object_mask: Option<BitMask>,
+    /// Which rule branch built the reference task region Q (as
+    /// `tasks::RegionBranch` serialises it, e.g. `{"branch": "intersect", "affordance": "grasp"}`).
+    pub reference_region: Option<serde_json::Value>,
     /// Alignment costs (absent when affordance recognition was skipped).
     pub alignment: Option<AlignmentTrace>,
     /// Predicted task region Q̂ (scene coordinates).
@@ -231,8 +234,23 @@ pub struct Trace {
     pub grasp: Option<Grasp>,
     /// How the grasp was selected.
     pub selection: Option<Selection>,
+    /// Names of the stages that produced this trace.
+    pub stages: StageNames,
     /// Non-fatal findings, in the order they arose.
     pub diagnostics: Vec<Diagnostic>,
+}
+
+/// The names of a pipeline's four stages.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StageNames {
+    /// Segmenter.
+    pub segmenter: String,
+    /// Object recogniser.
+    pub recognizer: String,
+    /// Affordance recogniser.
+    pub affordance: String,
+    /// Grasp proposer.
+    pub proposer: String,
 }
 
 impl Trace {
@@ -248,12 +266,14 @@ impl Trace {
             kept: Vec::new(),
             recognition: None,
             object_mask: None,
+            reference_region: None,
             alignment: None,
             task_region: None,
             candidates: Vec::new(),
             in_region: Vec::new(),
             grasp: None,
             selection: None,
+            stages: StageNames::default(),
             diagnostics: Vec::new(),
         }
     }
@@ -273,56 +293,32 @@ pub mod mask_rle {
         pub counts: Vec<u64>,
     }
 
-    /// Run-length encodes a mask column-major (pycocotools' order).
-    pub fn encode(mask: &BitMask) -> Rle {
-        let (w, h) = mask.dims();
-        let mut counts = Vec::new();
-        let (mut current, mut run) = (false, 0u64);
-        for x in 0..w {
-            for y in 0..h {
-                let v = mask.get(x, y);
-                if v != current {
-                    counts.push(run);
-                    current = v;
-                    run = 0;
-                }
-                run += 1;
-            }
-        }
-        counts.push(run);
-        Rle {
-            size: [h, w],
-            counts,
-        }
+    /// Run-length encodes a mask column-major (pycocotools' order, via `tog_kernels::rle`).
+    pub fn encode(mask: &BitMask) -> Result<Rle, String> {
+        let r = tog_kernels::rle::Rle::encode(mask).map_err(|e| e.to_string())?;
+        Ok(Rle {
+            size: [r.height(), r.width()],
+            counts: r.counts().iter().map(|&c| c as u64).collect(),
+        })
     }
 
     /// Decodes column-major RLE; fails when the runs do not cover the size exactly.
     pub fn decode(rle: &Rle) -> Result<BitMask, String> {
         let [h, w] = rle.size;
-        let total = w.checked_mul(h).ok_or("mask size overflows")?;
-        let mut mask = BitMask::new(w, h);
-        let (mut pos, mut value) = (0usize, false);
-        for &c in &rle.counts {
-            let c = usize::try_from(c).map_err(|_| "run too long")?;
-            let end = pos.checked_add(c).filter(|e| *e <= total);
-            let end = end.ok_or_else(|| format!("RLE runs exceed {w}x{h} pixels"))?;
-            if value {
-                for p in pos..end {
-                    mask.set(p / h, p % h, true);
-                }
-            }
-            pos = end;
-            value = !value;
-        }
-        if pos != total {
-            return Err(format!("RLE runs cover {pos} of {total} pixels"));
-        }
-        Ok(mask)
+        let counts = rle
+            .counts
+            .iter()
+            .map(|&c| u32::try_from(c).map_err(|_| format!("run {c} too long")))
+            .collect::<Result<Vec<u32>, String>>()?;
+        let r = tog_kernels::rle::Rle::new(h, w, counts).map_err(|e| e.to_string())?;
+        r.decode().map_err(|e| e.to_string())
     }
 
     /// Serialises a mask.
     pub fn serialize<S: Serializer>(mask: &BitMask, s: S) -> Result<S::Ok, S::Error> {
-        encode(mask).serialize(s)
+        encode(mask)
+            .map_err(serde::ser::Error::custom)?
+            .serialize(s)
     }
 
     /// Deserialises a mask.
@@ -339,7 +335,8 @@ pub mod opt_mask_rle {
 
     /// Serialises an optional mask.
     pub fn serialize<S: Serializer>(mask: &Option<BitMask>, s: S) -> Result<S::Ok, S::Error> {
-        mask.as_ref().map(super::mask_rle::encode).serialize(s)
+        let rle = mask.as_ref().map(super::mask_rle::encode).transpose();
+        rle.map_err(serde::ser::Error::custom)?.serialize(s)
     }
 
     /// Deserialises an optional mask.

@@ -71,12 +71,43 @@ pub fn outline_mask(img: &mut RgbImage, mask: &BitMask, colour: [u8; 3]) {
 
 /// Draws a line of `thickness` pixels (clipped to the image).
 pub fn draw_line(img: &mut RgbImage, a: [f64; 2], b: [f64; 2], colour: [u8; 3], thickness: f64) {
-    let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-    if !len.is_finite() {
+    let r = (thickness / 2.0).max(0.5);
+    // Clip the segment to the image grown by the pen radius (Liang–Barsky),
+    // so far-away or huge coordinates cost nothing.
+    let (d0, d1) = (b[0] - a[0], b[1] - a[1]);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    let lim = [
+        (-d0, a[0] + r + 1.0),
+        (d0, img.width() as f64 + r - a[0]),
+        (-d1, a[1] + r + 1.0),
+        (d1, img.height() as f64 + r - a[1]),
+    ];
+    for (p, q) in lim {
+        if !(p.is_finite() && q.is_finite()) {
+            return;
+        }
+        if p == 0.0 {
+            if q < 0.0 {
+                return;
+            }
+        } else {
+            let t = q / p;
+            if p < 0.0 {
+                t0 = t0.max(t);
+            } else {
+                t1 = t1.min(t);
+            }
+        }
+    }
+    if t0 > t1 {
         return;
     }
+    let (a, b) = (
+        [a[0] + t0 * d0, a[1] + t0 * d1],
+        [a[0] + t1 * d0, a[1] + t1 * d1],
+    );
+    let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
     let steps = (len * 2.0).ceil().max(1.0) as usize;
-    let r = (thickness / 2.0).max(0.5);
     let ri = r.ceil() as i64;
     for i in 0..=steps {
         let t = i as f64 / steps as f64;

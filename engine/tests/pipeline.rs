@@ -485,5 +485,41 @@ fn trace_round_trips_through_json() {
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["task_region"]["size"], serde_json::json!([H, W]));
     assert_eq!(v["selection"], "task_region");
+    assert_eq!(
+        v["reference_region"],
+        serde_json::json!({"branch": "intersect", "affordance": "grasp"})
+    );
+    assert_eq!(v["stages"]["affordance"], "aligned-transfer");
+    assert_eq!(v["stages"]["recognizer"], "mean-colour");
     let _ = &spec.mug;
+}
+
+#[test]
+fn antipodal_proposer_end_to_end() {
+    use tog_engine::proposer::AntipodalProposer;
+    let spec = scene(false);
+    let p = Pipeline::new(
+        Box::new(FixedSegmenter {
+            masks: spec.masks.clone(),
+        }),
+        Box::new(MeanColourRecognizer),
+        Box::new(AlignedTransfer::default()),
+        Box::new(AntipodalProposer::default()),
+    );
+    let sc = p.prepare(spec.image.clone()).unwrap();
+    let k = default_kb();
+    let t = p.query(&sc, &k, "hammer_01", "hitting").unwrap();
+    let g = t.grasp.unwrap();
+    assert_eq!(t.selection, Some(Selection::TaskRegion));
+    assert!(spec.handle.get(g.cx as usize, g.cy as usize), "{g:?}");
+    // Across the horizontal handle: jaw axis vertical.
+    assert!(g.theta_rad.sin().abs() > 0.97, "{g:?}");
+    // Every candidate lies on the hammer (a per-segment proposer).
+    assert!(t
+        .candidates
+        .iter()
+        .all(|c| spec.masks[1].get(c.cx as usize, c.cy as usize)));
+    let t = p.query(&sc, &k, "hammer_01", "handover").unwrap();
+    let g = t.grasp.unwrap();
+    assert!(spec.head.get(g.cx as usize, g.cy as usize), "{g:?}");
 }

@@ -388,3 +388,72 @@ fn angles_wrap_into_half_open_range() {
     assert!((wrap_half_pi(3.0 * PI / 4.0) + PI / 4.0).abs() < 1e-12);
     assert!((wrap_half_pi(-PI / 4.0) + PI / 4.0).abs() < 1e-12);
 }
+
+/// Algorithm 1 of the paper, literally, on boolean grids.
+fn ssf_reference(masks: &[Vec<bool>], min: u64, max: u64, tau: f64) -> Vec<usize> {
+    let area = |m: &Vec<bool>| m.iter().filter(|v| **v).count() as u64;
+    let s: Vec<usize> = (0..masks.len())
+        .filter(|&i| min < area(&masks[i]) && area(&masks[i]) < max)
+        .collect();
+    let mut keep = Vec::new();
+    for (k, &i) in s.iter().enumerate() {
+        let remove = s[k + 1..].iter().any(|&j| {
+            let inter = masks[i]
+                .iter()
+                .zip(&masks[j])
+                .filter(|(a, b)| **a && **b)
+                .count();
+            inter as f64 / area(&masks[i]) as f64 > tau
+        });
+        if !remove {
+            keep.push(i);
+        }
+    }
+    keep
+}
+
+proptest! {
+    #[test]
+    fn ssf_matches_the_paper_algorithm(
+        rects in proptest::collection::vec((0usize..30, 0usize..30, 1usize..30, 1usize..30), 1..12),
+        tau in 0.3f64..0.95,
+    ) {
+        let (w, h) = (40, 40);
+        let masks: Vec<BitMask> = rects
+            .iter()
+            .map(|&(x, y, bw, bh)| rect(w, h, x, y, x + bw, y + bh))
+            .collect();
+        let grids: Vec<Vec<bool>> = masks.iter().map(|m| m.to_bools()).collect();
+        let cfg = SsfConfig { min_area: 20, max_area: 600, tau };
+        let d = size_subset_filter(&masks, &cfg).unwrap();
+        prop_assert_eq!(kept_indices(&d), ssf_reference(&grids, 20, 600, tau));
+        for dec in &d {
+            match &dec.dropped {
+                Some(DropReason::Size { area }) => prop_assert!(*area <= 20 || *area >= 600),
+                Some(DropReason::Subset { of, ratio }) => {
+                    prop_assert!(*of > dec.index && *ratio > tau);
+                    let inter = masks[dec.index].intersection(&masks[*of]).unwrap();
+                    prop_assert_eq!(*ratio, inter as f64 / masks[dec.index].area() as f64);
+                }
+                None => {}
+            }
+        }
+    }
+}
+
+#[test]
+fn masks_serialise_as_coco_uncompressed_rle() {
+    use tog_engine::types::Segment;
+    // 3 wide, 2 high, pixel (1, 0) set. Column-major: 0 0 | 1 0 | 0 0 → [2, 1, 3].
+    let mut m = BitMask::new(3, 2);
+    m.set(1, 0, true);
+    let v = serde_json::to_value(Segment::new(m.clone(), 0.5, "x")).unwrap();
+    assert_eq!(
+        v["mask"],
+        serde_json::json!({"size": [2, 3], "counts": [2, 1, 3]})
+    );
+    let back: Segment = serde_json::from_value(v).unwrap();
+    assert_eq!(back.mask, m);
+    let bad = serde_json::json!({"mask": {"size": [2, 3], "counts": [2, 1]}, "score": 1.0, "source": "x", "bbox": null});
+    assert!(serde_json::from_value::<Segment>(bad).is_err());
+}

@@ -130,6 +130,14 @@ fn missing_depth_and_bad_inputs_are_errors() {
     ));
     let bad_k = Intrinsics { fx: 0.0, ..K };
     assert!(grasp_pose(&grasp(0.0), &flat(1000), &bad_k, None, 5).is_err());
+    let nan = Grasp {
+        theta_rad: f64::NAN,
+        ..grasp(0.0)
+    };
+    assert!(matches!(
+        grasp_pose(&nan, &flat(1000), &K, None, 5),
+        Err(EngineError::Input(_))
+    ));
     assert!(DepthMap::new(2, 2, vec![0; 3], 0.001).is_err());
     assert!(DepthMap::new(2, 2, vec![0; 4], 0.0).is_err());
     let skew = [

@@ -96,3 +96,43 @@ fn overlays_are_written_atomically_and_checked() {
     let empty = Trace::new(80, 60, "o", "t");
     assert!(render(&img, &empty).unwrap().iter().all(|(_, i)| i == &img));
 }
+
+#[test]
+fn huge_or_non_finite_grasps_are_clipped_not_drawn_forever() {
+    let img = RgbImage::from_pixel(80, 60, Rgb([40, 40, 40]));
+    let mut t = trace();
+    t.candidates = vec![
+        Grasp {
+            cx: 1e15,
+            cy: -1e15,
+            w: 1e16,
+            h: 1e15,
+            theta_rad: 0.3,
+            score: 1.0,
+        },
+        Grasp {
+            cx: f64::NAN,
+            cy: 0.0,
+            w: 5.0,
+            h: 5.0,
+            theta_rad: 0.0,
+            score: 1.0,
+        },
+        // A line crossing the whole image from far outside.
+        Grasp {
+            cx: 40.0,
+            cy: 30.0,
+            w: 1e12,
+            h: 2.0,
+            theta_rad: 0.0,
+            score: 1.0,
+        },
+    ];
+    t.in_region = vec![];
+    let start = std::time::Instant::now();
+    let out = render(&img, &t).unwrap();
+    assert!(start.elapsed().as_secs() < 5);
+    // The long horizontal grasp's sides at y = 29 and 31 cross the whole image.
+    assert_eq!(out[3].1.get_pixel(0, 29).0, [110, 110, 110]);
+    assert_eq!(out[3].1.get_pixel(79, 31).0, [110, 110, 110]);
+}

@@ -128,6 +128,7 @@ pub struct Dataset {
     image_index: HashMap<i64, usize>,
     category_index: HashMap<i64, usize>,
     by_image: HashMap<i64, Vec<usize>>,
+    ann_index: HashMap<i64, usize>,
 }
 
 impl Dataset {
@@ -298,6 +299,7 @@ impl Dataset {
             image_index,
             category_index,
             by_image,
+            ann_index: ann_ids,
         })
     }
 
@@ -322,7 +324,7 @@ impl Dataset {
 
     /// The annotation with COCO id `id`.
     pub fn annotation(&self, id: i64) -> Option<&Annotation> {
-        self.annotations.iter().find(|a| a.id == id)
+        self.ann_index.get(&id).map(|&i| &self.annotations[i])
     }
 
     /// The category of an annotation (always present: checked on load).

@@ -493,3 +493,91 @@ fn summarize(p: &Params, precision: &[f64], recall: &[f64], k_n: usize) -> [f64;
         ar(3, 100),
     ]
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tog_kernels::BitMask;
+
+    fn rect(x0: usize, y0: usize, x1: usize, y1: usize) -> Rle {
+        let m = BitMask::from_fn(40, 30, |x, y| {
+            (x0..x1).contains(&x) && (y0..y1).contains(&y)
+        });
+        Rle::encode(&m).unwrap()
+    }
+
+    fn gt(id: i64, mask: Rle) -> GtInstance {
+        let area = mask.area() as f64;
+        GtInstance {
+            id,
+            category_id: 1,
+            mask,
+            area,
+            iscrowd: false,
+        }
+    }
+
+    fn dt(mask: Rle, score: f64) -> DtInstance {
+        DtInstance {
+            category_id: 1,
+            mask,
+            score,
+        }
+    }
+
+    #[test]
+    fn a_false_positive_ranked_first_halves_precision() {
+        // One GT; a disjoint detection scores higher than a perfect one:
+        // precision is 1/2 at every recall threshold, at every IoU threshold.
+        let im = ImageInstances {
+            image_id: 1,
+            gts: vec![gt(1, rect(2, 2, 12, 12))],
+            dts: vec![dt(rect(20, 20, 30, 28), 0.9), dt(rect(2, 2, 12, 12), 0.8)],
+        };
+        let s = evaluate(&[im], &[1], true).unwrap();
+        assert!(
+            (s.ap - 0.5).abs() < 1e-12 && (s.ap50 - 0.5).abs() < 1e-12,
+            "{s:?}"
+        );
+        // Both areas are below 32^2: small only; medium and large have no GT.
+        assert!((s.ap_small - 0.5).abs() < 1e-12);
+        assert_eq!((s.ap_medium, s.ap_large), (-1.0, -1.0));
+        // With one detection allowed, the FP is the only one: recall 0.
+        assert_eq!(s.ar1, 0.0);
+        assert_eq!(s.ar100, 1.0);
+    }
+
+    #[test]
+    fn a_ground_truth_with_id_zero_never_counts_as_matched() {
+        // pycocotools stores the matched GT id and tests it against 0.
+        let mk = |id| ImageInstances {
+            image_id: 1,
+            gts: vec![gt(id, rect(2, 2, 12, 12))],
+            dts: vec![dt(rect(2, 2, 12, 12), 0.8)],
+        };
+        // tp / (tp + fp + eps): a perfect detection scores 1 - 2.2e-16, as in pycocotools.
+        assert!((evaluate(&[mk(1)], &[1], true).unwrap().ap - 1.0).abs() < 1e-15);
+        assert_eq!(evaluate(&[mk(0)], &[1], true).unwrap().ap, 0.0);
+    }
+
+    #[test]
+    fn no_ground_truth_gives_minus_one() {
+        let im = ImageInstances {
+            image_id: 1,
+            gts: vec![],
+            dts: vec![dt(rect(2, 2, 12, 12), 0.8)],
+        };
+        let s = evaluate(&[im], &[1], false).unwrap();
+        assert_eq!(s.to_array(), [-1.0; 12]);
+    }
+
+    #[test]
+    fn linspace_matches_numpy() {
+        let r = linspace(0.0, 1.0, 101);
+        assert_eq!(r.len(), 101);
+        assert_eq!(r[100], 1.0);
+        assert_eq!(r[7], 7.0 * 0.01);
+        let t = linspace(0.5, 0.95, 10);
+        assert!(t.contains(&0.5) && t.contains(&0.75), "{t:?}");
+    }
+}

@@ -8,7 +8,21 @@
 //! resumable runner over a [`pipeline::Pipeline`].
 //!
 //! Definitions (REFERENCE §8) are documented where they are implemented;
-//! the Python reference that checks them is `tools/parity/eval.py`.
+//! the Python reference that checks them is `tools/parity/eval.py`
+//! (pycocotools COCOeval for AP, shapely for rotated IoU), whose fixtures
+//! under `tests/fixtures/eval/` the tests match to 1e-6.
+//!
+//! The flow: [`annotations::Dataset::load`] → [`trials::enumerate_trials`]
+//! (every scene × non-crowd object × applicable task) → a
+//! [`pipeline::Pipeline`] run by [`pipeline::run`] into a predictions file
+//! ([`predictions`], JSONL, resumable) → [`score::score`] → a
+//! [`report::Report`] (JSON via serde, [`report::Report::to_markdown`]).
+//!
+//! Choices where the paper is silent: segmentation AP is class-agnostic by
+//! default (the paper's segmenters are); affordance F1 is a per-trial mean;
+//! recognition macro F1 averages over the true labels; a trial without a
+//! prediction record scores as a failure on every metric; scene groups for
+//! AP hold a scene only when all of its targets are in the group.
 
 pub mod annotations;
 pub mod cocoeval;

@@ -214,6 +214,25 @@ pub fn run(
             split_dir,
         };
         let mut p = pipeline.predict(&scene, t)?;
+        if let Some(g) = &p.grasp {
+            if ![g.cx, g.cy, g.w, g.h, g.theta_rad, g.score]
+                .iter()
+                .all(|v| v.is_finite())
+            {
+                return Err(EvalError::Pipeline {
+                    pipeline: pipeline.name().to_string(),
+                    trial: t.describe(),
+                    message: format!("grasp has a non-finite field: {g:?}"),
+                });
+            }
+        }
+        if let Some(s) = p.segments.iter().flatten().find(|s| !s.score.is_finite()) {
+            return Err(EvalError::Pipeline {
+                pipeline: pipeline.name().to_string(),
+                trial: t.describe(),
+                message: format!("a segment has a non-finite score {}", s.score),
+            });
+        }
         if scenes_with_segments.contains(&t.image_id) {
             p.segments = None;
         } else if p.segments.is_some() {

@@ -109,7 +109,7 @@ fn group_rank(key: &str) -> (usize, usize, String) {
     (h, t, key.to_string())
 }
 
-fn ordered<'a, V>(m: &'a BTreeMap<String, V>) -> Vec<(&'a String, &'a V)> {
+fn ordered<V>(m: &BTreeMap<String, V>) -> Vec<(&String, &V)> {
     let mut v: Vec<_> = m.iter().collect();
     v.sort_by_key(|(k, _)| group_rank(k));
     v

@@ -228,3 +228,33 @@ pub fn enumerate_trials(ds: &Dataset, table: &TaskTable, cfg: &SplitConfig) -> V
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::annotations::strip_subcategory_suffix;
+
+    #[test]
+    fn subsplits_follow_the_paper() {
+        let c = SplitConfig::default();
+        assert_eq!(c.subsplit("hammer", "hammer_01"), Subsplit::KcKsc);
+        assert_eq!(c.subsplit("hammer", "hammer_03"), Subsplit::KcKsc);
+        assert_eq!(c.subsplit("hammer", "hammer_04"), Subsplit::KcUsc);
+        assert_eq!(c.subsplit("dish brush", "dish_brush_04"), Subsplit::KcUsc);
+        assert_eq!(c.subsplit("tongs", "tongs_01"), Subsplit::UcUsc);
+        assert!(
+            c.is_known("paint_brush") && c.is_known("PaintBrush") && !c.is_known("paint_roller")
+        );
+        let c = SplitConfig::with_known_categories(&["tongs"]);
+        assert_eq!(c.subsplit("tongs", "tongs_01"), Subsplit::KcKsc);
+        assert_eq!(c.subsplit("hammer", "hammer_01"), Subsplit::UcUsc);
+    }
+
+    #[test]
+    fn subcategory_names() {
+        assert_eq!(strip_subcategory_suffix("dish_brush_01"), "dish_brush");
+        assert_eq!(strip_subcategory_suffix("hammer"), "hammer");
+        assert_eq!(strip_subcategory_suffix("_01"), "_01");
+        assert_eq!(crate::annotations::subcategory_suffix("pen_04"), Some("04"));
+    }
+}

@@ -65,7 +65,7 @@ fn write_split(dir: &Path) -> RgbImage {
             "id": i + 1, "image_id": 1, "category_id": i + 1, "iscrowd": 0,
             "segmentation": [poly(*r)],
             "affordances": [{"aff_id": 1, "segmentation": [poly(half)]}],
-            "grasps": [[cx, cy, 30.0, 8.0, 0.0], [cx, cy, 20.0, 8.0, 1.5707]],
+            "grasps": [[cx, cy, 30.0, 8.0, 0.0], [cx, cy, 20.0, 8.0, 1.5]],
             "grasps_id": [2 * i + 1, 2 * i + 2]
         }));
     }

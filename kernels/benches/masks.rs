@@ -61,7 +61,16 @@ fn sam_like(n: usize, seed: u64) -> Vec<BitMask> {
             }
             _ if !out.is_empty() => {
                 let base = &out[(r.next() % out.len() as u64) as usize];
-                let cut = BitMask::from_rect(W, H, PixelBox { x0: 0, y0: 0, x1: (r.unif() * W as f64) as u32, y1: H as u32 });
+                let cut = BitMask::from_rect(
+                    W,
+                    H,
+                    PixelBox {
+                        x0: 0,
+                        y0: 0,
+                        x1: (r.unif() * W as f64) as u32,
+                        y1: H as u32,
+                    },
+                );
                 base.and(&cut).unwrap_or_else(|_| base.clone())
             }
             _ => continue,
@@ -76,21 +85,27 @@ fn popcounts(c: &mut Criterion) {
     let full = BitMask::from_fn(W, H, |x, y| (x * 31 + y * 17) % 7 < 3);
     let (a, b) = (full.words(), ms[0].words());
     let mut g = c.benchmark_group("popcount_480x640");
-    g.sample_size(20).measurement_time(Duration::from_millis(800)).warm_up_time(Duration::from_millis(200));
+    g.sample_size(20)
+        .measurement_time(Duration::from_millis(800))
+        .warm_up_time(Duration::from_millis(200));
     for k in popcount::available() {
-        g.bench_function(BenchmarkId::new("popcount", format!("{:?}", k.path)), |bch| {
-            bch.iter(|| (k.popcount)(black_box(a)))
-        });
-        g.bench_function(BenchmarkId::new("and_popcount", format!("{:?}", k.path)), |bch| {
-            bch.iter(|| (k.and_popcount)(black_box(a), black_box(b)))
-        });
+        g.bench_function(
+            BenchmarkId::new("popcount", format!("{:?}", k.path)),
+            |bch| bch.iter(|| (k.popcount)(black_box(a))),
+        );
+        g.bench_function(
+            BenchmarkId::new("and_popcount", format!("{:?}", k.path)),
+            |bch| bch.iter(|| (k.and_popcount)(black_box(a), black_box(b))),
+        );
     }
     g.finish();
 }
 
 fn pairwise_sets(c: &mut Criterion) {
     let mut g = c.benchmark_group("pairwise_480x640");
-    g.sample_size(10).measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(300));
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(2))
+        .warm_up_time(Duration::from_millis(300));
     for n in [100usize, 300, 1000] {
         let ms = sam_like(n, 42 + n as u64);
         if n <= 300 {
@@ -105,17 +120,20 @@ fn pairwise_sets(c: &mut Criterion) {
     // One path against another on the same all-pairs work.
     let ms = sam_like(100, 5);
     for k in popcount::available() {
-        g.bench_function(BenchmarkId::new("all_pairs_100_intersections", format!("{:?}", k.path)), |bch| {
-            bch.iter(|| {
-                let mut t = 0u64;
-                for i in 0..ms.len() {
-                    for j in i + 1..ms.len() {
-                        t += pairwise::intersection_with(&k, &ms[i], &ms[j]).unwrap_or(0);
+        g.bench_function(
+            BenchmarkId::new("all_pairs_100_intersections", format!("{:?}", k.path)),
+            |bch| {
+                bch.iter(|| {
+                    let mut t = 0u64;
+                    for i in 0..ms.len() {
+                        for j in i + 1..ms.len() {
+                            t += pairwise::intersection_with(&k, &ms[i], &ms[j]).unwrap_or(0);
+                        }
                     }
-                }
-                t
-            })
-        });
+                    t
+                })
+            },
+        );
     }
     g.finish();
 }
@@ -130,17 +148,25 @@ fn regions_and_rotation(c: &mut Criterion) {
     let mut m = blob;
     for _ in 0..2000 {
         let v = r.next();
-        m.set((v % W as u64) as usize, ((v >> 32) % H as u64) as usize, v & 8 == 0);
+        m.set(
+            (v % W as u64) as usize,
+            ((v >> 32) % H as u64) as usize,
+            v & 8 == 0,
+        );
     }
     let mut g = c.benchmark_group("mask_ops_480x640");
-    g.sample_size(10).measurement_time(Duration::from_secs(1)).warm_up_time(Duration::from_millis(200));
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(1))
+        .warm_up_time(Duration::from_millis(200));
     g.bench_function("remove_small_regions_holes_100", |bch| {
         bch.iter(|| remove_small_regions(black_box(&m), 100.0, RegionMode::Holes))
     });
     g.bench_function("remove_small_regions_islands_100", |bch| {
         bch.iter(|| remove_small_regions(black_box(&m), 100.0, RegionMode::Islands))
     });
-    g.bench_function("rotate_45", |bch| bch.iter(|| black_box(&m).rotate(45.0, None)));
+    g.bench_function("rotate_45", |bch| {
+        bch.iter(|| black_box(&m).rotate(45.0, None))
+    });
     g.bench_function("rotate90", |bch| bch.iter(|| black_box(&m).rotate90(1)));
     g.finish();
 }

@@ -172,7 +172,9 @@ impl BitMask {
     /// Builds a mask from a row-major byte buffer: non-zero is set.
     pub fn from_u8(width: usize, height: usize, data: &[u8]) -> Result<Self> {
         check_len(width, height, data.len())?;
-        Ok(Self::from_fn(width, height, |x, y| data[y * width + x] != 0))
+        Ok(Self::from_fn(width, height, |x, y| {
+            data[y * width + x] != 0
+        }))
     }
 
     /// Builds a mask from a row-major bool buffer.
@@ -274,7 +276,12 @@ impl BitMask {
             self.area += 1;
             let (xu, yu) = (x as u32, y as u32);
             self.bbox = Some(match self.bbox {
-                None => PixelBox { x0: xu, y0: yu, x1: xu + 1, y1: yu + 1 },
+                None => PixelBox {
+                    x0: xu,
+                    y0: yu,
+                    x1: xu + 1,
+                    y1: yu + 1,
+                },
                 Some(b) => PixelBox {
                     x0: b.x0.min(xu),
                     y0: b.y0.min(yu),
@@ -288,7 +295,8 @@ impl BitMask {
             if let Some(b) = self.bbox {
                 let (xu, yu) = (x as u32, y as u32);
                 if xu == b.x0 || xu + 1 == b.x1 || yu == b.y0 || yu + 1 == b.y1 {
-                    self.bbox = compute_bbox(self.width, self.height, self.words_per_row, &self.words);
+                    self.bbox =
+                        compute_bbox(self.width, self.height, self.words_per_row, &self.words);
                 }
             }
         }
@@ -319,7 +327,12 @@ impl BitMask {
 
     fn zip_words(&self, other: &BitMask, op: impl Fn(u64, u64) -> u64) -> Result<BitMask> {
         self.check_same_size(other)?;
-        let words = self.words.iter().zip(&other.words).map(|(a, b)| op(*a, *b)).collect();
+        let words = self
+            .words
+            .iter()
+            .zip(&other.words)
+            .map(|(a, b)| op(*a, *b))
+            .collect();
         BitMask::from_words(self.width, self.height, words)
     }
 

@@ -86,7 +86,11 @@ impl Components {
         let mut words = vec![0u64; wpr * self.height];
         for (r, &l) in self.runs.iter().zip(&self.run_label) {
             if keep(l) {
-                set_run(&mut words[r.y as usize * wpr..(r.y as usize + 1) * wpr], r.x0, r.x1);
+                set_run(
+                    &mut words[r.y as usize * wpr..(r.y as usize + 1) * wpr],
+                    r.x0,
+                    r.x1,
+                );
             }
         }
         BitMask::from_words(self.width, self.height, words)
@@ -101,7 +105,11 @@ fn set_run(row: &mut [u64], x0: u32, x1: u32) {
     while x < x1 {
         let (wi, sh) = (x / 64, x % 64);
         let n = (64 - sh).min(x1 - x);
-        let bits = if n == 64 { u64::MAX } else { ((1u64 << n) - 1) << sh };
+        let bits = if n == 64 {
+            u64::MAX
+        } else {
+            ((1u64 << n) - 1) << sh
+        };
         if let Some(w) = row.get_mut(wi) {
             *w |= bits;
         }
@@ -202,7 +210,16 @@ pub fn connected_components(mask: &BitMask, conn: Connectivity) -> Components {
         let root = find(&mut parent, i as u32) as usize;
         if root_slot[root] == u32::MAX {
             root_slot[root] = stats.len() as u32;
-            stats.push((u64::MAX, 0, PixelBox { x0: r.x0, y0: r.y, x1: r.x1, y1: r.y + 1 }));
+            stats.push((
+                u64::MAX,
+                0,
+                PixelBox {
+                    x0: r.x0,
+                    y0: r.y,
+                    x1: r.x1,
+                    y1: r.y + 1,
+                },
+            ));
         }
         let s = &mut stats[root_slot[root] as usize];
         s.0 = s.0.min(key(&r));
@@ -226,7 +243,10 @@ pub fn connected_components(mask: &BitMask, conn: Connectivity) -> Components {
     Components {
         width,
         height,
-        run_label: run_slot.iter().map(|&s| label_of_slot[s as usize]).collect(),
+        run_label: run_slot
+            .iter()
+            .map(|&s| label_of_slot[s as usize])
+            .collect(),
         runs,
         bboxes: order.iter().map(|&s| stats[s].2).collect(),
         areas,
@@ -247,7 +267,11 @@ pub fn remove_small_regions(mask: &BitMask, area_thresh: f64, mode: RegionMode) 
     let holes = mode == RegionMode::Holes;
     let working = if holes { mask.not() } else { mask.clone() };
     let comps = connected_components(&working, Connectivity::Eight);
-    let small: Vec<bool> = comps.areas.iter().map(|&s| (s as f64) < area_thresh).collect();
+    let small: Vec<bool> = comps
+        .areas
+        .iter()
+        .map(|&s| (s as f64) < area_thresh)
+        .collect();
     if !small.iter().any(|&s| s) {
         return (mask.clone(), false);
     }

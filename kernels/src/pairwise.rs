@@ -83,24 +83,36 @@ fn iou_of(i: u64, a: u64, b: u64) -> f64 {
     }
 }
 
+/// Non-zero intersections `(j, |a_i ∧ b_j|)` of every `a_i`, rows in
+/// parallel; with `upper`, only `j > i` (and `b` is `a`).
+fn sparse_rows(a: &[BitMask], b: &[BitMask], upper: bool) -> Vec<Vec<(usize, u64)>> {
+    a.par_iter()
+        .enumerate()
+        .map(|(i, x)| {
+            let from = if upper { i + 1 } else { 0 };
+            b.iter()
+                .enumerate()
+                .skip(from)
+                .filter_map(|(j, y)| {
+                    let c = intersection_unchecked(x, y);
+                    (c != 0).then_some((j, c))
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// `N×N` matrix of `|m_i ∧ m_j|` (diagonal: the areas). Symmetric; only the
 /// upper triangle is counted.
 pub fn intersection_matrix(masks: &[BitMask]) -> Result<Vec<u64>> {
     check_sizes(masks.iter())?;
     let n = masks.len();
     let mut out = vec![0u64; n * n];
-    out.par_chunks_mut(n.max(1))
-        .enumerate()
-        .for_each(|(i, row)| {
-            let a = &masks[i];
-            row[i] = a.area();
-            for j in i + 1..n {
-                row[j] = intersection_unchecked(a, &masks[j]);
-            }
-        });
-    for i in 0..n {
-        for j in i + 1..n {
-            out[j * n + i] = out[i * n + j];
+    for (i, row) in sparse_rows(masks, masks, true).into_iter().enumerate() {
+        out[i * n + i] = masks[i].area();
+        for (j, c) in row {
+            out[i * n + j] = c;
+            out[j * n + i] = c;
         }
     }
     Ok(out)
@@ -109,32 +121,37 @@ pub fn intersection_matrix(masks: &[BitMask]) -> Result<Vec<u64>> {
 /// `N×N` IoU matrix: symmetric, diagonal 1 for non-empty masks and 0 for
 /// empty ones (IoU of two empty masks is defined as 0).
 pub fn iou_matrix(masks: &[BitMask]) -> Result<Vec<f64>> {
-    let inter = intersection_matrix(masks)?;
+    check_sizes(masks.iter())?;
     let n = masks.len();
-    Ok(inter
-        .iter()
-        .enumerate()
-        .map(|(k, &i)| iou_of(i, masks[k / n].area(), masks[k % n].area()))
-        .collect())
+    let mut out = vec![0.0f64; n * n];
+    for (i, row) in sparse_rows(masks, masks, true).into_iter().enumerate() {
+        let ai = masks[i].area();
+        out[i * n + i] = iou_of(ai, ai, ai);
+        for (j, c) in row {
+            let v = iou_of(c, ai, masks[j].area());
+            out[i * n + j] = v;
+            out[j * n + i] = v;
+        }
+    }
+    Ok(out)
 }
 
 /// `N×N` subset-ratio matrix `s[i][j] = |m_i ∧ m_j| / |m_i|` (0 when
 /// `|m_i| = 0`): the share of mask `i` covered by mask `j`. Not symmetric.
 pub fn subset_matrix(masks: &[BitMask]) -> Result<Vec<f64>> {
-    let inter = intersection_matrix(masks)?;
+    check_sizes(masks.iter())?;
     let n = masks.len();
-    Ok(inter
-        .iter()
-        .enumerate()
-        .map(|(k, &i)| {
-            let ai = masks[k / n].area();
-            if ai == 0 {
-                0.0
-            } else {
-                i as f64 / ai as f64
-            }
-        })
-        .collect())
+    let ratio = |c: u64, a: u64| if a == 0 { 0.0 } else { c as f64 / a as f64 };
+    let mut out = vec![0.0f64; n * n];
+    for (i, row) in sparse_rows(masks, masks, true).into_iter().enumerate() {
+        let ai = masks[i].area();
+        out[i * n + i] = ratio(ai, ai);
+        for (j, c) in row {
+            out[i * n + j] = ratio(c, ai);
+            out[j * n + i] = ratio(c, masks[j].area());
+        }
+    }
+    Ok(out)
 }
 
 /// `|A|×|B|` matrix of `|a_i ∧ b_j|`, row-major over `a`. Every mask of
@@ -143,27 +160,27 @@ pub fn intersection_matrix_between(a: &[BitMask], b: &[BitMask]) -> Result<Vec<u
     check_sizes(a.iter().chain(b))?;
     let m = b.len();
     let mut out = vec![0u64; a.len() * m];
-    if m == 0 {
-        return Ok(out);
-    }
-    out.par_chunks_mut(m).zip(a.par_iter()).for_each(|(row, x)| {
-        for (o, y) in row.iter_mut().zip(b) {
-            *o = intersection_unchecked(x, y);
+    for (i, row) in sparse_rows(a, b, false).into_iter().enumerate() {
+        for (j, c) in row {
+            out[i * m + j] = c;
         }
-    });
+    }
     Ok(out)
 }
 
 /// `|A|×|B|` IoU matrix, row-major over `a` (e.g. predictions × ground
 /// truth); 0 where both masks are empty.
 pub fn iou_matrix_between(a: &[BitMask], b: &[BitMask]) -> Result<Vec<f64>> {
-    let inter = intersection_matrix_between(a, b)?;
+    check_sizes(a.iter().chain(b))?;
     let m = b.len();
-    Ok(inter
-        .iter()
-        .enumerate()
-        .map(|(k, &i)| iou_of(i, a[k / m].area(), b[k % m].area()))
-        .collect())
+    let mut out = vec![0.0f64; a.len() * m];
+    for (i, row) in sparse_rows(a, b, false).into_iter().enumerate() {
+        let ai = a[i].area();
+        for (j, c) in row {
+            out[i * m + j] = iou_of(c, ai, b[j].area());
+        }
+    }
+    Ok(out)
 }
 
 /// The paper's size-subset filter (Algorithm 1), returning the kept indices

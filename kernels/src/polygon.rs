@@ -11,7 +11,7 @@
 //! Input rules (pycocotools itself would read out of bounds, truncate or
 //! overflow on these): the coordinate count must be even and non-zero, all
 //! coordinates finite and `|5·v| < 2^30`, and the upsampled outline at most
-//! 2^28 points long; otherwise [`KernelError::InvalidInput`]. Note that
+//! 2^24 points long; otherwise [`KernelError::InvalidInput`]. Note that
 //! pycocotools' `frPyObjects` treats a list whose first element has exactly
 //! 4 numbers as boxes, not polygons; use [`Rle::from_bbox`] for those.
 
@@ -23,7 +23,7 @@ const SCALE: f64 = 5.0;
 /// Largest accepted `|5·v|`.
 const MAX_SCALED: f64 = (1u64 << 30) as f64;
 /// Largest accepted number of upsampled outline points.
-const MAX_POINTS: u64 = 1 << 28;
+const MAX_POINTS: u64 = 1 << 24;
 
 fn invalid(msg: String) -> KernelError {
     KernelError::InvalidInput(msg)
@@ -33,7 +33,9 @@ fn invalid(msg: String) -> KernelError {
 fn scaled(v: f64) -> Result<i64> {
     let s = SCALE * v + 0.5;
     if !s.is_finite() || s.abs() >= MAX_SCALED {
-        return Err(invalid(format!("polygon coordinate {v} is not finite or too large")));
+        return Err(invalid(format!(
+            "polygon coordinate {v} is not finite or too large"
+        )));
     }
     Ok(s as i64)
 }
@@ -46,7 +48,11 @@ pub fn polygon_to_rle(xy: &[f64], height: usize, width: usize) -> Result<Rle> {
             xy.len()
         )));
     }
-    let n_pixels = Rle::empty(height, width)?.counts().first().copied().unwrap_or(0);
+    let n_pixels = Rle::empty(height, width)?
+        .counts()
+        .first()
+        .copied()
+        .unwrap_or(0);
     let k = xy.len() / 2;
     let mut x = Vec::with_capacity(k + 1);
     let mut y = Vec::with_capacity(k + 1);
@@ -58,10 +64,15 @@ pub fn polygon_to_rle(xy: &[f64], height: usize, width: usize) -> Result<Rle> {
     y.push(y[0]);
     let mut m: u64 = 0;
     for j in 0..k {
-        m += (x[j] - x[j + 1]).unsigned_abs().max((y[j] - y[j + 1]).unsigned_abs()) + 1;
+        m += (x[j] - x[j + 1])
+            .unsigned_abs()
+            .max((y[j] - y[j + 1]).unsigned_abs())
+            + 1;
     }
     if m > MAX_POINTS {
-        return Err(invalid(format!("polygon outline too long ({m} upsampled points)")));
+        return Err(invalid(format!(
+            "polygon outline too long ({m} upsampled points)"
+        )));
     }
     // Dense points along the outline, on the 5× grid.
     let mut u: Vec<i64> = Vec::with_capacity(m as usize);

@@ -81,12 +81,18 @@ pub fn popcount_scalar(words: &[u64]) -> u64 {
 
 /// Number of set bits in `a & b` (scalar reference).
 pub fn and_popcount_scalar(a: &[u64], b: &[u64]) -> u64 {
-    a.iter().zip(b).map(|(x, y)| (x & y).count_ones() as u64).sum()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x & y).count_ones() as u64)
+        .sum()
 }
 
 /// Number of set bits in `a & !b` (scalar reference).
 pub fn and_not_popcount_scalar(a: &[u64], b: &[u64]) -> u64 {
-    a.iter().zip(b).map(|(x, y)| (x & !y).count_ones() as u64).sum()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x & !y).count_ones() as u64)
+        .sum()
 }
 
 /// [`Kernels::and_popcount_window`] (scalar reference).

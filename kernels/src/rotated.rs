@@ -44,7 +44,13 @@ const PAR_MIN: usize = 2048;
 impl RotatedRect {
     /// A rectangle from its five parameters.
     pub fn new(cx: f64, cy: f64, w: f64, h: f64, theta: f64) -> Self {
-        RotatedRect { cx, cy, w, h, theta }
+        RotatedRect {
+            cx,
+            cy,
+            w,
+            h,
+            theta,
+        }
     }
 
     /// Fails on non-finite fields or negative sides.
@@ -160,8 +166,10 @@ fn shoelace2(p: &[[f64; 2]]) -> f64 {
 /// Intersection area of two positively oriented convex quadrilaterals,
 /// given relative to a common origin.
 fn clip_area(subject: &[[f64; 2]; 4], clip: &[[f64; 2]; 4]) -> f64 {
-    let mut buf_a = [[0.0f64; 2]; 16];
-    let mut buf_b = [[0.0f64; 2]; 16];
+    // Each clip at most doubles the vertex count (at most 2 pushes per
+    // edge, even when rounding makes the signs alternate), so 4 → 64 fits.
+    let mut buf_a = [[0.0f64; 2]; 64];
+    let mut buf_b = [[0.0f64; 2]; 64];
     buf_a[..4].copy_from_slice(subject);
     let mut n = 4usize;
     let (mut cur, mut nxt) = (&mut buf_a, &mut buf_b);
@@ -263,7 +271,10 @@ pub fn rotated_iou_pairs(a: &[RotatedRect], b: &[RotatedRect]) -> Result<Vec<f64
     validate_all(a)?;
     validate_all(b)?;
     if a.len() >= PAR_MIN {
-        Ok(a.par_iter().zip(b).map(|(p, q)| iou_unchecked(p, q)).collect())
+        Ok(a.par_iter()
+            .zip(b)
+            .map(|(p, q)| iou_unchecked(p, q))
+            .collect())
     } else {
         Ok(a.iter().zip(b).map(|(p, q)| iou_unchecked(p, q)).collect())
     }
@@ -285,7 +296,11 @@ pub fn rotated_iou_matrix(a: &[RotatedRect], b: &[RotatedRect]) -> Result<Vec<f6
 /// Rotated NMS: visits rectangles by descending score (ties by index) and
 /// drops any whose IoU with a kept one exceeds `iou_threshold`; returns the
 /// kept indices in visit order. Non-finite scores are errors.
-pub fn rotated_nms(rects: &[RotatedRect], scores: &[f64], iou_threshold: f64) -> Result<Vec<usize>> {
+pub fn rotated_nms(
+    rects: &[RotatedRect],
+    scores: &[f64],
+    iou_threshold: f64,
+) -> Result<Vec<usize>> {
     validate_all(rects)?;
     if scores.len() != rects.len() {
         return Err(KernelError::InvalidInput(format!(
@@ -295,7 +310,9 @@ pub fn rotated_nms(rects: &[RotatedRect], scores: &[f64], iou_threshold: f64) ->
         )));
     }
     if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
-        return Err(KernelError::InvalidInput(format!("score {i} is not finite")));
+        return Err(KernelError::InvalidInput(format!(
+            "score {i} is not finite"
+        )));
     }
     let order = crate::boxes::order_by_score(scores);
     let mut suppressed = vec![false; rects.len()];

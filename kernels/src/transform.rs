@@ -69,7 +69,10 @@ impl BitMask {
     /// `b.width() × b.height()` mask. A box reaching outside the mask or with
     /// `x1 < x0` / `y1 < y0` is an `InvalidInput` error.
     pub fn crop(&self, b: PixelBox) -> Result<BitMask> {
-        if b.x0 > b.x1 || b.y0 > b.y1 || b.x1 as usize > self.width() || b.y1 as usize > self.height()
+        if b.x0 > b.x1
+            || b.y0 > b.y1
+            || b.x1 as usize > self.width()
+            || b.y1 as usize > self.height()
         {
             return Err(invalid(format!(
                 "crop box {b:?} is not inside the {}x{} mask",
@@ -92,7 +95,8 @@ impl BitMask {
         let (Some(x1), Some(y1)) = (x.checked_add(w), y.checked_add(h)) else {
             return Err(invalid("crop rectangle overflows".into()));
         };
-        let to32 = |v: usize| u32::try_from(v).map_err(|_| invalid("crop rectangle too large".into()));
+        let to32 =
+            |v: usize| u32::try_from(v).map_err(|_| invalid("crop rectangle too large".into()));
         self.crop(PixelBox {
             x0: to32(x)?,
             y0: to32(y)?,
@@ -104,8 +108,14 @@ impl BitMask {
     /// Grows the canvas by unset margins: the result is
     /// `(left + width + right) × (top + height + bottom)`.
     pub fn pad(&self, top: usize, bottom: usize, left: usize, right: usize) -> Result<BitMask> {
-        let w = self.width().checked_add(left).and_then(|v| v.checked_add(right));
-        let h = self.height().checked_add(top).and_then(|v| v.checked_add(bottom));
+        let w = self
+            .width()
+            .checked_add(left)
+            .and_then(|v| v.checked_add(right));
+        let h = self
+            .height()
+            .checked_add(top)
+            .and_then(|v| v.checked_add(bottom));
         let (Some(w), Some(h)) = (w, h) else {
             return Err(invalid("padded size overflows".into()));
         };
@@ -149,28 +159,45 @@ impl BitMask {
 
     /// Rotation by `quarter_turns × 90°` counter-clockwise (negative turns
     /// rotate clockwise), like Pillow's `Transpose.ROTATE_90/180/270`.
-    /// Odd turns swap width and height.
+    /// Odd turns swap width and height. Cost is proportional to the area.
     pub fn rotate90(&self, quarter_turns: i32) -> BitMask {
         let (w, h) = self.dims();
         match quarter_turns.rem_euclid(4) {
             0 => self.clone(),
             // CCW 90: source (x, y) -> destination (y, w - 1 - x).
-            1 => self.remap(h, w, |dx, dy| (w - 1 - dy, dx)),
-            2 => self.remap(w, h, |dx, dy| (w - 1 - dx, h - 1 - dy)),
+            1 => self.scatter(h, w, |x, y| (y, w - 1 - x)),
+            2 => self.scatter(w, h, |x, y| (w - 1 - x, h - 1 - y)),
             // CCW 270: source (x, y) -> destination (h - 1 - y, x).
-            _ => self.remap(h, w, |dx, dy| (dy, h - 1 - dx)),
+            _ => self.scatter(h, w, |x, y| (h - 1 - y, x)),
         }
     }
 
-    /// A `dw × dh` mask whose pixel (dx, dy) is source pixel `src(dx, dy)`.
-    fn remap(&self, dw: usize, dh: usize, src: impl Fn(usize, usize) -> (usize, usize)) -> BitMask {
-        if self.is_empty() {
-            return BitMask::new(dw, dh);
+    /// A `dw × dh` mask with bit `dst(x, y)` set for every set source pixel
+    /// `(x, y)`; `dst` must map into the new canvas.
+    fn scatter(
+        &self,
+        dw: usize,
+        dh: usize,
+        dst: impl Fn(usize, usize) -> (usize, usize),
+    ) -> BitMask {
+        let dwpr = BitMask::words_for_width(dw);
+        let mut words = vec![0u64; dwpr * dh];
+        if let Some(b) = self.bbox() {
+            for y in b.y0 as usize..b.y1 as usize {
+                for (k, &word) in self.row(y).iter().enumerate() {
+                    let mut bits = word;
+                    while bits != 0 {
+                        let x = k * 64 + bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        let (dx, dy) = dst(x, y);
+                        if let Some(d) = words.get_mut(dy * dwpr + dx / 64) {
+                            *d |= 1u64 << (dx % 64);
+                        }
+                    }
+                }
+            }
         }
-        BitMask::from_fn(dw, dh, |dx, dy| {
-            let (sx, sy) = src(dx, dy);
-            self.get(sx, sy)
-        })
+        BitMask::from_words(dw, dh, words).unwrap_or_else(|_| BitMask::new(dw, dh))
     }
 
     /// Pillow's `rotate(angle_deg, NEAREST, expand=False, center=center)`:
@@ -189,7 +216,9 @@ impl BitMask {
 
     fn rotate_impl(&self, angle: f64, center: Option<(f64, f64)>, expand: bool) -> Result<BitMask> {
         if !angle.is_finite() || center.is_some_and(|(x, y)| !x.is_finite() || !y.is_finite()) {
-            return Err(invalid(format!("rotation angle {angle} / centre {center:?} not finite")));
+            return Err(invalid(format!(
+                "rotation angle {angle} / centre {center:?} not finite"
+            )));
         }
         let (w, h) = self.dims();
         // Python's `angle % 360.0` (result in [0, 360)).
@@ -215,13 +244,19 @@ impl BitMask {
             round15(a.cos()),
             0.0,
         ];
-        let tf = |m: &[f64; 6], x: f64, y: f64| (m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5]);
+        let tf =
+            |m: &[f64; 6], x: f64, y: f64| (m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5]);
         let (c, f) = tf(&m, -cx, -cy);
         m[2] = c + cx;
         m[5] = f + cy;
         let (mut ow, mut oh) = (w, h);
         if expand {
-            let corners = [(0.0, 0.0), (w as f64, 0.0), (w as f64, h as f64), (0.0, h as f64)];
+            let corners = [
+                (0.0, 0.0),
+                (w as f64, 0.0),
+                (w as f64, h as f64),
+                (0.0, h as f64),
+            ];
             let pts = corners.map(|(x, y)| tf(&m, x, y));
             let span = |vals: [f64; 4]| {
                 let mx = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -279,7 +314,8 @@ fn affine_nearest(src: &BitMask, ow: usize, oh: usize, a: &[f64; 6]) -> BitMask 
         }
     } else {
         let fits = |x: f64, y: f64| {
-            (x * a[0] + y * a[1] + a[2]).abs() < 32768.0 && (x * a[3] + y * a[4] + a[5]).abs() < 32768.0
+            (x * a[0] + y * a[1] + a[2]).abs() < 32768.0
+                && (x * a[3] + y * a[4] + a[5]).abs() < 32768.0
         };
         let (fw, fh) = (ow as f64, oh as f64);
         if fits(0.0, 0.0) && fits(fw, fh) && fits(0.0, fh) && fits(fw, 0.0) {
@@ -292,7 +328,12 @@ fn affine_nearest(src: &BitMask, ow: usize, oh: usize, a: &[f64; 6]) -> BitMask 
                 let (mut xx, mut yy) = (a2, a5);
                 for x in 0..ow {
                     let (xin, yin) = (xx >> 16, yy >> 16);
-                    if xin >= 0 && xin < sw && yin >= 0 && yin < sh && src.get(xin as usize, yin as usize) {
+                    if xin >= 0
+                        && xin < sw
+                        && yin >= 0
+                        && yin < sh
+                        && src.get(xin as usize, yin as usize)
+                    {
                         put(x, y);
                     }
                     xx += a0;

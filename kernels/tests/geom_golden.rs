@@ -1,6 +1,9 @@
 //! Boxes (torchvision) and rotated rectangles (shapely) parity, fixtures
 //! from tools/parity/kernels_geom.py.
 
+// Test and bench helpers may unwrap and panic on bad fixtures.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use serde_json::Value;
 use tog_kernels::boxes::{batched_nms, box_iou, nms, BoxCoord};
 use tog_kernels::rotated::{intersection_area, rotated_iou, rotated_nms};
@@ -15,11 +18,19 @@ fn fixture(name: &str) -> Value {
 }
 
 fn f64s(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 fn usizes(v: &Value) -> Vec<usize> {
-    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as usize).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap() as usize)
+        .collect()
 }
 
 fn boxes<T: BoxCoord>(v: &Value, cast: fn(f64) -> T) -> Vec<[T; 4]> {
@@ -40,19 +51,38 @@ fn check_boxes<T: BoxCoord>(f: &Value, cast: fn(f64) -> T) -> (usize, usize) {
     let got = box_iou(&a, &b).unwrap();
     assert_eq!(got.len(), want.len());
     for (k, (g, e)) in got.iter().zip(&want).enumerate() {
-        assert!((g.to_f64() - e).abs() <= 1e-9, "box_iou entry {k}: {g:?} vs {e}");
+        assert!(
+            (g.to_f64() - e).abs() <= 1e-9,
+            "box_iou entry {k}: {g:?} vs {e}"
+        );
     }
     let mut kept = 0;
     let cases = f["nms"].as_array().unwrap();
     for (ci, c) in cases.iter().enumerate() {
         let bx = boxes(&c["boxes"], cast);
         let sc: Vec<T> = f64s(&c["scores"]).into_iter().map(cast).collect();
-        let cls: Vec<i64> = c["classes"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect();
+        let cls: Vec<i64> = c["classes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_i64().unwrap())
+            .collect();
         let thr = c["thr"].as_f64().unwrap();
         let keep = nms(&bx, &sc, thr).unwrap();
         assert_eq!(keep, usizes(&c["keep"]), "nms case {ci}");
         let bkeep = batched_nms(&bx, &sc, &cls, thr).unwrap();
-        assert_eq!(bkeep, usizes(&c["batched_keep"]), "batched_nms case {ci}");
+        let want = usizes(&c["batched_keep"]);
+        if c["batched_order_exact"].as_bool().unwrap() {
+            assert_eq!(bkeep, want, "batched_nms case {ci}");
+        } else {
+            // torchvision's per-class path sorts the result unstably: same
+            // set, scores non-increasing.
+            let (mut a, mut b) = (bkeep.clone(), want.clone());
+            a.sort_unstable();
+            b.sort_unstable();
+            assert_eq!(a, b, "batched_nms case {ci} (set)");
+            assert!(bkeep.windows(2).all(|w| sc[w[0]] >= sc[w[1]]));
+        }
         kept += keep.len() + bkeep.len();
     }
     (want.len(), kept)
@@ -89,8 +119,16 @@ fn rotated_iou_matches_shapely() {
         let iou = rotated_iou(&a, &b).unwrap();
         let (wi, wu) = (p["inter"].as_f64().unwrap(), p["iou"].as_f64().unwrap());
         let tol = 1e-9 * (1.0 + wi);
-        assert!((inter - wi).abs() <= tol, "pair {i} ({}): inter {inter} vs {wi}", p["note"]);
-        assert!((iou - wu).abs() <= 1e-9, "pair {i} ({}): iou {iou} vs {wu}", p["note"]);
+        assert!(
+            (inter - wi).abs() <= tol,
+            "pair {i} ({}): inter {inter} vs {wi}",
+            p["note"]
+        );
+        assert!(
+            (iou - wu).abs() <= 1e-9,
+            "pair {i} ({}): iou {iou} vs {wu}",
+            p["note"]
+        );
         // Symmetric.
         assert!((rotated_iou(&b, &a).unwrap() - iou).abs() <= 1e-12);
         nonzero += (wu > 0.0) as usize;
@@ -113,14 +151,25 @@ fn rotated_nms_matches_shapely_greedy() {
 fn rasterisation_matches_shapely_pixel_centres() {
     let f = fixture("rotated");
     for (ci, c) in f["raster"].as_array().unwrap().iter().enumerate() {
-        let (h, w) = (c["h"].as_u64().unwrap() as usize, c["w"].as_u64().unwrap() as usize);
+        let (h, w) = (
+            c["h"].as_u64().unwrap() as usize,
+            c["w"].as_u64().unwrap() as usize,
+        );
         let hex = c["mask"].as_str().unwrap();
         let bytes: Vec<u8> = (0..hex.len() / 2)
             .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
             .collect();
-        let px: Vec<u8> = (0..h * w).map(|i| (bytes[i / 8] >> (7 - i % 8)) & 1).collect();
+        let px: Vec<u8> = (0..h * w)
+            .map(|i| (bytes[i / 8] >> (7 - i % 8)) & 1)
+            .collect();
         let want = BitMask::from_u8(w, h, &px).unwrap();
         let got = rect(&c["rect"]).rasterize(w, h).unwrap();
-        assert_eq!(got, want, "raster case {ci}: area {} vs {}", got.area(), want.area());
+        assert_eq!(
+            got,
+            want,
+            "raster case {ci}: area {} vs {}",
+            got.area(),
+            want.area()
+        );
     }
 }

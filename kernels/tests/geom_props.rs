@@ -1,5 +1,8 @@
 //! Properties and defined edge values of boxes and rotated rectangles.
 
+// Test and bench helpers may unwrap and panic on bad fixtures.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use proptest::prelude::*;
 use std::f64::consts::PI;
 use tog_kernels::boxes::{batched_nms, box_iou, iou, nms};
@@ -9,7 +12,13 @@ use tog_kernels::rotated::{
 use tog_kernels::{BitMask, RotatedRect};
 
 fn rect_strategy() -> impl Strategy<Value = RotatedRect> {
-    (0.0..100.0f64, 0.0..100.0f64, 0.5..40.0f64, 0.5..40.0f64, -7.0..7.0f64)
+    (
+        0.0..100.0f64,
+        0.0..100.0f64,
+        0.5..40.0f64,
+        0.5..40.0f64,
+        -7.0..7.0f64,
+    )
         .prop_map(|(cx, cy, w, h, t)| RotatedRect::new(cx, cy, w, h, t))
 }
 
@@ -65,7 +74,10 @@ proptest! {
 fn angle_diff_values() {
     assert!((angle_diff(0.1, PI - 0.1) - 0.2).abs() < 1e-12);
     assert!((angle_diff(0.0, PI / 2.0) - PI / 2.0).abs() < 1e-12);
-    assert_eq!(angle_diff(1.0, 1.0 + 2.0 * PI), 0.0f64.max(angle_diff(1.0, 1.0 + 2.0 * PI)));
+    assert_eq!(
+        angle_diff(1.0, 1.0 + 2.0 * PI),
+        0.0f64.max(angle_diff(1.0, 1.0 + 2.0 * PI))
+    );
     assert!(angle_diff(1.0, 1.0 + 2.0 * PI) < 1e-12);
     assert!(angle_diff(f64::NAN, 0.0).is_nan());
 }
@@ -91,17 +103,31 @@ fn rotated_defined_values_and_errors() {
     assert!(rotated_nms(&[a], &[], 0.5).is_err());
     assert!(rotated_nms(&[], &[], 0.5).unwrap().is_empty());
     assert!(rotated_iou_pairs(&[a], &[]).is_err());
-    assert_eq!(rotated_iou_matrix(&[a, zero], &[a]).unwrap(), vec![1.0, 0.0]);
+    assert_eq!(
+        rotated_iou_matrix(&[a, zero], &[a]).unwrap(),
+        vec![1.0, 0.0]
+    );
     // Axis-aligned: hand-derived 1×2 overlap of a 2×2 and a 2×2 shifted by 1.
     let p = RotatedRect::new(1.0, 1.0, 2.0, 2.0, 0.0);
     let q = RotatedRect::new(2.0, 1.0, 2.0, 2.0, 0.0);
     assert!((rotated_iou(&p, &q).unwrap() - 2.0 / 6.0).abs() < 1e-12);
     // x, y in [0, 3]: centres 0.5, 1.5, 2.5 inside.
-    let r = RotatedRect::new(1.5, 1.5, 3.0, 3.0, 0.0).rasterize(5, 5).unwrap();
+    let r = RotatedRect::new(1.5, 1.5, 3.0, 3.0, 0.0)
+        .rasterize(5, 5)
+        .unwrap();
     assert_eq!(r.area(), 9);
     // x, y in [0.5, 3.5]: centres 0.5 and 3.5 lie on the closed boundary.
-    assert_eq!(RotatedRect::new(2.0, 2.0, 3.0, 3.0, 0.0).rasterize(5, 5).unwrap().area(), 16);
-    assert_eq!(r.bbox().map(|b| (b.x0, b.y0, b.x1, b.y1)), Some((0, 0, 3, 3)));
+    assert_eq!(
+        RotatedRect::new(2.0, 2.0, 3.0, 3.0, 0.0)
+            .rasterize(5, 5)
+            .unwrap()
+            .area(),
+        16
+    );
+    assert_eq!(
+        r.bbox().map(|b| (b.x0, b.y0, b.x1, b.y1)),
+        Some((0, 0, 3, 3))
+    );
     // Corner order for θ = 0: TL, TR, BR, BL.
     assert_eq!(
         RotatedRect::new(2.0, 3.0, 2.0, 4.0, 0.0).corners(),
@@ -114,10 +140,19 @@ fn large_pairs_parallel_path_matches_serial() {
     let rs: Vec<RotatedRect> = (0..5000)
         .map(|i| {
             let f = i as f64;
-            RotatedRect::new((f * 7.3) % 100.0, (f * 3.1) % 100.0, 5.0 + f % 20.0, 3.0 + f % 13.0, f)
+            RotatedRect::new(
+                (f * 7.3) % 100.0,
+                (f * 3.1) % 100.0,
+                5.0 + f % 20.0,
+                3.0 + f % 13.0,
+                f,
+            )
         })
         .collect();
-    let shifted: Vec<RotatedRect> = rs.iter().map(|r| RotatedRect::new(r.cx + 2.0, r.cy, r.w, r.h, r.theta + 0.2)).collect();
+    let shifted: Vec<RotatedRect> = rs
+        .iter()
+        .map(|r| RotatedRect::new(r.cx + 2.0, r.cy, r.w, r.h, r.theta + 0.2))
+        .collect();
     let par = rotated_iou_pairs(&rs, &shifted).unwrap();
     for (i, v) in par.iter().enumerate() {
         assert_eq!(*v, rotated_iou(&rs[i], &shifted[i]).unwrap());
@@ -139,7 +174,10 @@ fn box_defined_values_and_errors() {
     // Ties keep index order; IoU 1/3 > 0.3 suppresses, 1/3 > 0.5 does not.
     assert_eq!(nms(&[a, b], &[0.5, 0.5], 0.3).unwrap(), vec![0]);
     assert_eq!(nms(&[a, b], &[0.5, 0.5], 0.5).unwrap(), vec![0, 1]);
-    assert_eq!(batched_nms(&[a, b], &[0.4, 0.5], &[0, 1], 0.3).unwrap(), vec![1, 0]);
+    assert_eq!(
+        batched_nms(&[a, b], &[0.4, 0.5], &[0, 1], 0.3).unwrap(),
+        vec![1, 0]
+    );
     // Zero-area boxes are never suppressed (0/0 is NaN in torchvision).
     assert_eq!(nms(&[z, z], &[0.9, 0.8], 0.0).unwrap(), vec![0, 1]);
 }

@@ -3,11 +3,16 @@
 //! definitions, transform round trips, cached statistics, components
 //! against a flood fill.
 
+// Test helpers outside #[test] fns may unwrap and panic on bad fixtures.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 mod masks_common;
 
 use masks_common::naive_area_bbox;
 use proptest::prelude::*;
-use tog_kernels::components::{connected_components, remove_small_regions, Connectivity, RegionMode};
+use tog_kernels::components::{
+    connected_components, remove_small_regions, Connectivity, RegionMode,
+};
 use tog_kernels::pairwise;
 use tog_kernels::popcount::{self, Path, Window};
 use tog_kernels::{BitMask, PixelBox};
@@ -20,14 +25,22 @@ fn words(max: usize) -> impl Strategy<Value = Vec<u64>> {
 /// A random mask of the given size: a union of rectangles and speckle.
 fn mask_of(w: usize, h: usize) -> impl Strategy<Value = BitMask> {
     (
-        prop::collection::vec((0..w as u32, 0..h as u32, 1..w as u32 + 1, 1..h as u32 + 1), 0..4),
+        prop::collection::vec(
+            (0..w as u32, 0..h as u32, 1..w as u32 + 1, 1..h as u32 + 1),
+            0..4,
+        ),
         any::<u64>(),
         0u32..4,
     )
         .prop_map(move |(rects, seed, speckle)| {
             let mut m = BitMask::new(w, h);
             for (x, y, rw, rh) in rects {
-                let r = PixelBox { x0: x, y0: y, x1: x + rw / 2 + 1, y1: y + rh / 2 + 1 };
+                let r = PixelBox {
+                    x0: x,
+                    y0: y,
+                    x1: x + rw / 2 + 1,
+                    y1: y + rh / 2 + 1,
+                };
                 m = m.or(&BitMask::from_rect(w, h, r)).unwrap();
             }
             let mut s = seed | 1;
@@ -35,7 +48,11 @@ fn mask_of(w: usize, h: usize) -> impl Strategy<Value = BitMask> {
                 s ^= s << 13;
                 s ^= s >> 7;
                 s ^= s << 17;
-                m.set((s % w as u64) as usize, ((s >> 32) % h as u64) as usize, s & 4 == 0);
+                m.set(
+                    (s % w as u64) as usize,
+                    ((s >> 32) % h as u64) as usize,
+                    s & 4 == 0,
+                );
             }
             m
         })
@@ -61,7 +78,9 @@ fn this_cpu_offers_the_expected_paths() {
     assert_eq!(paths[0], Path::Scalar);
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512vpopcntdq") && std::arch::is_x86_feature_detected!("avx512f") {
+        if std::arch::is_x86_feature_detected!("avx512vpopcntdq")
+            && std::arch::is_x86_feature_detected!("avx512f")
+        {
             assert!(paths.contains(&Path::Avx512));
             assert_eq!(popcount::best().path, Path::Avx512);
         }
@@ -69,7 +88,10 @@ fn this_cpu_offers_the_expected_paths() {
             assert!(paths.contains(&Path::Avx2));
         }
     }
-    eprintln!("popcount paths here: {paths:?}, best {:?}", popcount::best().path);
+    eprintln!(
+        "popcount paths here: {paths:?}, best {:?}",
+        popcount::best().path
+    );
 }
 
 proptest! {

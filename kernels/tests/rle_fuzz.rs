@@ -5,6 +5,9 @@
 //! `cargo test -p tog-kernels --test rle_fuzz -- --ignored` runs the long
 //! fuzz (200 000 byte strings).
 
+// Test and bench helpers may unwrap and panic on bad fixtures.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
 use tog_kernels::rle::{iou_matrix, merge};
@@ -25,7 +28,7 @@ fn bytes_strategy() -> impl Strategy<Value = Vec<u8>> {
 /// maybe truncated.
 fn mutated_valid() -> impl Strategy<Value = Vec<u8>> {
     (
-        prop::collection::vec(prop_oneof![0u32..40, 0u32..100_000], 0..30),
+        prop::collection::vec(prop_oneof![4 => 0u32..40, 1 => 0u32..100_000], 0..30),
         any::<prop::sample::Index>(),
         prop::option::of(any::<u8>()),
         any::<prop::sample::Index>(),
@@ -33,7 +36,9 @@ fn mutated_valid() -> impl Strategy<Value = Vec<u8>> {
     )
         .prop_map(|(counts, at, byte, cut, truncate)| {
             let sum = counts.iter().map(|&c| c as usize).sum();
-            let mut s = Rle::new(1, sum, counts).map(|r| r.to_compressed().into_bytes()).unwrap_or_default();
+            let mut s = Rle::new(1, sum, counts)
+                .map(|r| r.to_compressed().into_bytes())
+                .unwrap_or_default();
             if !s.is_empty() {
                 if let Some(b) = byte {
                     let i = at.index(s.len());
@@ -62,15 +67,20 @@ fn fuzz_bytes(cases: u32) -> u32 {
                 Ok(counts) => {
                     ok.set(ok.get() + 1);
                     let sum: u64 = counts.iter().map(|&c| c as u64).sum();
-                    if sum <= 1 << 24 {
+                    if sum <= u32::MAX as u64 {
                         let r = Rle::new(1, sum as usize, counts.clone()).unwrap();
                         let again = Rle::counts_from_compressed(r.to_compressed().as_bytes());
                         prop_assert_eq!(again.unwrap(), counts);
-                        prop_assert_eq!(Rle::from_compressed_bytes(1, sum as usize, &s).unwrap(), r.clone());
-                        let m = r.decode().unwrap();
-                        prop_assert_eq!(m.area(), r.area());
+                        prop_assert_eq!(
+                            Rle::from_compressed_bytes(1, sum as usize, &s).unwrap(),
+                            r.clone()
+                        );
                         // With the wrong size it must be rejected.
                         prop_assert!(Rle::from_compressed_bytes(1, sum as usize + 1, &s).is_err());
+                        if sum <= 1 << 16 {
+                            let m = r.decode().unwrap();
+                            prop_assert_eq!(m.area(), r.area());
+                        }
                     }
                 }
             }
@@ -149,7 +159,7 @@ proptest! {
             // Pixel-level: expand the counts by hand.
             let mut px = vec![];
             for (i, &c) in counts.iter().enumerate() {
-                px.extend(std::iter::repeat((i % 2) as u8).take(c as usize));
+                px.extend(std::iter::repeat_n((i % 2) as u8, c as usize));
             }
             prop_assert_eq!(m.to_u8(), px);
         }
@@ -175,7 +185,7 @@ proptest! {
         let inter = ma.intersection(&mb).unwrap();
         let want = if inter == 0 { 0.0 } else { inter as f64 / ma.union(&mb).unwrap() as f64 };
         prop_assert_eq!(ra.iou(&rb, false).unwrap(), want);
-        prop_assert_eq!(iou_matrix(&[ra.clone()], &[rb.clone()], &[]).unwrap(), vec![want]);
+        prop_assert_eq!(iou_matrix(std::slice::from_ref(&ra), std::slice::from_ref(&rb), &[]).unwrap(), vec![want]);
         let crowd = if inter == 0 { 0.0 } else { inter as f64 / ma.area() as f64 };
         prop_assert_eq!(ra.iou(&rb, true).unwrap(), crowd);
     }
@@ -191,10 +201,18 @@ fn malformed_inputs_are_errors() {
     }
     let a = Rle::empty(2, 3).unwrap();
     let b = Rle::empty(3, 2).unwrap();
-    assert!(matches!(a.iou(&b, false), Err(KernelError::SizeMismatch { .. })));
+    assert!(matches!(
+        a.iou(&b, false),
+        Err(KernelError::SizeMismatch { .. })
+    ));
     assert!(merge(&[a.clone(), b.clone()], false).is_err());
     assert!(merge(&[], false).is_err());
-    assert!(iou_matrix(&[a.clone()], &[a.clone()], &[true, false]).is_err());
+    assert!(iou_matrix(
+        std::slice::from_ref(&a),
+        std::slice::from_ref(&a),
+        &[true, false]
+    )
+    .is_err());
     // Zero-size masks.
     let z = Rle::encode(&BitMask::new(0, 5)).unwrap();
     assert_eq!(z.counts(), &[0]);

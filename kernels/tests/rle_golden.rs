@@ -1,6 +1,9 @@
 //! RLE and polygon parity with pycocotools (fixtures from
 //! tools/parity/kernels_geom.py).
 
+// Test and bench helpers may unwrap and panic on bad fixtures.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use serde_json::Value;
 use tog_kernels::polygon::{polygon_to_rle, polygons_to_rle};
 use tog_kernels::rle::{iou_matrix, merge};
@@ -23,16 +26,26 @@ fn unhex(h: usize, w: usize, hex: &str) -> BitMask {
     let bytes: Vec<u8> = (0..hex.len() / 2)
         .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
         .collect();
-    let px: Vec<u8> = (0..h * w).map(|i| (bytes[i / 8] >> (7 - i % 8)) & 1).collect();
+    let px: Vec<u8> = (0..h * w)
+        .map(|i| (bytes[i / 8] >> (7 - i % 8)) & 1)
+        .collect();
     BitMask::from_u8(w, h, &px).unwrap()
 }
 
 fn f64s(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 fn u32s(v: &Value) -> Vec<u32> {
-    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as u32).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap() as u32)
+        .collect()
 }
 
 #[test]
@@ -44,8 +57,16 @@ fn encode_decode_string_area_bbox_match_pycocotools() {
         let (h, w) = (us(&c["h"]), us(&c["w"]));
         let m = unhex(h, w, c["mask"].as_str().unwrap());
         let rle = Rle::encode(&m).unwrap();
-        assert_eq!(rle.counts(), u32s(&c["counts"]).as_slice(), "case {i} counts");
-        assert_eq!(rle.to_compressed(), c["string"].as_str().unwrap(), "case {i} string");
+        assert_eq!(
+            rle.counts(),
+            u32s(&c["counts"]).as_slice(),
+            "case {i} counts"
+        );
+        assert_eq!(
+            rle.to_compressed(),
+            c["string"].as_str().unwrap(),
+            "case {i} string"
+        );
         assert_eq!(rle.area(), c["area"].as_u64().unwrap(), "case {i} area");
         assert_eq!(rle.area(), m.area(), "case {i} area vs mask");
         assert_eq!(rle.to_bbox().to_vec(), f64s(&c["bbox"]), "case {i} bbox");
@@ -66,7 +87,11 @@ fn large_masks_round_trip() {
         assert_eq!(rle.to_bbox().to_vec(), f64s(&c["bbox"]), "large {i} bbox");
         let m = rle.decode().unwrap();
         assert_eq!(m.area(), rle.area());
-        assert_eq!(Rle::encode(&m).unwrap().to_compressed(), s, "large {i} re-encode");
+        assert_eq!(
+            Rle::encode(&m).unwrap().to_compressed(),
+            s,
+            "large {i} re-encode"
+        );
     }
 }
 
@@ -82,25 +107,51 @@ fn iou_and_merge_match_pycocotools() {
             .iter()
             .map(|s| Rle::from_compressed(h, w, s.as_str().unwrap()).unwrap())
             .collect();
-        let dt: Vec<Rle> = grp["dt"].as_array().unwrap().iter().map(|i| rles[us(i)].clone()).collect();
-        let gt: Vec<Rle> = grp["gt"].as_array().unwrap().iter().map(|i| rles[us(i)].clone()).collect();
-        let crowd: Vec<bool> =
-            grp["iscrowd"].as_array().unwrap().iter().map(|b| b.as_bool().unwrap()).collect();
+        let dt: Vec<Rle> = grp["dt"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| rles[us(i)].clone())
+            .collect();
+        let gt: Vec<Rle> = grp["gt"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| rles[us(i)].clone())
+            .collect();
+        let crowd: Vec<bool> = grp["iscrowd"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| b.as_bool().unwrap())
+            .collect();
         for (key, flags) in [("iou", crowd.clone()), ("iou_no_crowd", vec![])] {
             let got = iou_matrix(&dt, &gt, &flags).unwrap();
             let want: Vec<f64> = grp[key].as_array().unwrap().iter().flat_map(f64s).collect();
             assert_eq!(got.len(), want.len());
             for (k, (g, e)) in got.iter().zip(&want).enumerate() {
-                assert!((g - e).abs() <= 1e-12, "{key} {h}x{w} entry {k}: {g} vs {e}");
+                assert!(
+                    (g - e).abs() <= 1e-12,
+                    "{key} {h}x{w} entry {k}: {g} vs {e}"
+                );
                 n_iou += 1;
             }
         }
         for mg in grp["merges"].as_array().unwrap() {
-            let sel: Vec<Rle> =
-                mg["members"].as_array().unwrap().iter().map(|i| rles[us(i)].clone()).collect();
+            let sel: Vec<Rle> = mg["members"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|i| rles[us(i)].clone())
+                .collect();
             let u = merge(&sel, false).unwrap();
             let i = merge(&sel, true).unwrap();
-            assert_eq!(u.to_compressed(), mg["union"].as_str().unwrap(), "union {:?}", mg["members"]);
+            assert_eq!(
+                u.to_compressed(),
+                mg["union"].as_str().unwrap(),
+                "union {:?}",
+                mg["members"]
+            );
             assert_eq!(
                 i.to_compressed(),
                 mg["intersection"].as_str().unwrap(),
@@ -128,17 +179,30 @@ fn polygons_match_pycocotools() {
         let polys: Vec<Vec<f64>> = c["polygons"].as_array().unwrap().iter().map(f64s).collect();
         for (pi, (p, want)) in polys.iter().zip(c["each"].as_array().unwrap()).enumerate() {
             let r = polygon_to_rle(p, h, w).unwrap();
-            assert_eq!(r.to_compressed(), want.as_str().unwrap(), "case {ci} ({}) part {pi}", c["note"]);
+            assert_eq!(
+                r.to_compressed(),
+                want.as_str().unwrap(),
+                "case {ci} ({}) part {pi}",
+                c["note"]
+            );
         }
         let merged = polygons_to_rle(&polys, h, w).unwrap();
-        assert_eq!(merged.to_compressed(), c["merged"].as_str().unwrap(), "case {ci} merged");
+        assert_eq!(
+            merged.to_compressed(),
+            c["merged"].as_str().unwrap(),
+            "case {ci} merged"
+        );
         assert_eq!(merged.area(), c["area"].as_u64().unwrap(), "case {ci} area");
     }
     for (bi, c) in f["bboxes"].as_array().unwrap().iter().enumerate() {
         let (h, w) = (us(&c["h"]), us(&c["w"]));
         let bb = f64s(&c["bbox"]);
         let r = Rle::from_bbox([bb[0], bb[1], bb[2], bb[3]], h, w).unwrap();
-        assert_eq!(r.to_compressed(), c["string"].as_str().unwrap(), "bbox {bi}");
+        assert_eq!(
+            r.to_compressed(),
+            c["string"].as_str().unwrap(),
+            "bbox {bi}"
+        );
     }
 }
 
@@ -147,7 +211,10 @@ fn serde_forms() {
     let r: Rle = serde_json::from_str(r#"{"size":[2,3],"counts":[1,2,3]}"#).unwrap();
     assert_eq!(r.counts(), &[1, 2, 3]);
     let s = serde_json::to_string(&r).unwrap();
-    assert_eq!(s, format!(r#"{{"size":[2,3],"counts":"{}"}}"#, r.to_compressed()));
+    assert_eq!(
+        s,
+        format!(r#"{{"size":[2,3],"counts":"{}"}}"#, r.to_compressed())
+    );
     let back: Rle = serde_json::from_str(&s).unwrap();
     assert_eq!(back, r);
     assert!(serde_json::from_str::<Rle>(r#"{"size":[2,3],"counts":[1,2]}"#).is_err());

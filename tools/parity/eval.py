@@ -16,6 +16,11 @@ and non-crowd ground truth) and the expected scores:
   (rotated IoU with shapely polygons), and their group aggregates.
 
 Files: <name>.annotations.json, <name>.predictions.jsonl, <name>.expected.json.
+
+    /work/venv/bin/python tools/parity/eval.py --bench DIR
+
+instead writes a TD-TOG-sized benchmark (225 scenes of 640x480, 1-5 objects,
+20-60 segments per scene) to DIR (not a fixture) and times pycocotools on it.
 """
 import copy
 import json
@@ -31,6 +36,7 @@ from shapely.geometry import Polygon
 ROOT = pathlib.Path(__file__).resolve().parent.parent.parent
 OUT = ROOT / "tests" / "fixtures" / "eval"
 W, H = 192, 144
+FP_RANGE = (0, 4)  # false-positive segments per scene
 
 # The paper's task table: (task, rule, categories or None = all / all-but-cable).
 TASKS = [
@@ -343,9 +349,16 @@ def make_predictions(rng, ds, kind):
                 sm = om if r < 0.4 else shift(om, int(rng.integers(-5, 6)), int(rng.integers(-5, 6)))
                 segs.append({"segmentation": encode(sm), "score": round(float(rng.uniform(0.3, 1.0)), 4),
                              "category_id": o["category_id"]})
-            for _ in range(int(rng.integers(0, 4))):
+            for _ in range(int(rng.integers(*FP_RANGE))):
                 segs.append({"segmentation": encode(blob(rng)), "score": round(float(rng.uniform(0, 0.8)), 4),
                              "category_id": int(rng.choice(list(cats)))})
+            for c in ds["annotations"]:
+                if c["image_id"] == im["id"] and c["iscrowd"]:
+                    cm = decode(c["segmentation"])
+                    cm[:, : W // 2] = False  # part of a crowd region: matched to it, hence ignored
+                    segs.append({"segmentation": encode(cm), "score": 0.77, "category_id": c["category_id"]})
+                    segs.append({"segmentation": encode(decode(c["segmentation"])), "score": 0.66,
+                                 "category_id": c["category_id"]})
             if segs:
                 segs[-1]["score"] = segs[0]["score"]  # a score tie
             rec["segments"] = segs
@@ -521,5 +534,37 @@ def main():
     print(f"subcategory: {len(trials)} trials, {len(lines)} records")
 
 
+def bench(out_dir):
+    global W, H, FP_RANGE
+    import sys
+    import time
+    W, H, FP_RANGE = 640, 480, (20, 60)
+    rng = np.random.default_rng(7)
+    names = ["hammer_01", "scissors_04", "tongs_01", "cable_01", "pen_01", "paint_brush_04", "dustpan_01",
+             "screwdriver_01", "toothpaste_04", "spoon_04", "glue_01", "marker_01", "razor_01", "pan_04", "clip_01"]
+    scenes = []
+    for _ in range(225):
+        k = int(rng.integers(1, 6))
+        scenes.append([(str(n), float(rng.uniform(20, 90))) for n in rng.choice(names, k, replace=False)])
+    ds = make_dataset(rng, scenes, "category")
+    trials, lines, results = make_predictions(rng, ds, "category")
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "annotations.json").write_text(json.dumps(ds, separators=(",", ":")))
+    with open(out / "predictions.jsonl", "w") as f:
+        for r in lines:
+            f.write(json.dumps(r, separators=(",", ":")) + "\n")
+    t = time.perf_counter()
+    stats = coco_stats(ds, results, [im["id"] for im in ds["images"]], False)
+    dt = time.perf_counter() - t
+    print(f"bench: {len(ds['images'])} scenes, {len(trials)} trials, {len(results)} segments", file=sys.stderr)
+    print(f"bench: pycocotools COCOeval segm (class-agnostic, all scenes) {dt:.2f} s, AP {stats[0]:.6f}",
+          file=sys.stderr)
+
+
 if __name__ == "__main__":
-    main()
+    import sys
+    if len(sys.argv) == 3 and sys.argv[1] == "--bench":
+        bench(sys.argv[2])
+    else:
+        main()

@@ -189,6 +189,7 @@ def random_boxes(g, n, dtype):
     xy = torch.rand(n, 2, generator=g, dtype=torch.float64) * 100
     wh = torch.rand(n, 2, generator=g, dtype=torch.float64) * 30
     b = torch.cat([xy, xy + wh], 1)
+    b = torch.round(b * 16) / 16  # short exact decimals (and more exact ties)
     b[::17, 2] = b[::17, 0]  # some zero-width boxes
     if n > 5:
         b[5] = b[3]  # duplicates
@@ -204,14 +205,18 @@ def box_fixtures():
         iou = torch.nan_to_num(iou, nan=0.0)
         nms_cases = []
         for n, levels, thr in [(200, 5, 0.5), (300, 1000, 0.3), (150, 2, 0.7), (1000, 20, 0.5),
-                               (50, 1, 0.0), (0, 1, 0.5)]:
+                               (50, 1, 0.0), (0, 1, 0.5), (1500, 10, 0.5)]:
             bx = random_boxes(g, max(n, 1), dt)[:n]
             sc = (torch.randint(0, levels, (n,), generator=g).to(dt) / levels)
             cls = torch.randint(0, 4, (n,), generator=g)
             keep = torchvision.ops.nms(bx, sc, thr)
             bkeep = torchvision.ops.batched_nms(bx, sc, cls, thr)
+            # Above 4000 coordinates torchvision's batched_nms runs per class and
+            # orders the result with an unstable sort: only the set and the
+            # descending scores are defined then.
             nms_cases.append({"boxes": bx.tolist(), "scores": sc.tolist(), "classes": cls.tolist(),
-                              "thr": thr, "keep": keep.tolist(), "batched_keep": bkeep.tolist()})
+                              "thr": thr, "keep": keep.tolist(), "batched_keep": bkeep.tolist(),
+                              "batched_order_exact": bx.numel() <= 4000})
         out[name] = {"a": a.tolist(), "b": b.tolist(), "iou": iou.tolist(), "nms": nms_cases}
     return out
 

@@ -7,7 +7,7 @@ Run from the repository root:
 
 Builds a tiny SAM (ViT: img_size 256, patch 16, width 64, depth 2, 4 heads,
 window 5 with global attention at block 1; prompt/decoder width 64), trains it
-for a fixed number of steps (seeded, CPU, 2 threads) on synthetic scenes of
+for a fixed number of steps (seeded, CPU, 1 thread) on synthetic scenes of
 coloured shapes so that the automatic mask generator yields many distinct
 masks (a random-weight SAM predicts one mask for every prompt), then writes
 
@@ -101,7 +101,7 @@ def scene(rng, h, w, n_shapes):
     for k in range(1, n_shapes + 1):
         kind = rng.integers(0, 3)
         cx, cy = rng.uniform(0, w), rng.uniform(0, h)
-        s = rng.uniform(0.06, 0.22) * min(h, w)
+        s = rng.uniform(0.08, 0.25) * min(h, w)
         if kind == 0:
             m = (xx - cx) ** 2 / (s * rng.uniform(0.6, 1.4)) ** 2 + (yy - cy) ** 2 / (s * rng.uniform(0.6, 1.4)) ** 2 < 1
         elif kind == 1:
@@ -124,15 +124,15 @@ def scene(rng, h, w, n_shapes):
 
 def train(sam, steps, rng):
     torch.manual_seed(1)
-    opt = torch.optim.AdamW(sam.parameters(), lr=2e-3, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=2e-3, total_steps=steps, pct_start=0.1)
+    opt = torch.optim.AdamW(sam.parameters(), lr=6e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=6e-3, total_steps=steps, pct_start=0.05)
     sam.train()
     t0 = time.time()
     for step in range(steps):
         imgs, targets, points, owners = [], [], [], []
         for b in range(4):
             h, w = (IMG, int(rng.integers(160, IMG + 1))) if rng.random() < 0.5 else (int(rng.integers(160, IMG + 1)), IMG)
-            img, masks = scene(rng, h, w, int(rng.integers(6, 16)))
+            img, masks = scene(rng, h, w, int(rng.integers(4, 12)))
             x = torch.as_tensor(img).permute(2, 0, 1).float()
             imgs.append(sam.preprocess(x[None])[0])
             for _ in range(PTS):
@@ -255,7 +255,10 @@ def amg_fixture(sam, rng):
     for iname, img in images.items():
         for cname, kw in configs.items():
             gen = SamAutomaticMaskGenerator(sam, output_mode="coco_rle", **kw)
-            anns = gen.generate(img)
+            try:
+                anns = gen.generate(img)
+            except IndexError:  # upstream fails on crops when no crop yields a mask
+                anns = []
             print(f"image {iname} config {cname}: {len(anns)} masks", flush=True)
             cases.append(
                 {
@@ -285,7 +288,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1500)
     args = ap.parse_args()
-    torch.set_num_threads(2)
+    # One thread: deterministic and, on a shared 2-core machine, faster than two.
+    torch.set_num_threads(1)
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     os.makedirs(OUT, exist_ok=True)

@@ -59,10 +59,19 @@ impl Recording {
 }
 
 impl SimpleBackend for Recording {
-    fn get(&self, s: Shape, name: &str, _h: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+    fn get(
+        &self,
+        s: Shape,
+        name: &str,
+        _h: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
         match self.tensors.get(name) {
             None => {
-                self.rec().missing.push((name.to_string(), s.dims().to_vec()));
+                self.rec()
+                    .missing
+                    .push((name.to_string(), s.dims().to_vec()));
                 Tensor::zeros(s, dtype, dev)
             }
             Some((f, t)) if t.shape() != &s => {
@@ -89,7 +98,9 @@ impl SimpleBackend for Recording {
             }
             None => {
                 self.rec().missing.push((name.to_string(), Vec::new()));
-                Err(candle_core::Error::CannotFindTensor { path: name.to_string() })
+                Err(candle_core::Error::CannotFindTensor {
+                    path: name.to_string(),
+                })
             }
         }
     }
@@ -100,7 +111,11 @@ impl SimpleBackend for Recording {
 }
 
 fn join(files: &[PathBuf]) -> String {
-    files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    files
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Reads `files` (safetensors), builds a model with `build`, and reports what matched.
@@ -115,15 +130,22 @@ pub fn load_safetensors<M>(
 ) -> Result<(M, LoadReport)> {
     let mut tensors = HashMap::new();
     for (i, f) in files.iter().enumerate() {
-        let loaded = candle_core::safetensors::load(f, &Device::Cpu)
-            .map_err(|e| WeightsError::Read { path: f.clone(), message: e.to_string() })?;
+        let loaded =
+            candle_core::safetensors::load(f, &Device::Cpu).map_err(|e| WeightsError::Read {
+                path: f.clone(),
+                message: e.to_string(),
+            })?;
         for (name, t) in loaded {
             tensors.insert(name, (i, t));
         }
     }
     let names: BTreeSet<String> = tensors.keys().cloned().collect();
     let record = Arc::new(Mutex::new(Record::default()));
-    let backend = Recording { tensors, files: files.to_vec(), record: record.clone() };
+    let backend = Recording {
+        tensors,
+        files: files.to_vec(),
+        record: record.clone(),
+    };
     let vb = VarBuilder::from_backend(Box::new(backend), dtype, device.clone());
     let built = build(vb);
     let rec = std::mem::take(&mut *record.lock().unwrap_or_else(|p| p.into_inner()));
@@ -134,11 +156,30 @@ pub fn load_safetensors<M>(
             .map(|(n, s)| format!("missing tensor {n} (model expects shape {s:?})"))
             .collect();
         details.extend(rec.mismatched.iter().map(|m| {
-            format!("tensor {} in {} has shape {:?}, model expects {:?}", m.name, m.file.display(), m.found, m.expected)
+            format!(
+                "tensor {} in {} has shape {:?}, model expects {:?}",
+                m.name,
+                m.file.display(),
+                m.found,
+                m.expected
+            )
         }));
-        return Err(WeightsError::Incompatible { files: join(files), details: details.join("; ") });
+        return Err(WeightsError::Incompatible {
+            files: join(files),
+            details: details.join("; "),
+        });
     }
-    let model = built.map_err(|source| WeightsError::Model { files: join(files), source })?;
+    let model = built.map_err(|source| WeightsError::Model {
+        files: join(files),
+        source,
+    })?;
     let unused = names.difference(&rec.used).cloned().collect();
-    Ok((model, LoadReport { files: files.to_vec(), used: rec.used, unused }))
+    Ok((
+        model,
+        LoadReport {
+            files: files.to_vec(),
+            used: rec.used,
+            unused,
+        },
+    ))
 }

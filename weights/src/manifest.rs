@@ -50,10 +50,13 @@ pub const MANIFEST: &[ModelEntry] = &[ModelEntry {
 
 /// The manifest entry of `id`.
 pub fn entry(id: &str) -> Result<&'static ModelEntry> {
-    MANIFEST.iter().find(|e| e.id == id).ok_or_else(|| WeightsError::UnknownModel {
-        id: id.to_string(),
-        known: MANIFEST.iter().map(|e| e.id).collect::<Vec<_>>().join(", "),
-    })
+    MANIFEST
+        .iter()
+        .find(|e| e.id == id)
+        .ok_or_else(|| WeightsError::UnknownModel {
+            id: id.to_string(),
+            known: MANIFEST.iter().map(|e| e.id).collect::<Vec<_>>().join(", "),
+        })
 }
 
 #[cfg(test)]
@@ -64,7 +67,13 @@ mod tests {
     fn clip_entry_and_unknown_id() {
         let e = entry("clip-vit-b32").unwrap();
         assert_eq!(e.repo, "openai/clip-vit-base-patch32");
-        assert_eq!(e.files().collect::<Vec<_>>(), ["model.safetensors", "tokenizer.json", "config.json"]);
-        assert!(entry("nope").unwrap_err().to_string().contains("clip-vit-b32"));
+        assert_eq!(
+            e.files().collect::<Vec<_>>(),
+            ["model.safetensors", "tokenizer.json", "config.json"]
+        );
+        assert!(entry("nope")
+            .unwrap_err()
+            .to_string()
+            .contains("clip-vit-b32"));
     }
 }

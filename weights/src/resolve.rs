@@ -13,7 +13,12 @@ pub fn hub_cache_dir() -> Option<PathBuf> {
     if let Some(p) = std::env::var_os("HF_HOME") {
         return Some(PathBuf::from(p).join("hub"));
     }
-    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache").join("huggingface").join("hub"))
+    std::env::var_os("HOME").map(|h| {
+        PathBuf::from(h)
+            .join(".cache")
+            .join("huggingface")
+            .join("hub")
+    })
 }
 
 /// Where each file of a model was found.
@@ -28,12 +33,20 @@ pub struct ResolvedFiles {
 impl ResolvedFiles {
     /// Path of one file of the entry.
     pub fn path(&self, file: &str) -> Option<&Path> {
-        self.paths.iter().find(|(f, _)| f == file).map(|(_, p)| p.as_path())
+        self.paths
+            .iter()
+            .find(|(f, _)| f == file)
+            .map(|(_, p)| p.as_path())
     }
 
     /// Paths of the weights files.
     pub fn weights(&self) -> Vec<PathBuf> {
-        self.entry.weights.iter().filter_map(|f| self.path(f)).map(Path::to_path_buf).collect()
+        self.entry
+            .weights
+            .iter()
+            .filter_map(|f| self.path(f))
+            .map(Path::to_path_buf)
+            .collect()
     }
 }
 
@@ -49,7 +62,10 @@ pub struct Resolver {
 impl Resolver {
     /// A resolver with an optional explicit directory and the environment's hub cache.
     pub fn new(weights_dir: Option<PathBuf>) -> Self {
-        Self { weights_dir, hub_cache: hub_cache_dir() }
+        Self {
+            weights_dir,
+            hub_cache: hub_cache_dir(),
+        }
     }
 
     /// Candidate paths for `file`, in search order.
@@ -67,7 +83,9 @@ impl Resolver {
             let commit = if is_commit(entry.revision) {
                 Some(entry.revision.to_string())
             } else {
-                std::fs::read_to_string(repo_dir.join("refs").join(entry.revision)).ok().map(|s| s.trim().to_string())
+                std::fs::read_to_string(repo_dir.join("refs").join(entry.revision))
+                    .ok()
+                    .map(|s| s.trim().to_string())
             };
             match commit {
                 Some(c) => out.push(repo_dir.join("snapshots").join(c).join(file)),
@@ -92,13 +110,20 @@ impl Resolver {
                         searched: if cands.is_empty() {
                             "nowhere (no --weights-dir and no hub cache)".to_string()
                         } else {
-                            cands.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join("; ")
+                            cands
+                                .iter()
+                                .map(|p| p.display().to_string())
+                                .collect::<Vec<_>>()
+                                .join("; ")
                         },
                     })
                 }
             }
         }
-        Ok(ResolvedFiles { entry: *entry, paths })
+        Ok(ResolvedFiles {
+            entry: *entry,
+            paths,
+        })
     }
 
     /// Downloads the files of `entry` into the hub cache (or `self.hub_cache`) and resolves them.
@@ -117,13 +142,20 @@ impl Resolver {
             builder = builder.with_cache_dir(c.clone());
         }
         let api = builder.build().map_err(|e| err("-", &e))?;
-        let repo = api.repo(Repo::with_revision(entry.repo.to_string(), RepoType::Model, entry.revision.to_string()));
+        let repo = api.repo(Repo::with_revision(
+            entry.repo.to_string(),
+            RepoType::Model,
+            entry.revision.to_string(),
+        ));
         let mut paths = Vec::new();
         for file in entry.files() {
             let p = repo.get(file).map_err(|e| err(file, &e))?;
             paths.push((file.to_string(), p));
         }
-        Ok(ResolvedFiles { entry: *entry, paths })
+        Ok(ResolvedFiles {
+            entry: *entry,
+            paths,
+        })
     }
 }
 
@@ -145,21 +177,40 @@ mod tests {
         let snap = cache.join("models--openai--clip-vit-base-patch32/snapshots/abc123");
         std::fs::create_dir_all(&snap).unwrap();
         std::fs::create_dir_all(cache.join("models--openai--clip-vit-base-patch32/refs")).unwrap();
-        std::fs::write(cache.join("models--openai--clip-vit-base-patch32/refs/main"), "abc123\n").unwrap();
+        std::fs::write(
+            cache.join("models--openai--clip-vit-base-patch32/refs/main"),
+            "abc123\n",
+        )
+        .unwrap();
         for f in ["model.safetensors", "tokenizer.json", "config.json"] {
             std::fs::write(snap.join(f), "x").unwrap();
         }
         std::fs::create_dir_all(dir.join("clip-vit-b32")).unwrap();
         std::fs::write(dir.join("clip-vit-b32/model.safetensors"), "y").unwrap();
-        let r = Resolver { weights_dir: Some(dir.clone()), hub_cache: Some(cache.clone()) };
+        let r = Resolver {
+            weights_dir: Some(dir.clone()),
+            hub_cache: Some(cache.clone()),
+        };
         let found = r.resolve(e).unwrap();
-        assert_eq!(found.path("model.safetensors").unwrap(), dir.join("clip-vit-b32/model.safetensors"));
-        assert_eq!(found.path("tokenizer.json").unwrap(), snap.join("tokenizer.json"));
-        assert_eq!(found.weights(), vec![dir.join("clip-vit-b32/model.safetensors")]);
+        assert_eq!(
+            found.path("model.safetensors").unwrap(),
+            dir.join("clip-vit-b32/model.safetensors")
+        );
+        assert_eq!(
+            found.path("tokenizer.json").unwrap(),
+            snap.join("tokenizer.json")
+        );
+        assert_eq!(
+            found.weights(),
+            vec![dir.join("clip-vit-b32/model.safetensors")]
+        );
 
         std::fs::remove_file(snap.join("config.json")).unwrap();
         let msg = r.resolve(e).unwrap_err().to_string();
-        assert!(msg.contains("config.json") && msg.contains("snapshots/abc123"), "{msg}");
+        assert!(
+            msg.contains("config.json") && msg.contains("snapshots/abc123"),
+            "{msg}"
+        );
         let none = Resolver::default().resolve(e).unwrap_err().to_string();
         assert!(none.contains("nowhere"), "{none}");
     }

@@ -1,17 +1,23 @@
 //! Loading the tiny CLIP fixture (made by tools/parity/clip.py) through the load report.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use candle_core::{DType, Device, Tensor};
 use std::path::PathBuf;
 use tog_clip::{ClipConfig, ClipModel};
 use tog_weights::load_safetensors;
 
 fn tiny(file: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/clip/tiny").join(file)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/fixtures/clip/tiny")
+        .join(file)
 }
 
 fn build(files: &[PathBuf]) -> tog_weights::Result<(ClipModel, tog_weights::LoadReport)> {
     let cfg = ClipConfig::from_json_file(tiny("config.json")).unwrap();
-    load_safetensors(files, DType::F32, &Device::Cpu, |vb| ClipModel::new(&cfg, vb))
+    load_safetensors(files, DType::F32, &Device::Cpu, |vb| {
+        ClipModel::new(&cfg, vb)
+    })
 }
 
 #[test]
@@ -26,24 +32,44 @@ fn full_checkpoint_loads_with_a_clean_report() {
 fn missing_mis_shaped_and_unused_tensors_are_reported() {
     let mut t = candle_core::safetensors::load(tiny("model.safetensors"), &Device::Cpu).unwrap();
     t.remove("text_model.final_layer_norm.bias").unwrap();
-    let w = t.remove("vision_model.encoder.layers.1.mlp.fc1.weight").unwrap();
-    t.insert("vision_model.encoder.layers.1.mlp.fc1.weight".into(), w.t().unwrap().contiguous().unwrap());
+    let w = t
+        .remove("vision_model.encoder.layers.1.mlp.fc1.weight")
+        .unwrap();
+    t.insert(
+        "vision_model.encoder.layers.1.mlp.fc1.weight".into(),
+        w.t().unwrap().contiguous().unwrap(),
+    );
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("broken.safetensors");
     candle_core::safetensors::save(&t, &bad).unwrap();
-    let msg = build(&[bad.clone()]).unwrap_err().to_string();
-    assert!(msg.contains("missing tensor text_model.final_layer_norm.bias"), "{msg}");
-    assert!(msg.contains("vision_model.encoder.layers.1.mlp.fc1.weight") && msg.contains("[48, 96]"), "{msg}");
+    let msg = build(std::slice::from_ref(&bad)).unwrap_err().to_string();
+    assert!(
+        msg.contains("missing tensor text_model.final_layer_norm.bias"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("vision_model.encoder.layers.1.mlp.fc1.weight") && msg.contains("[48, 96]"),
+        "{msg}"
+    );
     assert!(msg.contains(&bad.display().to_string()), "{msg}");
 
-    let mut extra = candle_core::safetensors::load(tiny("model.safetensors"), &Device::Cpu).unwrap();
-    extra.insert("text_model.embeddings.position_ids".into(), Tensor::zeros((1, 77), DType::I64, &Device::Cpu).unwrap());
+    let mut extra =
+        candle_core::safetensors::load(tiny("model.safetensors"), &Device::Cpu).unwrap();
+    extra.insert(
+        "text_model.embeddings.position_ids".into(),
+        Tensor::zeros((1, 77), DType::I64, &Device::Cpu).unwrap(),
+    );
     let with_extra = tmp.path().join("extra.safetensors");
     candle_core::safetensors::save(&extra, &with_extra).unwrap();
     let (_, report) = build(&[with_extra]).unwrap();
-    assert_eq!(report.unused.iter().collect::<Vec<_>>(), ["text_model.embeddings.position_ids"]);
+    assert_eq!(
+        report.unused.iter().collect::<Vec<_>>(),
+        ["text_model.embeddings.position_ids"]
+    );
 
     let unreadable = tmp.path().join("nope.safetensors");
-    let msg = build(&[unreadable.clone()]).unwrap_err().to_string();
+    let msg = build(std::slice::from_ref(&unreadable))
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("nope.safetensors"), "{msg}");
 }

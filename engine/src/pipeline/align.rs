@@ -110,10 +110,13 @@ fn rotation_map(w: usize, h: usize, angle_deg: f64) -> Result<Vec<u32>> {
     Ok(map)
 }
 
+/// Cached rotation maps by (width, height, angle bits).
+type RotationMaps = HashMap<(usize, usize, u64), Arc<Vec<u32>>>;
+
 /// Rotation maps are the same for every query (same crop side, same
 /// angles), so they are kept; the cache is bounded and cleared when full.
 fn cached_rotation_map(w: usize, h: usize, angle_deg: f64) -> Result<Arc<Vec<u32>>> {
-    static CACHE: OnceLock<Mutex<HashMap<(usize, usize, u64), Arc<Vec<u32>>>>> = OnceLock::new();
+    static CACHE: OnceLock<Mutex<RotationMaps>> = OnceLock::new();
     let key = (w, h, angle_deg.rem_euclid(360.0).to_bits());
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(m) = cache.lock().ok().and_then(|c| c.get(&key).cloned()) {

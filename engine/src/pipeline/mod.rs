@@ -29,7 +29,7 @@ use crate::stages::{
 };
 use crate::tasks::{task_region, RegionBranch, TaskRule};
 use crate::types::{
-    Diagnostic, DiagnosticCode, Grasp, RecognitionTrace, Segment, SsfDecision, Trace,
+    Diagnostic, DiagnosticCode, Grasp, RecognitionTrace, Segment, SsfDecision, StageNames, Trace,
 };
 
 pub mod align;
@@ -250,6 +250,12 @@ impl Pipeline {
         trace.segments_raw = scene.raw.clone();
         trace.ssf = scene.ssf.clone();
         trace.kept = scene.kept.clone();
+        trace.stages = StageNames {
+            segmenter: self.segmenter.name().to_string(),
+            recognizer: self.recognizer.name().to_string(),
+            affordance: self.affordance.name().to_string(),
+            proposer: self.proposer.name().to_string(),
+        };
         let diag =
             |t: &mut Trace, code, msg: String| t.diagnostics.push(Diagnostic::new(code, msg));
 
@@ -280,6 +286,7 @@ impl Pipeline {
         trace.object_mask = Some(target.mask.clone());
 
         let region = task_region(&entry.object_mask, &entry.affordances, &rule)?;
+        trace.reference_region = serde_json::to_value(&region.branch).ok();
         for d in &region.diagnostics {
             let code = match region.branch {
                 RegionBranch::SubtractFallbackWhole(_) => DiagnosticCode::MissingAffordance,

@@ -25,12 +25,18 @@ fn pc_popcnt(w: &[u64]) -> u64 {
 
 #[target_feature(enable = "popcnt")]
 fn and_popcnt(a: &[u64], b: &[u64]) -> u64 {
-    a.iter().zip(b).map(|(x, y)| (x & y).count_ones() as u64).sum()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x & y).count_ones() as u64)
+        .sum()
 }
 
 #[target_feature(enable = "popcnt")]
 fn andnot_popcnt(a: &[u64], b: &[u64]) -> u64 {
-    a.iter().zip(b).map(|(x, y)| (x & !y).count_ones() as u64).sum()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x & !y).count_ones() as u64)
+        .sum()
 }
 
 #[target_feature(enable = "popcnt")]
@@ -98,7 +104,11 @@ fn load256(p: &[u64], i: usize) -> __m256i {
 #[target_feature(enable = "avx2,popcnt")]
 #[inline]
 fn count_avx2<const OP: u8>(a: &[u64], b: &[u64]) -> u64 {
-    let n = if OP == 0 { a.len() } else { a.len().min(b.len()) };
+    let n = if OP == 0 {
+        a.len()
+    } else {
+        a.len().min(b.len())
+    };
     let mut acc0 = _mm256_setzero_si256();
     let mut acc1 = _mm256_setzero_si256();
     let mut i = 0;
@@ -190,7 +200,11 @@ fn load512_tail(p: &[u64], i: usize) -> __m512i {
 #[target_feature(enable = "avx512f,avx512vpopcntdq,popcnt")]
 #[inline]
 fn count_avx512<const OP: u8>(a: &[u64], b: &[u64]) -> u64 {
-    let n = if OP == 0 { a.len() } else { a.len().min(b.len()) };
+    let n = if OP == 0 {
+        a.len()
+    } else {
+        a.len().min(b.len())
+    };
     let (a, b) = (&a[..n], if OP == 0 { b } else { &b[..n] });
     let mut acc0 = _mm512_setzero_si512();
     let mut acc1 = _mm512_setzero_si512();

@@ -40,7 +40,11 @@ pub(crate) fn transpose_bits(src: &[u64], rows: usize, cols: usize, src_wpr: usi
             let nc = (cols - c0).min(64);
             let mut any = 0u64;
             for (r, slot) in block.iter_mut().enumerate() {
-                *slot = if r < nr { src[(r0 + r) * src_wpr + cb] } else { 0 };
+                *slot = if r < nr {
+                    src[(r0 + r) * src_wpr + cb]
+                } else {
+                    0
+                };
                 any |= *slot;
             }
             if any == 0 {
@@ -66,7 +70,11 @@ pub(crate) fn scan_runs(buf: &[u64], rows: usize, cols: usize, wpc: usize) -> Ve
         let col = &buf[x * wpc..(x + 1) * wpc];
         for (j, &word) in col.iter().enumerate() {
             let nbits = (rows - j * 64).min(64) as u32;
-            let valid = if nbits == 64 { !0u64 } else { (1u64 << nbits) - 1 };
+            let valid = if nbits == 64 {
+                !0u64
+            } else {
+                (1u64 << nbits) - 1
+            };
             if word == cur & valid {
                 run += nbits;
                 continue;

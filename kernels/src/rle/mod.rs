@@ -6,11 +6,16 @@
 //! pycocotools' `RLE` (`maskApi.c`): [`Rle::encode`] gives the same counts as
 //! `mask.encode`, [`Rle::to_compressed`] the same bytes as its `counts`
 //! string, [`Rle::to_bbox`] the same box as `toBbox`, [`Rle::iou`] the same
-//! value as `mask.iou` (crowd or not) and [`Rle::merge`] the same counts as
-//! `mask.merge`.
+//! value as `mask.iou` (crowd or not), [`iou_matrix`] the same matrix and
+//! [`merge`] the same counts as `mask.merge`.
 //!
 //! Every [`Rle`] is validated on construction: `height * width` fits a
 //! `u32` (as pycocotools' counts do) and the counts sum to `height * width`.
+//! One deliberate difference: for counts with zero-length runs *inside* the
+//! list (never produced by pycocotools' encoders, only by hand-written
+//! uncompressed RLE), pycocotools' merge/IoU walk can stop early when both
+//! inputs hit such a run at the same pixel; here the walk always runs to the
+//! end, so results follow the decoded pixels.
 
 mod bits;
 mod ops;
@@ -119,7 +124,12 @@ impl Rle {
 
     /// Number of set pixels (sum of the odd-indexed runs), as `mask.area`.
     pub fn area(&self) -> u64 {
-        self.counts.iter().skip(1).step_by(2).map(|&c| c as u64).sum()
+        self.counts
+            .iter()
+            .skip(1)
+            .step_by(2)
+            .map(|&c| c as u64)
+            .sum()
     }
 
     /// Bounding box `[x, y, w, h]` exactly as pycocotools' `toBbox`

@@ -12,11 +12,20 @@ use tog_clip::{ClipConfig, ClipModel};
 struct Random;
 
 impl SimpleBackend for Random {
-    fn get(&self, s: Shape, _: &str, _: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+    fn get(
+        &self,
+        s: Shape,
+        _: &str,
+        _: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
         Tensor::randn(0f32, 0.02, s, dev)?.to_dtype(dtype)
     }
     fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
-        Err(candle_core::Error::CannotFindTensor { path: name.to_string() })
+        Err(candle_core::Error::CannotFindTensor {
+            path: name.to_string(),
+        })
     }
     fn contains_tensor(&self, _: &str) -> bool {
         true
@@ -44,10 +53,17 @@ fn main() -> candle_core::Result<()> {
     let vb = VarBuilder::from_backend(Box::new(Random), DType::F32, Device::Cpu);
     let model = ClipModel::new(&cfg, vb)?;
     let threads = rayon::current_num_threads();
-    let runs: usize = std::env::var("BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10);
+    let runs: usize = std::env::var("BENCH_RUNS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10);
     for batch in [1usize, 32] {
         let px = Tensor::randn(0f32, 1.0, (batch, 3, 224, 224), &Device::Cpu)?;
-        let r = if batch == 1 { runs } else { runs.div_ceil(3).max(3) };
+        let r = if batch == 1 {
+            runs
+        } else {
+            runs.div_ceil(3).max(3)
+        };
         let s = time(r, || model.get_image_features(&px).map(|_| ()))?;
         println!("{{\"impl\":\"tog\",\"case\":\"image_b{batch}\",\"threads\":{threads},\"median_s\":{s:.5}}}");
     }
@@ -56,7 +72,9 @@ fn main() -> candle_core::Result<()> {
         let mut ids: Vec<u32> = (0..len as u32).map(|i| 320 + i * 7).collect();
         ids[0] = 49406;
         ids[len - 1] = 49407;
-        let s = time(runs, || model.text_features_from_ids(&ids, 1, len).map(|_| ()))?;
+        let s = time(runs, || {
+            model.text_features_from_ids(&ids, 1, len).map(|_| ())
+        })?;
         println!("{{\"impl\":\"tog\",\"case\":\"text_b1_len{len}\",\"threads\":{threads},\"median_s\":{s:.5}}}");
     }
     Ok(())

@@ -113,17 +113,24 @@ impl ClipConfig {
 
     /// Parses transformers' `config.json` text.
     pub fn from_json_str(json: &str, origin: &Path) -> Result<Self> {
-        let cfg: Self = serde_json::from_str(json)
-            .map_err(|e| ClipError::Config { path: origin.to_path_buf(), message: e.to_string() })?;
-        cfg.validate().map_err(|message| ClipError::Config { path: origin.to_path_buf(), message })?;
+        let cfg: Self = serde_json::from_str(json).map_err(|e| ClipError::Config {
+            path: origin.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        cfg.validate().map_err(|message| ClipError::Config {
+            path: origin.to_path_buf(),
+            message,
+        })?;
         Ok(cfg)
     }
 
     /// Reads transformers' `config.json`.
     pub fn from_json_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ClipError::Config { path: path.to_path_buf(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ClipError::Config {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
         Self::from_json_str(&text, path)
     }
 
@@ -131,17 +138,28 @@ impl ClipConfig {
         let (t, v) = (&self.text_config, &self.vision_config);
         for (what, act) in [("text", &t.hidden_act), ("vision", &v.hidden_act)] {
             if act != "quick_gelu" {
-                return Err(format!("{what} hidden_act {act:?} is not supported (only quick_gelu)"));
+                return Err(format!(
+                    "{what} hidden_act {act:?} is not supported (only quick_gelu)"
+                ));
             }
         }
         if t.num_attention_heads == 0 || t.hidden_size % t.num_attention_heads != 0 {
-            return Err(format!("text hidden_size {} not divisible by {} heads", t.hidden_size, t.num_attention_heads));
+            return Err(format!(
+                "text hidden_size {} not divisible by {} heads",
+                t.hidden_size, t.num_attention_heads
+            ));
         }
         if v.num_attention_heads == 0 || v.hidden_size % v.num_attention_heads != 0 {
-            return Err(format!("vision hidden_size {} not divisible by {} heads", v.hidden_size, v.num_attention_heads));
+            return Err(format!(
+                "vision hidden_size {} not divisible by {} heads",
+                v.hidden_size, v.num_attention_heads
+            ));
         }
         if v.patch_size == 0 || v.image_size % v.patch_size != 0 {
-            return Err(format!("image_size {} not a multiple of patch_size {}", v.image_size, v.patch_size));
+            return Err(format!(
+                "image_size {} not a multiple of patch_size {}",
+                v.image_size, v.patch_size
+            ));
         }
         Ok(())
     }

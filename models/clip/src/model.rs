@@ -6,7 +6,9 @@
 use crate::config::{ClipConfig, ClipTextConfig, ClipVisionConfig};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
-use tog_nn::dense::{add_assign, multi_head_attention, quick_gelu, to_vec, AttentionShape, LayerNorm, Linear};
+use tog_nn::dense::{
+    add_assign, multi_head_attention, quick_gelu, to_vec, AttentionShape, LayerNorm, Linear,
+};
 
 /// One pre-norm transformer block (`encoder.layers.N`).
 #[derive(Clone, Debug)]
@@ -46,7 +48,13 @@ impl EncoderLayer {
         let rows = batch * seq;
         let h = self.layer_norm1.forward(x)?;
         let qkv = self.qkv.forward(&h, rows)?;
-        let shape = AttentionShape { batch, seq, heads: self.heads, head_dim: width / self.heads, causal };
+        let shape = AttentionShape {
+            batch,
+            seq,
+            heads: self.heads,
+            head_dim: width / self.heads,
+            causal,
+        };
         let a = multi_head_attention(&qkv, shape)?;
         add_assign(x, &self.out_proj.forward(&a, rows)?)?;
         let h = self.layer_norm2.forward(x)?;
@@ -56,9 +64,18 @@ impl EncoderLayer {
     }
 }
 
-fn encoder(layers: usize, width: usize, mlp: usize, heads: usize, eps: f64, vb: VarBuilder) -> Result<Vec<EncoderLayer>> {
+fn encoder(
+    layers: usize,
+    width: usize,
+    mlp: usize,
+    heads: usize,
+    eps: f64,
+    vb: VarBuilder,
+) -> Result<Vec<EncoderLayer>> {
     let vb = vb.pp("encoder").pp("layers");
-    (0..layers).map(|i| EncoderLayer::new(width, mlp, heads, eps, vb.pp(i))).collect()
+    (0..layers)
+        .map(|i| EncoderLayer::new(width, mlp, heads, eps, vb.pp(i)))
+        .collect()
 }
 
 /// `vision_model`: patch embedding, class token, pre-norm, encoder, post-norm of the class token.
@@ -84,9 +101,18 @@ impl VisionTransformer {
         Ok(Self {
             patch_embedding: Linear::from_parts(conv, None, ch * p * p, d)?,
             class_embedding: to_vec(&emb.get(d, "class_embedding")?)?,
-            position_embedding: to_vec(&emb.pp("position_embedding").get((positions, d), "weight")?)?,
+            position_embedding: to_vec(
+                &emb.pp("position_embedding").get((positions, d), "weight")?,
+            )?,
             pre_layrnorm: LayerNorm::load(d, c.layer_norm_eps as f32, vb.pp("pre_layrnorm"))?,
-            layers: encoder(c.num_hidden_layers, d, c.intermediate_size, c.num_attention_heads, c.layer_norm_eps, vb.clone())?,
+            layers: encoder(
+                c.num_hidden_layers,
+                d,
+                c.intermediate_size,
+                c.num_attention_heads,
+                c.layer_norm_eps,
+                vb.clone(),
+            )?,
             post_layernorm: LayerNorm::load(d, c.layer_norm_eps as f32, vb.pp("post_layernorm"))?,
             cfg: c.clone(),
         })
@@ -97,7 +123,12 @@ impl VisionTransformer {
         let c = &self.cfg;
         let (b, ch, hgt, wid) = pixel_values.dims4()?;
         if ch != c.num_channels || hgt != c.image_size || wid != c.image_size {
-            bail!("vision input is {:?}, expected (B, {}, {s}, {s})", pixel_values.dims(), c.num_channels, s = c.image_size);
+            bail!(
+                "vision input is {:?}, expected (B, {}, {s}, {s})",
+                pixel_values.dims(),
+                c.num_channels,
+                s = c.image_size
+            );
         }
         let (p, g, d) = (c.patch_size, c.image_size / c.patch_size, c.hidden_size);
         let np = g * g;
@@ -111,15 +142,26 @@ impl VisionTransformer {
         let seq = np + 1;
         let mut x = Vec::with_capacity(b * seq * d);
         for img in 0..b {
-            x.extend(self.class_embedding.iter().zip(&self.position_embedding[..d]).map(|(a, b)| a + b));
+            x.extend(
+                self.class_embedding
+                    .iter()
+                    .zip(&self.position_embedding[..d])
+                    .map(|(a, b)| a + b),
+            );
             let rows = &embedded[img * np * d..(img + 1) * np * d];
-            x.extend(rows.iter().zip(&self.position_embedding[d..]).map(|(a, b)| a + b));
+            x.extend(
+                rows.iter()
+                    .zip(&self.position_embedding[d..])
+                    .map(|(a, b)| a + b),
+            );
         }
         let mut x = self.pre_layrnorm.forward(&x)?;
         for layer in &self.layers {
             layer.forward(&mut x, b, seq, false)?;
         }
-        let cls: Vec<f32> = (0..b).flat_map(|i| x[i * seq * d..i * seq * d + d].iter().copied()).collect();
+        let cls: Vec<f32> = (0..b)
+            .flat_map(|i| x[i * seq * d..i * seq * d + d].iter().copied())
+            .collect();
         Ok((b, self.post_layernorm.forward(&cls)?))
     }
 }
@@ -141,9 +183,23 @@ impl TextTransformer {
         let emb = vb.pp("embeddings");
         Ok(Self {
             token_embedding: to_vec(&emb.pp("token_embedding").get((c.vocab_size, d), "weight")?)?,
-            position_embedding: to_vec(&emb.pp("position_embedding").get((c.max_position_embeddings, d), "weight")?)?,
-            layers: encoder(c.num_hidden_layers, d, c.intermediate_size, c.num_attention_heads, c.layer_norm_eps, vb.clone())?,
-            final_layer_norm: LayerNorm::load(d, c.layer_norm_eps as f32, vb.pp("final_layer_norm"))?,
+            position_embedding: to_vec(
+                &emb.pp("position_embedding")
+                    .get((c.max_position_embeddings, d), "weight")?,
+            )?,
+            layers: encoder(
+                c.num_hidden_layers,
+                d,
+                c.intermediate_size,
+                c.num_attention_heads,
+                c.layer_norm_eps,
+                vb.clone(),
+            )?,
+            final_layer_norm: LayerNorm::load(
+                d,
+                c.layer_norm_eps as f32,
+                vb.pp("final_layer_norm"),
+            )?,
             cfg: c.clone(),
         })
     }
@@ -153,17 +209,22 @@ impl TextTransformer {
     /// OpenAI checkpoints), else the first `eos_token_id`.
     pub fn pooled_position(&self, ids: &[u32]) -> Result<usize> {
         let pos = if self.cfg.eos_token_id == 2 {
-            ids.iter().enumerate().fold(None, |best: Option<(usize, u32)>, (i, &v)| match best {
-                Some((_, bv)) if bv >= v => best,
-                _ => Some((i, v)),
-            })
-            .map(|(i, _)| i)
+            ids.iter()
+                .enumerate()
+                .fold(None, |best: Option<(usize, u32)>, (i, &v)| match best {
+                    Some((_, bv)) if bv >= v => best,
+                    _ => Some((i, v)),
+                })
+                .map(|(i, _)| i)
         } else {
             ids.iter().position(|&v| v == self.cfg.eos_token_id)
         };
         match pos {
             Some(p) => Ok(p),
-            None => bail!("token sequence {ids:?} has no end-of-text token {}", self.cfg.eos_token_id),
+            None => bail!(
+                "token sequence {ids:?} has no end-of-text token {}",
+                self.cfg.eos_token_id
+            ),
         }
     }
 
@@ -175,24 +236,46 @@ impl TextTransformer {
         let c = &self.cfg;
         let d = c.hidden_size;
         if ids.len() != batch * seq || seq == 0 || seq > c.max_position_embeddings {
-            bail!("text input has {} ids for {batch} x {seq} (context {})", ids.len(), c.max_position_embeddings);
+            bail!(
+                "text input has {} ids for {batch} x {seq} (context {})",
+                ids.len(),
+                c.max_position_embeddings
+            );
         }
         if let Some(&bad) = ids.iter().find(|&&v| v as usize >= c.vocab_size) {
-            bail!("token id {bad} is outside the vocabulary of {}", c.vocab_size);
+            bail!(
+                "token id {bad} is outside the vocabulary of {}",
+                c.vocab_size
+            );
         }
-        let pooled: Vec<usize> = ids.chunks(seq).map(|s| self.pooled_position(s)).collect::<Result<_>>()?;
+        let pooled: Vec<usize> = ids
+            .chunks(seq)
+            .map(|s| self.pooled_position(s))
+            .collect::<Result<_>>()?;
         let used = pooled.iter().max().map_or(seq, |&m| m + 1);
         let mut x = Vec::with_capacity(batch * used * d);
         for row in ids.chunks(seq) {
             for (t, &id) in row[..used].iter().enumerate() {
                 let tok = &self.token_embedding[id as usize * d..(id as usize + 1) * d];
-                x.extend(tok.iter().zip(&self.position_embedding[t * d..(t + 1) * d]).map(|(a, b)| a + b));
+                x.extend(
+                    tok.iter()
+                        .zip(&self.position_embedding[t * d..(t + 1) * d])
+                        .map(|(a, b)| a + b),
+                );
             }
         }
         for layer in &self.layers {
             layer.forward(&mut x, batch, used, true)?;
         }
-        let sel: Vec<f32> = pooled.iter().enumerate().flat_map(|(b, &p)| x[(b * used + p) * d..(b * used + p + 1) * d].iter().copied()).collect();
+        let sel: Vec<f32> = pooled
+            .iter()
+            .enumerate()
+            .flat_map(|(b, &p)| {
+                x[(b * used + p) * d..(b * used + p + 1) * d]
+                    .iter()
+                    .copied()
+            })
+            .collect();
         self.final_layer_norm.forward(&sel)
     }
 }
@@ -216,9 +299,22 @@ impl ClipModel {
         Ok(Self {
             vision_model: VisionTransformer::new(v, vb.pp("vision_model"))?,
             text_model: TextTransformer::new(t, vb.pp("text_model"))?,
-            visual_projection: Linear::load(v.hidden_size, cfg.projection_dim, false, vb.pp("visual_projection"))?,
-            text_projection: Linear::load(t.hidden_size, cfg.projection_dim, false, vb.pp("text_projection"))?,
-            logit_scale: vb.get((), "logit_scale")?.to_dtype(DType::F32)?.to_scalar::<f32>()?,
+            visual_projection: Linear::load(
+                v.hidden_size,
+                cfg.projection_dim,
+                false,
+                vb.pp("visual_projection"),
+            )?,
+            text_projection: Linear::load(
+                t.hidden_size,
+                cfg.projection_dim,
+                false,
+                vb.pp("text_projection"),
+            )?,
+            logit_scale: vb
+                .get((), "logit_scale")?
+                .to_dtype(DType::F32)?
+                .to_scalar::<f32>()?,
             cfg: cfg.clone(),
         })
     }
@@ -274,7 +370,11 @@ impl ClipModel {
     }
 
     /// `(Bi, P)` image and `(Bt, P)` text features → `(Bi, Bt)` `logit_scale · cos`.
-    pub fn logits_per_image(&self, image_features: &Tensor, text_features: &Tensor) -> Result<Tensor> {
+    pub fn logits_per_image(
+        &self,
+        image_features: &Tensor,
+        text_features: &Tensor,
+    ) -> Result<Tensor> {
         let i = l2_normalize(image_features)?;
         let t = l2_normalize(text_features)?;
         i.matmul(&t.t()?)? * f64::from(self.logit_scale())
@@ -289,6 +389,10 @@ pub fn l2_normalize(x: &Tensor) -> Result<Tensor> {
 fn ids_u32(t: &Tensor) -> Result<Vec<u32>> {
     let v = t.to_dtype(DType::I64)?.flatten_all()?.to_vec1::<i64>()?;
     v.into_iter()
-        .map(|x| u32::try_from(x).map_err(|_| candle_core::Error::Msg(format!("token id {x} is negative or too large"))))
+        .map(|x| {
+            u32::try_from(x).map_err(|_| {
+                candle_core::Error::Msg(format!("token id {x} is negative or too large"))
+            })
+        })
         .collect()
 }

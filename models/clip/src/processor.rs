@@ -36,7 +36,11 @@ impl Default for ClipImageProcessor {
 impl ClipImageProcessor {
     /// The OpenAI processor for a model with `size × size` input.
     pub fn new(size: usize) -> Self {
-        Self { size, mean: OPENAI_CLIP_MEAN, std: OPENAI_CLIP_STD }
+        Self {
+            size,
+            mean: OPENAI_CLIP_MEAN,
+            std: OPENAI_CLIP_STD,
+        }
     }
 
     /// Short side to `size` (long side truncated as torchvision does), then the centre
@@ -44,10 +48,17 @@ impl ClipImageProcessor {
     pub fn resize_and_crop(&self, img: &RgbImage) -> Result<RgbImage> {
         let (w, h) = (img.width() as usize, img.height() as usize);
         if w == 0 || h == 0 || self.size == 0 {
-            return Err(ClipError::Input(format!("cannot preprocess a {w}x{h} image to {}", self.size)));
+            return Err(ClipError::Input(format!(
+                "cannot preprocess a {w}x{h} image to {}",
+                self.size
+            )));
         }
         let s = self.size;
-        let (nw, nh) = if w <= h { (s, (s as f64 * h as f64 / w as f64) as usize) } else { ((s as f64 * w as f64 / h as f64) as usize, s) };
+        let (nw, nh) = if w <= h {
+            (s, (s as f64 * h as f64 / w as f64) as usize)
+        } else {
+            ((s as f64 * w as f64 / h as f64) as usize, s)
+        };
         let resized = if (nw, nh) == (w, h) {
             img.as_raw().clone()
         } else {
@@ -60,14 +71,18 @@ impl ClipImageProcessor {
             let row = &resized[(y * nw + left) * 3..(y * nw + left + s) * 3];
             out.extend_from_slice(row);
         }
-        RgbImage::from_raw(s as u32, s as u32, out).ok_or_else(|| ClipError::Input("crop buffer size".into()))
+        RgbImage::from_raw(s as u32, s as u32, out)
+            .ok_or_else(|| ClipError::Input("crop buffer size".into()))
     }
 
     /// `(x / 255 - mean) / std`, channels first, appended to `out` (`3·size²` values).
     pub fn normalize_into(&self, crop: &RgbImage, out: &mut Vec<f32>) {
         let raw = crop.as_raw();
         for c in 0..3 {
-            out.extend(raw.chunks_exact(3).map(|px| (f32::from(px[c]) / 255.0 - self.mean[c]) / self.std[c]));
+            out.extend(
+                raw.chunks_exact(3)
+                    .map(|px| (f32::from(px[c]) / 255.0 - self.mean[c]) / self.std[c]),
+            );
         }
     }
 
@@ -78,6 +93,10 @@ impl ClipImageProcessor {
             let crop = self.resize_and_crop(img)?;
             self.normalize_into(&crop, &mut data);
         }
-        Ok(Tensor::from_vec(data, (images.len(), 3, self.size, self.size), &Device::Cpu)?)
+        Ok(Tensor::from_vec(
+            data,
+            (images.len(), 3, self.size, self.size),
+            &Device::Cpu,
+        )?)
     }
 }

@@ -29,10 +29,18 @@ pub struct Scores {
 /// `[x1, y1, x2, y2)` (pixels outside the image read as black, as Pillow's
 /// `crop`) and centre-pads (or centre-crops) the result to `size × size`
 /// with black, the odd remainder going to the left/top.
-pub fn mask_crop_pad(image: &RgbImage, mask: &[bool], bbox: [i64; 4], size: u32) -> Result<RgbImage> {
+pub fn mask_crop_pad(
+    image: &RgbImage,
+    mask: &[bool],
+    bbox: [i64; 4],
+    size: u32,
+) -> Result<RgbImage> {
     let (w, h) = (i64::from(image.width()), i64::from(image.height()));
     if mask.len() as i64 != w * h {
-        return Err(ClipError::Input(format!("mask has {} pixels, image is {w}x{h}", mask.len())));
+        return Err(ClipError::Input(format!(
+            "mask has {} pixels, image is {w}x{h}",
+            mask.len()
+        )));
     }
     let [x1, y1, x2, y2] = bbox;
     let (cw, ch) = (x2 - x1, y2 - y1);
@@ -78,7 +86,15 @@ impl ZeroShotRecognizer {
     /// and the OpenAI processor at the model's input size.
     pub fn new(model: ClipModel, tokenizer: ClipTokenizer) -> Self {
         let processor = ClipImageProcessor::new(model.config().vision_config.image_size);
-        Self { model, tokenizer, processor, pad_size: 256, batch_size: 32, logit_scale: 100.0, text_cache: Mutex::new(HashMap::new()) }
+        Self {
+            model,
+            tokenizer,
+            processor,
+            pad_size: 256,
+            batch_size: 32,
+            logit_scale: 100.0,
+            text_cache: Mutex::new(HashMap::new()),
+        }
     }
 
     /// The underlying model.
@@ -130,30 +146,56 @@ impl ZeroShotRecognizer {
     pub fn score_features(&self, images: &[Vec<f32>], description: &str) -> Result<Scores> {
         let text = self.text_features(description)?;
         if let Some(bad) = images.iter().find(|i| i.len() != text.len()) {
-            return Err(ClipError::Input(format!("image feature of width {} vs text width {}", bad.len(), text.len())));
+            return Err(ClipError::Input(format!(
+                "image feature of width {} vs text width {}",
+                bad.len(),
+                text.len()
+            )));
         }
-        let cosine: Vec<f32> = images.iter().map(|i| i.iter().zip(&text).map(|(a, b)| a * b).sum()).collect();
+        let cosine: Vec<f32> = images
+            .iter()
+            .map(|i| i.iter().zip(&text).map(|(a, b)| a * b).sum())
+            .collect();
         let logits: Vec<f32> = cosine.iter().map(|c| c * self.logit_scale).collect();
         let max = logits.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         let exp: Vec<f32> = logits.iter().map(|v| (v - max).exp()).collect();
         let z: f32 = exp.iter().sum();
         let scores: Vec<f32> = exp.iter().map(|e| e / z).collect();
-        let best = scores.iter().enumerate().fold(None, |b: Option<(usize, f32)>, (i, &s)| match b {
-            Some((_, bs)) if bs >= s => b,
-            _ => Some((i, s)),
-        });
-        Ok(Scores { scores, cosine, best: best.map(|(i, _)| i) })
+        let best =
+            scores
+                .iter()
+                .enumerate()
+                .fold(None, |b: Option<(usize, f32)>, (i, &s)| match b {
+                    Some((_, bs)) if bs >= s => b,
+                    _ => Some((i, s)),
+                });
+        Ok(Scores {
+            scores,
+            cosine,
+            best: best.map(|(i, _)| i),
+        })
     }
 
     /// Masks, crops and pads each `(mask, box)` segment of `scene`, then [`Self::score`]s them.
-    pub fn score_segments(&self, scene: &RgbImage, segments: &[(&[bool], [i64; 4])], description: &str) -> Result<Scores> {
-        let crops: Vec<RgbImage> =
-            segments.iter().map(|(m, b)| mask_crop_pad(scene, m, *b, self.pad_size)).collect::<Result<_>>()?;
+    pub fn score_segments(
+        &self,
+        scene: &RgbImage,
+        segments: &[(&[bool], [i64; 4])],
+        description: &str,
+    ) -> Result<Scores> {
+        let crops: Vec<RgbImage> = segments
+            .iter()
+            .map(|(m, b)| mask_crop_pad(scene, m, *b, self.pad_size))
+            .collect::<Result<_>>()?;
         self.score(&crops, description)
     }
 }
 
 fn normalized(v: Vec<f32>) -> Vec<f32> {
     let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-    if n > 0.0 { v.into_iter().map(|x| x / n).collect() } else { v }
+    if n > 0.0 {
+        v.into_iter().map(|x| x / n).collect()
+    } else {
+        v
+    }
 }

@@ -24,13 +24,16 @@ impl ClipTokenizer {
     /// Loads `tokenizer.json`; the error names the file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| ClipError::Tokenizer(format!("{}: {e}", path.display())))?;
-        Self::from_bytes(&bytes).map_err(|e| ClipError::Tokenizer(format!("{}: {e}", path.display())))
+        let bytes = std::fs::read(path)
+            .map_err(|e| ClipError::Tokenizer(format!("{}: {e}", path.display())))?;
+        Self::from_bytes(&bytes)
+            .map_err(|e| ClipError::Tokenizer(format!("{}: {e}", path.display())))
     }
 
     /// Parses the contents of a `tokenizer.json`.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
-        let mut inner = Tokenizer::from_bytes(bytes).map_err(|e| ClipError::Tokenizer(e.to_string()))?;
+        let mut inner =
+            Tokenizer::from_bytes(bytes).map_err(|e| ClipError::Tokenizer(e.to_string()))?;
         let pad_id = inner
             .token_to_id("<|endoftext|>")
             .ok_or_else(|| ClipError::Tokenizer("vocabulary has no <|endoftext|> token".into()))?;
@@ -43,7 +46,11 @@ impl ClipTokenizer {
             }))
             .map_err(|e| ClipError::Tokenizer(e.to_string()))?;
         inner.with_padding(None);
-        Ok(Self { inner, pad_id, context_length: CONTEXT_LENGTH })
+        Ok(Self {
+            inner,
+            pad_id,
+            context_length: CONTEXT_LENGTH,
+        })
     }
 
     /// The id used for padding (`<|endoftext|>`, as transformers pads CLIP).
@@ -53,15 +60,26 @@ impl ClipTokenizer {
 
     /// Ids of one text with start/end tokens, at most 77 long (end token kept).
     pub fn encode(&self, text: &str) -> Result<Vec<u32>> {
-        let enc = self.inner.encode(text, true).map_err(|e| ClipError::Tokenizer(format!("{text:?}: {e}")))?;
+        let enc = self
+            .inner
+            .encode(text, true)
+            .map_err(|e| ClipError::Tokenizer(format!("{text:?}: {e}")))?;
         Ok(enc.get_ids().to_vec())
     }
 
     /// Encodes texts and right-pads them with [`Self::pad_id`] to the longest one.
     /// Returns the row-major ids and the common length.
     pub fn encode_batch(&self, texts: &[&str]) -> Result<(Vec<u32>, usize)> {
-        let rows: Vec<Vec<u32>> = texts.iter().map(|t| self.encode(t)).collect::<Result<_>>()?;
-        let seq = rows.iter().map(Vec::len).max().unwrap_or(0).min(self.context_length);
+        let rows: Vec<Vec<u32>> = texts
+            .iter()
+            .map(|t| self.encode(t))
+            .collect::<Result<_>>()?;
+        let seq = rows
+            .iter()
+            .map(Vec::len)
+            .max()
+            .unwrap_or(0)
+            .min(self.context_length);
         let mut ids = Vec::with_capacity(rows.len() * seq);
         for r in rows {
             let n = ids.len();

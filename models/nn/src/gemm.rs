@@ -24,7 +24,13 @@ pub struct MatRef<'a> {
 impl<'a> MatRef<'a> {
     /// A dense row-major `rows × cols` matrix.
     pub fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self { data, rows, cols, row_stride: cols, col_stride: 1 }
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride: cols,
+            col_stride: 1,
+        }
     }
 
     /// The transpose of this view (no copy).
@@ -80,7 +86,13 @@ pub fn matmul(
     threads: Threads,
 ) -> Result<()> {
     if lhs.cols != rhs.rows {
-        bail!("matmul: lhs is {}x{}, rhs is {}x{}", lhs.rows, lhs.cols, rhs.rows, rhs.cols);
+        bail!(
+            "matmul: lhs is {}x{}, rhs is {}x{}",
+            lhs.rows,
+            lhs.cols,
+            rhs.rows,
+            rhs.cols
+        );
     }
     lhs.check("matmul lhs")?;
     rhs.check("matmul rhs")?;
@@ -156,14 +168,28 @@ mod tests {
         let b: Vec<f32> = (0..k * n).map(|i| ((i * 5) % 11) as f32 - 5.0).collect();
         let want = naive(&a, &b, m, k, n);
         let mut got = vec![1.0; m * n];
-        matmul(&mut got, n, false, MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n), Threads::Pool)
-            .unwrap();
+        matmul(
+            &mut got,
+            n,
+            false,
+            MatRef::row_major(&a, m, k),
+            MatRef::row_major(&b, k, n),
+            Threads::Pool,
+        )
+        .unwrap();
         assert_eq!(got, want);
         // b stored transposed (n x k) and viewed through .t()
         let bt: Vec<f32> = (0..n * k).map(|i| b[(i % k) * n + i / k]).collect();
         let mut acc = vec![2.0; m * n];
-        matmul(&mut acc, n, true, MatRef::row_major(&a, m, k), MatRef::row_major(&bt, n, k).t(), Threads::Single)
-            .unwrap();
+        matmul(
+            &mut acc,
+            n,
+            true,
+            MatRef::row_major(&a, m, k),
+            MatRef::row_major(&bt, n, k).t(),
+            Threads::Single,
+        )
+        .unwrap();
         let want2: Vec<f32> = want.iter().map(|v| v + 2.0).collect();
         assert_eq!(acc, want2);
     }
@@ -172,7 +198,21 @@ mod tests {
     fn rejects_out_of_bounds_views() {
         let a = vec![0.0; 10];
         let mut d = vec![0.0; 4];
-        let v = MatRef { data: &a, rows: 2, cols: 6, row_stride: 6, col_stride: 1 };
-        assert!(matmul(&mut d, 2, false, v, MatRef::row_major(&a, 6, 1), Threads::Single).is_err());
+        let v = MatRef {
+            data: &a,
+            rows: 2,
+            cols: 6,
+            row_stride: 6,
+            col_stride: 1,
+        };
+        assert!(matmul(
+            &mut d,
+            2,
+            false,
+            v,
+            MatRef::row_major(&a, 6, 1),
+            Threads::Single
+        )
+        .is_err());
     }
 }

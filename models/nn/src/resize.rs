@@ -44,7 +44,9 @@ fn coeffs(in_size: usize, out_size: usize) -> Coeffs {
         let center = (xx as f64 + 0.5) * scale;
         // Pillow truncates towards zero with a C cast; both bounds are >= -0.5 + 0.5 here.
         let xmin = ((center - support + 0.5).max(0.0)) as usize;
-        let xmax = (((center + support + 0.5) as usize).min(in_size)).saturating_sub(xmin).min(taps);
+        let xmax = (((center + support + 0.5) as usize).min(in_size))
+            .saturating_sub(xmin)
+            .min(taps);
         let mut ww = 0.0;
         for (x, kx) in k.iter_mut().enumerate().take(xmax) {
             let w = cubic((x as f64 + xmin as f64 - center + 0.5) * ss);
@@ -53,13 +55,29 @@ fn coeffs(in_size: usize, out_size: usize) -> Coeffs {
         }
         let row = &mut weights[xx * taps..(xx + 1) * taps];
         for (x, slot) in row.iter_mut().enumerate() {
-            let w = if x < xmax { if ww != 0.0 { k[x] / ww } else { k[x] } } else { 0.0 };
+            let w = if x < xmax {
+                if ww != 0.0 {
+                    k[x] / ww
+                } else {
+                    k[x]
+                }
+            } else {
+                0.0
+            };
             let fixed = w * f64::from(1u32 << PRECISION_BITS);
-            *slot = if fixed < 0.0 { (fixed - 0.5) as i32 } else { (fixed + 0.5) as i32 };
+            *slot = if fixed < 0.0 {
+                (fixed - 0.5) as i32
+            } else {
+                (fixed + 0.5) as i32
+            };
         }
         starts.push(xmin);
     }
-    Coeffs { starts, taps, weights }
+    Coeffs {
+        starts,
+        taps,
+        weights,
+    }
 }
 
 #[inline]
@@ -78,7 +96,10 @@ pub fn resize_bicubic_u8(
     out_height: usize,
 ) -> Result<Vec<u8>> {
     if src.len() != width * height * channels || channels == 0 {
-        bail!("resize: buffer of {} bytes is not {width}x{height}x{channels}", src.len());
+        bail!(
+            "resize: buffer of {} bytes is not {width}x{height}x{channels}",
+            src.len()
+        );
     }
     if width == 0 || height == 0 || out_width == 0 || out_height == 0 {
         bail!("resize: empty image ({width}x{height} → {out_width}x{out_height})");
@@ -141,7 +162,10 @@ mod tests {
         let src: Vec<u8> = (0..5 * 4 * 3).map(|i| (i * 11 % 256) as u8).collect();
         assert_eq!(resize_bicubic_u8(&src, 5, 4, 3, 5, 4).unwrap(), src);
         let flat = vec![77u8; 37 * 23];
-        assert!(resize_bicubic_u8(&flat, 37, 23, 1, 11, 50).unwrap().iter().all(|&v| v == 77));
+        assert!(resize_bicubic_u8(&flat, 37, 23, 1, 11, 50)
+            .unwrap()
+            .iter()
+            .all(|&v| v == 77));
         assert!(resize_bicubic_u8(&flat, 37, 22, 1, 11, 50).is_err());
     }
 
@@ -151,7 +175,10 @@ mod tests {
             let c = coeffs(i, o);
             for w in c.weights.chunks(c.taps) {
                 let s: i64 = w.iter().map(|&v| i64::from(v)).sum();
-                assert!((s - (1 << PRECISION_BITS)).abs() <= c.taps as i64, "{i}->{o}: {s}");
+                assert!(
+                    (s - (1 << PRECISION_BITS)).abs() <= c.taps as i64,
+                    "{i}->{o}: {s}"
+                );
             }
         }
     }

@@ -23,9 +23,15 @@ impl Tolerance {
     /// Integers and masks: bit-for-bit.
     pub const EXACT: Tolerance = Tolerance { abs: 0.0, rel: 0.0 };
     /// One layer in f32.
-    pub const LAYER: Tolerance = Tolerance { abs: 1e-5, rel: 0.0 };
+    pub const LAYER: Tolerance = Tolerance {
+        abs: 1e-5,
+        rel: 0.0,
+    };
     /// A full encoder in f32.
-    pub const ENCODER: Tolerance = Tolerance { abs: 1e-4, rel: 1e-3 };
+    pub const ENCODER: Tolerance = Tolerance {
+        abs: 1e-4,
+        rel: 1e-3,
+    };
     /// A tolerance of `abs` alone.
     pub const fn abs(abs: f64) -> Self {
         Tolerance { abs, rel: 0.0 }
@@ -85,12 +91,24 @@ impl fmt::Display for Report {
 }
 
 /// Compares two tensors element-wise. Errors (as text) on a shape mismatch.
-pub fn compare(name: &str, ours: &Tensor, reference: &Tensor, tol: Tolerance) -> Result<Report, String> {
+pub fn compare(
+    name: &str,
+    ours: &Tensor,
+    reference: &Tensor,
+    tol: Tolerance,
+) -> Result<Report, String> {
     if ours.dims() != reference.dims() {
-        return Err(format!("{name}: shape {:?} vs reference {:?}", ours.dims(), reference.dims()));
+        return Err(format!(
+            "{name}: shape {:?} vs reference {:?}",
+            ours.dims(),
+            reference.dims()
+        ));
     }
     let flat = |t: &Tensor| -> Result<Vec<f64>, String> {
-        t.to_dtype(DType::F64).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1::<f64>()).map_err(|e| format!("{name}: {e}"))
+        t.to_dtype(DType::F64)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f64>())
+            .map_err(|e| format!("{name}: {e}"))
     };
     let (a, b) = (flat(ours)?, flat(reference)?);
     let mut report = Report {
@@ -121,7 +139,11 @@ pub fn compare(name: &str, ours: &Tensor, reference: &Tensor, tol: Tolerance) ->
             report.reference = y;
         }
     }
-    report.mean_abs = if a.is_empty() { 0.0 } else { sum / a.len() as f64 };
+    report.mean_abs = if a.is_empty() {
+        0.0
+    } else {
+        sum / a.len() as f64
+    };
     Ok(report)
 }
 
@@ -175,7 +197,13 @@ mod tests {
         assert_eq!(r.worst_position(), vec![1, 0]);
         assert_eq!((r.ours, r.reference), (3.0, 3.5));
         assert!(r.to_string().contains("[1, 0]"));
-        assert!(compare("t", &a, &a.t().unwrap().reshape(4).unwrap(), Tolerance::EXACT).is_err());
+        assert!(compare(
+            "t",
+            &a,
+            &a.t().unwrap().reshape(4).unwrap(),
+            Tolerance::EXACT
+        )
+        .is_err());
         assert_eq!(compare("t", &a, &a, Tolerance::EXACT).unwrap().failures, 0);
     }
 }

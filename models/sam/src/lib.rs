@@ -11,6 +11,7 @@
 //!
 //! All tensors are f32 on the CPU.
 
+pub mod amg;
 pub mod config;
 pub mod error;
 pub mod image_encoder;
@@ -22,6 +23,7 @@ pub mod prompt_encoder;
 pub mod sam;
 mod transformer;
 
+pub use amg::{AmgConfig, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation};
 pub use config::{EncoderConfig, SamConfig};
 pub use error::{Result, SamError};
 pub use predictor::{ImageEmbedding, Prediction, Prompt, SamPredictor};

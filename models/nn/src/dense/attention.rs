@@ -28,7 +28,13 @@ pub fn multi_head_attention(qkv: &[f32], s: AttentionShape) -> Result<Vec<f32>> 
     let width = s.heads * s.head_dim;
     let (n, hd) = (s.seq, s.head_dim);
     if qkv.len() != s.batch * n * 3 * width {
-        bail!("attention: qkv has {} values, expected {} x {} x {}", qkv.len(), s.batch, n, 3 * width);
+        bail!(
+            "attention: qkv has {} values, expected {} x {} x {}",
+            qkv.len(),
+            s.batch,
+            n,
+            3 * width
+        );
     }
     let scale = (hd as f32).powf(-0.5);
     let heads: Vec<Vec<f32>> = (0..s.batch * s.heads)
@@ -44,7 +50,14 @@ pub fn multi_head_attention(qkv: &[f32], s: AttentionShape) -> Result<Vec<f32>> 
                 col_stride: 1,
             };
             let mut scores = vec![0.0f32; n * n];
-            matmul(&mut scores, n, false, view(0), view(width).t(), Threads::Single)?;
+            matmul(
+                &mut scores,
+                n,
+                false,
+                view(0),
+                view(width).t(),
+                Threads::Single,
+            )?;
             for (i, row) in scores.chunks_mut(n).enumerate() {
                 let valid = if s.causal { i + 1 } else { n };
                 let (live, masked) = row.split_at_mut(valid);
@@ -59,7 +72,14 @@ pub fn multi_head_attention(qkv: &[f32], s: AttentionShape) -> Result<Vec<f32>> 
                 masked.fill(0.0);
             }
             let mut out = vec![0.0f32; n * hd];
-            matmul(&mut out, hd, false, MatRef::row_major(&scores, n, n), view(2 * width), Threads::Single)?;
+            matmul(
+                &mut out,
+                hd,
+                false,
+                MatRef::row_major(&scores, n, n),
+                view(2 * width),
+                Threads::Single,
+            )?;
             Ok(out)
         })
         .collect::<Result<_>>()?;
@@ -89,7 +109,11 @@ mod tests {
                     let js = if s.causal { i + 1 } else { s.seq };
                     let logits: Vec<f32> = (0..js)
                         .map(|j| {
-                            (0..s.head_dim).map(|d| at(b, i, h * s.head_dim + d) * at(b, j, w + h * s.head_dim + d)).sum::<f32>()
+                            (0..s.head_dim)
+                                .map(|d| {
+                                    at(b, i, h * s.head_dim + d) * at(b, j, w + h * s.head_dim + d)
+                                })
+                                .sum::<f32>()
                                 / (s.head_dim as f32).sqrt()
                         })
                         .collect();
@@ -97,8 +121,9 @@ mod tests {
                     let e: Vec<f32> = logits.iter().map(|v| (v - m).exp()).collect();
                     let z: f32 = e.iter().sum();
                     for d in 0..s.head_dim {
-                        out[(b * s.seq + i) * w + h * s.head_dim + d] =
-                            (0..js).map(|j| e[j] / z * at(b, j, 2 * w + h * s.head_dim + d)).sum();
+                        out[(b * s.seq + i) * w + h * s.head_dim + d] = (0..js)
+                            .map(|j| e[j] / z * at(b, j, 2 * w + h * s.head_dim + d))
+                            .sum();
                     }
                 }
             }
@@ -109,8 +134,16 @@ mod tests {
     #[test]
     fn matches_naive_attention() {
         for causal in [false, true] {
-            let s = AttentionShape { batch: 2, seq: 7, heads: 3, head_dim: 4, causal };
-            let qkv: Vec<f32> = (0..2 * 7 * 36).map(|i| (((i * 37) % 101) as f32 - 50.0) / 25.0).collect();
+            let s = AttentionShape {
+                batch: 2,
+                seq: 7,
+                heads: 3,
+                head_dim: 4,
+                causal,
+            };
+            let qkv: Vec<f32> = (0..2 * 7 * 36)
+                .map(|i| (((i * 37) % 101) as f32 - 50.0) / 25.0)
+                .collect();
             let got = multi_head_attention(&qkv, s).unwrap();
             let want = naive(&qkv, s);
             for (a, b) in got.iter().zip(&want) {

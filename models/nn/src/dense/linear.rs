@@ -18,32 +18,66 @@ impl Linear {
     /// Loads `weight` `(out_dim, in_dim)` and, if `with_bias`, `bias` `(out_dim,)` from `vb`.
     pub fn load(in_dim: usize, out_dim: usize, with_bias: bool, vb: VarBuilder) -> Result<Self> {
         let weight = to_vec(&vb.get((out_dim, in_dim), "weight")?)?;
-        let bias = if with_bias { Some(to_vec(&vb.get(out_dim, "bias")?)?) } else { None };
-        Ok(Self { weight, bias, in_dim, out_dim })
+        let bias = if with_bias {
+            Some(to_vec(&vb.get(out_dim, "bias")?)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            weight,
+            bias,
+            in_dim,
+            out_dim,
+        })
     }
 
     /// Builds a layer from raw parts; errors when the lengths disagree with the dimensions.
-    pub fn from_parts(weight: Vec<f32>, bias: Option<Vec<f32>>, in_dim: usize, out_dim: usize) -> Result<Self> {
+    pub fn from_parts(
+        weight: Vec<f32>,
+        bias: Option<Vec<f32>>,
+        in_dim: usize,
+        out_dim: usize,
+    ) -> Result<Self> {
         if weight.len() != in_dim * out_dim || bias.as_ref().is_some_and(|b| b.len() != out_dim) {
             bail!("linear: weight/bias lengths do not match ({out_dim}, {in_dim})");
         }
-        Ok(Self { weight, bias, in_dim, out_dim })
+        Ok(Self {
+            weight,
+            bias,
+            in_dim,
+            out_dim,
+        })
     }
 
     /// Stacks layers with the same input along the output axis (q, k, v → one QKV product).
     pub fn concat(layers: &[Linear]) -> Result<Self> {
-        let Some(first) = layers.first() else { bail!("linear concat: no layers") };
+        let Some(first) = layers.first() else {
+            bail!("linear concat: no layers")
+        };
         let in_dim = first.in_dim;
-        if layers.iter().any(|l| l.in_dim != in_dim || l.bias.is_some() != first.bias.is_some()) {
+        if layers
+            .iter()
+            .any(|l| l.in_dim != in_dim || l.bias.is_some() != first.bias.is_some())
+        {
             bail!("linear concat: layers differ in input width or bias");
         }
         let out_dim = layers.iter().map(|l| l.out_dim).sum();
-        let weight = layers.iter().flat_map(|l| l.weight.iter().copied()).collect();
-        let bias = first
-            .bias
-            .as_ref()
-            .map(|_| layers.iter().flat_map(|l| l.bias.iter().flatten().copied()).collect());
-        Ok(Self { weight, bias, in_dim, out_dim })
+        let weight = layers
+            .iter()
+            .flat_map(|l| l.weight.iter().copied())
+            .collect();
+        let bias = first.bias.as_ref().map(|_| {
+            layers
+                .iter()
+                .flat_map(|l| l.bias.iter().flatten().copied())
+                .collect()
+        });
+        Ok(Self {
+            weight,
+            bias,
+            in_dim,
+            out_dim,
+        })
     }
 
     /// Input width.
@@ -59,7 +93,11 @@ impl Linear {
     /// `x` is `rows × in_dim` row-major; returns `rows × out_dim`.
     pub fn forward(&self, x: &[f32], rows: usize) -> Result<Vec<f32>> {
         if x.len() != rows * self.in_dim {
-            bail!("linear: input has {} values, expected {rows} x {}", x.len(), self.in_dim);
+            bail!(
+                "linear: input has {} values, expected {rows} x {}",
+                x.len(),
+                self.in_dim
+            );
         }
         let mut out = match &self.bias {
             Some(b) => {
@@ -72,7 +110,14 @@ impl Linear {
             None => vec![0.0; rows * self.out_dim],
         };
         let w = MatRef::row_major(&self.weight, self.out_dim, self.in_dim).t();
-        matmul(&mut out, self.out_dim, self.bias.is_some(), MatRef::row_major(x, rows, self.in_dim), w, Threads::Pool)?;
+        matmul(
+            &mut out,
+            self.out_dim,
+            self.bias.is_some(),
+            MatRef::row_major(x, rows, self.in_dim),
+            w,
+            Threads::Pool,
+        )?;
         Ok(out)
     }
 }
@@ -83,12 +128,21 @@ mod tests {
 
     #[test]
     fn forward_and_concat_match_definition() {
-        let a = Linear::from_parts(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], Some(vec![0.5, -0.5]), 3, 2).unwrap();
+        let a = Linear::from_parts(
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            Some(vec![0.5, -0.5]),
+            3,
+            2,
+        )
+        .unwrap();
         let b = Linear::from_parts(vec![-1.0, 0.0, 1.0], Some(vec![2.0]), 3, 1).unwrap();
         let x = [1.0, 0.0, -1.0, 2.0, 1.0, 0.0];
-        assert_eq!(a.forward(&x, 2).unwrap(), vec![-1.5, -2.5, 4.5, 13.5]);
+        assert_eq!(a.forward(&x, 2).unwrap(), vec![-1.5, -2.5, 4.5, 12.5]);
         let ab = Linear::concat(&[a, b]).unwrap();
-        assert_eq!(ab.forward(&x, 2).unwrap(), vec![-1.5, -2.5, 0.0, 4.5, 13.5, 0.0]);
+        assert_eq!(
+            ab.forward(&x, 2).unwrap(),
+            vec![-1.5, -2.5, 0.0, 4.5, 12.5, 0.0]
+        );
         assert!(ab.forward(&x[..5], 2).is_err());
     }
 }

@@ -29,7 +29,8 @@ pub fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
 pub fn quick_gelu(x: &mut [f32]) {
     let f = |v: &mut f32| *v /= 1.0 + (-1.702 * *v).exp();
     if x.len() >= PAR_MIN {
-        x.par_chunks_mut(4096).for_each(|c| c.iter_mut().for_each(f));
+        x.par_chunks_mut(4096)
+            .for_each(|c| c.iter_mut().for_each(f));
     } else {
         x.iter_mut().for_each(f);
     }
@@ -57,7 +58,10 @@ mod tests {
     #[test]
     fn quick_gelu_matches_definition() {
         let mut x: Vec<f32> = (-50..50).map(|i| i as f32 / 7.0).collect();
-        let want: Vec<f32> = x.iter().map(|&v| v * (1.0 / (1.0 + (-1.702 * v).exp()))).collect();
+        let want: Vec<f32> = x
+            .iter()
+            .map(|&v| v * (1.0 / (1.0 + (-1.702 * v).exp())))
+            .collect();
         quick_gelu(&mut x);
         for (a, b) in x.iter().zip(&want) {
             assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "{a} vs {b}");

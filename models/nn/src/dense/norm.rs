@@ -16,13 +16,21 @@ pub struct LayerNorm {
 impl LayerNorm {
     /// Loads `weight` and `bias` `(dim,)` from `vb`.
     pub fn load(dim: usize, eps: f32, vb: VarBuilder) -> Result<Self> {
-        Ok(Self { weight: to_vec(&vb.get(dim, "weight")?)?, bias: to_vec(&vb.get(dim, "bias")?)?, eps })
+        Ok(Self {
+            weight: to_vec(&vb.get(dim, "weight")?)?,
+            bias: to_vec(&vb.get(dim, "bias")?)?,
+            eps,
+        })
     }
 
     /// Builds a layer norm from raw parts; errors when the lengths differ.
     pub fn from_parts(weight: Vec<f32>, bias: Vec<f32>, eps: f32) -> Result<Self> {
         if weight.len() != bias.len() {
-            bail!("layer norm: weight has {} values, bias {}", weight.len(), bias.len());
+            bail!(
+                "layer norm: weight has {} values, bias {}",
+                weight.len(),
+                bias.len()
+            );
         }
         Ok(Self { weight, bias, eps })
     }
@@ -69,8 +77,11 @@ mod tests {
 
     #[test]
     fn normalises_rows() {
-        let ln = LayerNorm::from_parts(vec![1.0, 2.0, 1.0, 1.0], vec![0.0, 0.0, 1.0, 0.0], 0.0).unwrap();
-        let y = ln.forward(&[1.0, 2.0, 3.0, 4.0, 2.0, 2.0, 2.0, 6.0]).unwrap();
+        let ln =
+            LayerNorm::from_parts(vec![1.0, 2.0, 1.0, 1.0], vec![0.0, 0.0, 1.0, 0.0], 0.0).unwrap();
+        let y = ln
+            .forward(&[1.0, 2.0, 3.0, 4.0, 2.0, 2.0, 2.0, 6.0])
+            .unwrap();
         let s = 1.25f32.sqrt();
         let want = [-1.5 / s, -1.0 / s, 1.0 + 0.5 / s, 1.5 / s];
         for (a, b) in y[..4].iter().zip(want) {
