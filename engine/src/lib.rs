@@ -6,6 +6,7 @@
 //! grasp filtering and selection), a training-free grasp proposer, the
 //! depth → robot-pose conversion and per-stage visualisation.
 
+pub mod adapters;
 pub mod clip_recognizer;
 pub mod error;
 pub mod kb;

@@ -91,11 +91,11 @@ impl BitMask {
     /// words). Bits past `width` in each row are cleared.
     pub fn from_words(width: usize, height: usize, mut words: Vec<u64>) -> Result<Self> {
         let words_per_row = Self::words_for_width(width);
-        if words.len() != words_per_row * height {
+        if words_per_row.checked_mul(height) != Some(words.len()) {
             return Err(KernelError::BufferLength {
                 width,
                 height,
-                expected: words_per_row * height,
+                expected: words_per_row.saturating_mul(height),
                 got: words.len(),
             });
         }
@@ -234,9 +234,12 @@ impl BitMask {
     pub fn words(&self) -> &[u64] {
         &self.words
     }
-    /// The packed words of row `y`.
+    /// The packed words of row `y` (an empty slice when `y >= height`).
     pub fn row(&self, y: usize) -> &[u64] {
-        &self.words[y * self.words_per_row..(y + 1) * self.words_per_row]
+        let s = y.saturating_mul(self.words_per_row);
+        self.words
+            .get(s..s.saturating_add(self.words_per_row))
+            .unwrap_or(&[])
     }
     /// Number of set pixels (cached).
     pub fn area(&self) -> u64 {

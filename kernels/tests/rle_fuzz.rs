@@ -146,6 +146,19 @@ proptest! {
     }
 
     #[test]
+    fn small_shapes_in_large_canvases(
+        cx in -20.0..220.0f64, cy in -20.0..220.0f64, rw in 0.0..90.0f64, rh in 0.0..90.0f64,
+        t in -3.2..3.2f64, w in 0usize..200, h in 0usize..200,
+    ) {
+        // Bounding boxes at arbitrary offsets exercise the windowed paths.
+        let m = tog_kernels::RotatedRect::new(cx, cy, rw, rh, t).rasterize(w, h).unwrap();
+        let r = Rle::encode(&m).unwrap();
+        let naive = naive_counts(h, w, &m.to_u8());
+        prop_assert_eq!(r.counts(), naive.as_slice());
+        prop_assert_eq!(r.decode().unwrap(), m);
+    }
+
+    #[test]
     fn arbitrary_counts(counts in prop::collection::vec(0u32..200, 0..40), extra in 0usize..3) {
         let sum: usize = counts.iter().map(|&c| c as usize).sum();
         let w = sum + extra;

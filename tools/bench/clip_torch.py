@@ -19,7 +19,7 @@ def median_time(fn, runs):
         s = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - s)
-    return sorted(ts)[len(ts) // 2]
+    return sorted(ts)[len(ts) // 2], min(ts)
 
 
 def main():
@@ -32,23 +32,29 @@ def main():
         for batch in (1, 32):
             px = torch.randn(batch, 3, 224, 224)
             r = runs if batch == 1 else max(3, -(-runs // 3))
-            s = median_time(lambda: model.get_image_features(pixel_values=px), r)
-            print(json.dumps({"impl": "torch", "case": f"image_b{batch}", "threads": threads, "median_s": round(s, 5)}))
+            s, m = median_time(lambda: model.get_image_features(pixel_values=px), r)
+            print(json.dumps({"impl": "torch", "case": f"image_b{batch}", "threads": threads,
+                              "median_s": round(s, 5), "min_s": round(m, 5)}))
         for n in (77, 8):
             ids = torch.tensor([[49406] + [320 + 7 * i for i in range(1, n - 1)] + [49407]])
-            s = median_time(lambda: model.get_text_features(input_ids=ids), runs)
-            print(json.dumps({"impl": "torch", "case": f"text_b1_len{n}", "threads": threads, "median_s": round(s, 5)}))
+            s, m = median_time(lambda: model.get_text_features(input_ids=ids), runs)
+            print(json.dumps({"impl": "torch", "case": f"text_b1_len{n}", "threads": threads,
+                              "median_s": round(s, 5), "min_s": round(m, 5)}))
     print(json.dumps({"impl": "torch", "version": torch.__version__, "mkldnn": torch.backends.mkldnn.is_available()}))
 
 
 def table(ours_path, theirs_path):
     rows = [json.loads(l) for p in (ours_path, theirs_path) for l in open(p) if l.strip()]
-    tog = {r["case"]: r["median_s"] for r in rows if r.get("impl") == "tog" and "case" in r}
-    pt = {r["case"]: r["median_s"] for r in rows if r.get("impl") == "torch" and "case" in r}
-    print(f"{'case':<16}{'tog (s)':>10}{'torch (s)':>11}{'tog/torch':>11}")
+    tog = {r["case"]: r for r in rows if r.get("impl") == "tog" and "case" in r}
+    pt = {r["case"]: r for r in rows if r.get("impl") == "torch" and "case" in r}
+    print(f"{'case':<16}{'tog med':>9}{'torch med':>10}{'ratio':>7}{'tog min':>9}{'torch min':>10}{'ratio':>7}")
     for c, t in tog.items():
-        p = pt.get(c, float("nan"))
-        print(f"{c:<16}{t:>10.4f}{p:>11.4f}{t / p:>11.2f}")
+        p = pt.get(c)
+        if p is None:
+            continue
+        print(f"{c:<16}{t['median_s']:>9.4f}{p['median_s']:>10.4f}{t['median_s'] / p['median_s']:>7.2f}"
+              f"{t['min_s']:>9.4f}{p['min_s']:>10.4f}{t['min_s'] / p['min_s']:>7.2f}")
+    print("ratio = tog / torch (< 1: tog is faster); load average:", open("/proc/loadavg").read().split()[:3])
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from functools import partial
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import save_file
+from safetensors.torch import load_file, save_file
 
 from segment_anything import SamAutomaticMaskGenerator, SamPredictor
 from segment_anything.modeling import (
@@ -43,6 +43,12 @@ IMG = 256
 PATCH = 16
 DIM = 64  # prompt / decoder width
 PTS = 12  # training prompts per image
+# The task the tiny model learns: output k of a point prompt is the disk of
+# radius RADII[k] around the point (clipped to the image). It is position-only,
+# so a few minutes of CPU training make every point predict its own masks,
+# which is all the generator's parity test needs.
+RADII = (12.0, 24.0, 40.0)
+YY, XX = np.mgrid[0:IMG, 0:IMG].astype(np.float64) + 0.5
 
 
 def build():
@@ -101,7 +107,7 @@ def scene(rng, h, w, n_shapes):
     for k in range(1, n_shapes + 1):
         kind = rng.integers(0, 3)
         cx, cy = rng.uniform(0, w), rng.uniform(0, h)
-        s = rng.uniform(0.08, 0.25) * min(h, w)
+        s = rng.uniform(0.12, 0.3) * min(h, w)
         if kind == 0:
             m = (xx - cx) ** 2 / (s * rng.uniform(0.6, 1.4)) ** 2 + (yy - cy) ** 2 / (s * rng.uniform(0.6, 1.4)) ** 2 < 1
         elif kind == 1:
@@ -124,28 +130,27 @@ def scene(rng, h, w, n_shapes):
 
 def train(sam, steps, rng):
     torch.manual_seed(1)
-    opt = torch.optim.AdamW(sam.parameters(), lr=6e-3, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=6e-3, total_steps=steps, pct_start=0.05)
+    opt = torch.optim.AdamW(sam.parameters(), lr=3e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=steps, pct_start=0.05)
     sam.train()
     t0 = time.time()
     for step in range(steps):
         imgs, targets, points, owners = [], [], [], []
         for b in range(4):
             h, w = (IMG, int(rng.integers(160, IMG + 1))) if rng.random() < 0.5 else (int(rng.integers(160, IMG + 1)), IMG)
-            img, masks = scene(rng, h, w, int(rng.integers(4, 12)))
+            img, masks = scene(rng, h, w, int(rng.integers(3, 8)))
             x = torch.as_tensor(img).permute(2, 0, 1).float()
             imgs.append(sam.preprocess(x[None])[0])
             for _ in range(PTS):
                 m = masks[int(rng.integers(0, len(masks)))]
                 ys, xs = np.nonzero(m)
                 i = int(rng.integers(0, len(ys)))
-                points.append((xs[i] + rng.uniform(0, 1) - 0.5, ys[i] + rng.uniform(0, 1) - 0.5))
-                t = np.zeros((IMG, IMG), np.float32)
-                t[:h, :w] = m
+                px, py = xs[i] + rng.uniform(0, 1) - 0.5, ys[i] + rng.uniform(0, 1) - 0.5
+                points.append((px, py))
                 valid = np.zeros((IMG, IMG), np.float32)
                 valid[:h, :w] = 1
-                targets.append(np.stack([t, valid]))
-                owners.append(b)
+                d2 = (XX - px) ** 2 + (YY - py) ** 2
+                targets.append(np.stack([(d2 < r * r) * valid for r in RADII] + [valid]).astype(np.float32))
         emb = sam.image_encoder(torch.stack(imgs))
         coords = torch.tensor(points, dtype=torch.float32)[:, None, :]
         labels = torch.ones(len(points), 1, dtype=torch.int)
@@ -165,13 +170,17 @@ def train(sam, steps, rng):
         iou_pred = torch.cat(ious)
         logits = low
         tg = F.avg_pool2d(torch.as_tensor(np.stack(targets)), 4)
-        t, valid = tg[:, :1], (tg[:, 1:] > 0.5).float()
-        bce = F.binary_cross_entropy_with_logits(logits, t.expand_as(logits), reduction="none")
-        bce = (bce * valid).sum((2, 3)) / valid.sum((2, 3))
-        p = torch.sigmoid(logits) * valid
-        dice = 1 - (2 * (p * t).sum((2, 3)) + 1) / (p.sum((2, 3)) + t.sum((2, 3)) + 1)
-        per = bce + dice
-        best = per.min(1).values.mean()
+        t, valid = tg[:, :3], (tg[:, 3:] > 0.5).float()
+        # SAM's loss terms: 20 × focal + dice per output, plus IoU MSE.
+        ce = F.binary_cross_entropy_with_logits(logits, t, reduction="none")
+        p = torch.sigmoid(logits)
+        p_t = p * t + (1 - p) * (1 - t)
+        a_t = 0.25 * t + 0.75 * (1 - t)
+        focal = (a_t * ce * (1 - p_t) ** 2 * valid).sum((2, 3)) / valid.sum((2, 3))
+        pv = p * valid
+        dice = 1 - (2 * (pv * t).sum((2, 3)) + 1) / (pv.sum((2, 3)) + t.sum((2, 3)) + 1)
+        per = 20 * focal + dice
+        best = per.mean()
         with torch.no_grad():
             hard = (logits > 0).float() * valid
             th = (t > 0.5).float()
@@ -183,8 +192,8 @@ def train(sam, steps, rng):
         loss.backward()
         opt.step()
         sched.step()
-        if step % 100 == 0 or step == steps - 1:
-            print(f"step {step} loss {loss.item():.4f} best {best.item():.4f} ({time.time() - t0:.0f}s)", flush=True)
+        if step % 50 == 0 or step == steps - 1:
+            print(f"step {step} loss {loss.item():.4f} best {best.item():.4f} iou {actual.max(1).values.mean().item():.3f} ({time.time() - t0:.0f}s)", flush=True)
     sam.eval()
 
 
@@ -200,8 +209,6 @@ def net_fixture(sam, rng):
     out["big_resized"] = torch.as_tensor(pred.transform.apply_image(big))
     out["resized"] = torch.as_tensor(pred.transform.apply_image(img))
     pred.set_image(img)
-    x = pred.transform.apply_image(img)
-    out["input"] = sam.preprocess(torch.as_tensor(x).permute(2, 0, 1)[None].contiguous())
     out["embedding"] = pred.get_image_embedding()
     cases = {
         "p0": dict(point_coords=np.array([[60.0, 40.0]]), point_labels=np.array([1]), multimask_output=True),
@@ -286,7 +293,8 @@ def amg_fixture(sam, rng):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=800)
+    ap.add_argument("--reuse", action="store_true", help="load tests/fixtures/sam/tiny_sam.safetensors instead of training")
     args = ap.parse_args()
     # One thread: deterministic and, on a shared 2-core machine, faster than two.
     torch.set_num_threads(1)
@@ -294,9 +302,13 @@ def main():
     rng = np.random.default_rng(0)
     os.makedirs(OUT, exist_ok=True)
     sam = build()
-    train(sam, args.steps, rng)
-    sd = {k: v.detach().contiguous() for k, v in sam.state_dict().items() if k not in ("pixel_mean", "pixel_std")}
-    save_file(sd, f"{OUT}/tiny_sam.safetensors")
+    if args.reuse:
+        sam.load_state_dict(load_file(f"{OUT}/tiny_sam.safetensors"), strict=False)
+        sam.eval()
+    else:
+        train(sam, args.steps, rng)
+        sd = {k: v.detach().contiguous() for k, v in sam.state_dict().items() if k not in ("pixel_mean", "pixel_std")}
+        save_file(sd, f"{OUT}/tiny_sam.safetensors")
     with torch.no_grad():
         meta = net_fixture(sam, np.random.default_rng(1))
         cases = amg_fixture(sam, np.random.default_rng(2))

@@ -21,27 +21,34 @@ pub(crate) fn transpose64(a: &mut [u64; 64]) {
     }
 }
 
-/// Transposes a bit matrix of `rows` rows × `cols` bits, packed with
-/// `src_wpr` words per row (padding bits zero), into `cols` rows × `rows`
-/// bits packed with `rows.div_ceil(64)` words per row. Padding bits of the
-/// output are zero.
-pub(crate) fn transpose_bits(src: &[u64], rows: usize, cols: usize, src_wpr: usize) -> Vec<u64> {
-    let dst_wpr = rows.div_ceil(64);
-    let mut dst = vec![0u64; dst_wpr * cols];
+/// Where a block transposition reads and writes: source rows
+/// `src_row0..src_row0 + nrows` and source columns `64 * src_word0 ..
+/// 64 * src_word0 + ncols` (row stride `src_wpr` words) go to destination
+/// row `dst_row0 + (column offset)`, bit `(row offset) % 64` of word
+/// `dst_word0 + (row offset) / 64` (row stride `dst_wpr` words).
+pub(crate) struct Span {
+    pub src_wpr: usize,
+    pub src_row0: usize,
+    pub nrows: usize,
+    pub src_word0: usize,
+    pub ncols: usize,
+    pub dst_wpr: usize,
+    pub dst_row0: usize,
+    pub dst_word0: usize,
+}
+
+/// Transposes the window described by `s` from `src` into `dst`, 64×64
+/// blocks at a time (all-zero blocks skipped; `dst` must start zeroed).
+pub(crate) fn transpose_span(src: &[u64], dst: &mut [u64], s: &Span) {
     let mut block = [0u64; 64];
-    for rb in 0..dst_wpr {
-        let r0 = rb * 64;
-        let nr = (rows - r0).min(64);
-        for cb in 0..src_wpr {
-            let c0 = cb * 64;
-            if c0 >= cols {
-                break;
-            }
-            let nc = (cols - c0).min(64);
+    for rb in 0..s.nrows.div_ceil(64) {
+        let nr = (s.nrows - rb * 64).min(64);
+        for cb in 0..s.ncols.div_ceil(64) {
+            let nc = (s.ncols - cb * 64).min(64);
             let mut any = 0u64;
             for (r, slot) in block.iter_mut().enumerate() {
                 *slot = if r < nr {
-                    src[(r0 + r) * src_wpr + cb]
+                    src[(s.src_row0 + rb * 64 + r) * s.src_wpr + s.src_word0 + cb]
                 } else {
                     0
                 };
@@ -52,64 +59,73 @@ pub(crate) fn transpose_bits(src: &[u64], rows: usize, cols: usize, src_wpr: usi
             }
             transpose64(&mut block);
             for (c, &word) in block.iter().enumerate().take(nc) {
-                dst[(c0 + c) * dst_wpr + rb] = word;
+                dst[(s.dst_row0 + cb * 64 + c) * s.dst_wpr + s.dst_word0 + rb] = word;
             }
         }
     }
-    dst
 }
 
-/// Run lengths of a column-major stream of `cols` columns of `rows` bits
-/// each (`wpc` words per column), pycocotools style: the first run counts
-/// zeros (possibly 0 long) and the last run is always emitted.
-pub(crate) fn scan_runs(buf: &[u64], rows: usize, cols: usize, wpc: usize) -> Vec<u32> {
-    let mut counts = Vec::new();
-    let mut run: u32 = 0;
-    let mut cur: u64 = 0;
-    for x in 0..cols {
-        let col = &buf[x * wpc..(x + 1) * wpc];
-        for (j, &word) in col.iter().enumerate() {
-            let nbits = (rows - j * 64).min(64) as u32;
-            let valid = if nbits == 64 {
-                !0u64
-            } else {
-                (1u64 << nbits) - 1
-            };
-            if word == cur & valid {
-                run += nbits;
-                continue;
-            }
-            let mut diff = (word ^ cur) & valid;
-            let mut consumed = 0u32;
-            while diff != 0 {
-                let tz = diff.trailing_zeros();
-                run += tz - consumed;
-                counts.push(run);
-                run = 0;
-                consumed = tz;
-                cur = !cur;
-                diff = !diff & valid & (!0u64 << tz);
-            }
-            run += nbits - consumed;
+/// Builds pycocotools-style run lengths (first run zeros, last run always
+/// emitted) of a column-major pixel stream.
+pub(crate) struct RunBuilder {
+    counts: Vec<u32>,
+    run: u32,
+    cur: u64,
+}
+
+impl RunBuilder {
+    pub(crate) fn new() -> Self {
+        RunBuilder {
+            counts: Vec::new(),
+            run: 0,
+            cur: 0,
         }
     }
-    counts.push(run);
-    counts
-}
 
-/// Sets the bits of linear column-major indices `start..end` in a stream
-/// of columns of `rows` bits (`wpc` words per column).
-pub(crate) fn fill_range(buf: &mut [u64], rows: usize, wpc: usize, start: usize, end: usize) {
-    if start >= end || rows == 0 {
-        return;
+    /// `n` zero pixels.
+    #[inline]
+    pub(crate) fn zeros(&mut self, n: usize) {
+        if n == 0 {
+            return;
+        }
+        if self.cur != 0 {
+            self.counts.push(self.run);
+            self.run = 0;
+            self.cur = 0;
+        }
+        self.run += n as u32;
     }
-    let xs = start / rows;
-    let xe = (end - 1) / rows;
-    for x in xs..=xe {
-        let y0 = if x == xs { start % rows } else { 0 };
-        let y1 = if x == xe { (end - 1) % rows + 1 } else { rows };
-        let col = &mut buf[x * wpc..(x + 1) * wpc];
-        set_bits(col, y0, y1);
+
+    /// The low `nbits` pixels of `word`, lowest bit first.
+    #[inline]
+    pub(crate) fn word(&mut self, word: u64, nbits: u32) {
+        let valid = if nbits == 64 {
+            !0u64
+        } else {
+            (1u64 << nbits) - 1
+        };
+        if word == self.cur & valid {
+            self.run += nbits;
+            return;
+        }
+        let mut diff = (word ^ self.cur) & valid;
+        let mut consumed = 0u32;
+        while diff != 0 {
+            let tz = diff.trailing_zeros();
+            self.run += tz - consumed;
+            self.counts.push(self.run);
+            self.run = 0;
+            consumed = tz;
+            self.cur = !self.cur;
+            diff = !diff & valid & (!0u64 << tz);
+        }
+        self.run += nbits - consumed;
+    }
+
+    /// The counts, with the last run.
+    pub(crate) fn finish(mut self) -> Vec<u32> {
+        self.counts.push(self.run);
+        self.counts
     }
 }
 

@@ -92,34 +92,108 @@ impl Rle {
 
     /// Encodes a mask as pycocotools' `mask.encode` does (column-major runs;
     /// the last run is always emitted, so an all-zero mask is
-    /// `[height*width]` and a 0-pixel mask `[0]`).
+    /// `[height*width]` and a 0-pixel mask `[0]`). Only the 64×64 blocks
+    /// under the mask's bounding box are transposed and scanned.
     pub fn encode(mask: &BitMask) -> Result<Rle> {
         let (width, height) = mask.dims();
-        pixel_count(height, width)?;
-        let cols = bits::transpose_bits(mask.words(), height, width, mask.words_per_row());
-        let counts = bits::scan_runs(&cols, height, width, height.div_ceil(64));
+        let n = pixel_count(height, width)?;
+        let Some(bb) = mask.bbox() else {
+            return Ok(Rle {
+                height,
+                width,
+                counts: vec![n as u32],
+            });
+        };
+        let (r0, r1) = (bb.y0 as usize, bb.y1 as usize);
+        let (c0, c1) = ((bb.x0 as usize / 64) * 64, bb.x1 as usize);
+        let (nrows, ncols) = (r1 - r0, c1 - c0);
+        let wpc = nrows.div_ceil(64);
+        let mut cols = vec![0u64; wpc * ncols];
+        let span = bits::Span {
+            src_wpr: mask.words_per_row(),
+            src_row0: r0,
+            nrows,
+            src_word0: c0 / 64,
+            ncols,
+            dst_wpr: wpc,
+            dst_row0: 0,
+            dst_word0: 0,
+        };
+        bits::transpose_span(mask.words(), &mut cols, &span);
+        let mut runs = bits::RunBuilder::new();
+        runs.zeros(c0 * height);
+        for col in cols.chunks_exact(wpc) {
+            runs.zeros(r0);
+            for (j, &word) in col.iter().enumerate() {
+                runs.word(word, (nrows - j * 64).min(64) as u32);
+            }
+            runs.zeros(height - r1);
+        }
+        runs.zeros((width - c1) * height);
         Ok(Rle {
             height,
             width,
-            counts,
+            counts: runs.finish(),
         })
     }
 
-    /// Decodes to a bit-packed mask.
+    /// Decodes to a bit-packed mask (only the blocks under the extent of
+    /// the runs of ones are filled and transposed).
     pub fn decode(&self) -> Result<BitMask> {
         let (h, w) = (self.height, self.width);
-        let wpc = h.div_ceil(64);
-        let mut cols = vec![0u64; wpc * w];
-        let mut pos = 0usize;
-        for (i, &c) in self.counts.iter().enumerate() {
-            let end = pos + c as usize;
-            if i % 2 == 1 {
-                bits::fill_range(&mut cols, h, wpc, pos, end);
-            }
-            pos = end;
+        let wpr = BitMask::words_for_width(w);
+        let mut rows = vec![0u64; wpr * h];
+        // Extent of the set pixels: columns xs..=xe, rows ys..=ye.
+        let (mut xs, mut xe, mut ys, mut ye) = (usize::MAX, 0, usize::MAX, 0);
+        for (start, end) in self.one_runs() {
+            let (x0, x1) = (start / h, (end - 1) / h);
+            let (y0, y1) = if x0 == x1 {
+                (start % h, (end - 1) % h)
+            } else {
+                (0, h - 1)
+            };
+            xs = xs.min(x0);
+            xe = xe.max(x1);
+            ys = ys.min(y0);
+            ye = ye.max(y1);
         }
-        let rows = bits::transpose_bits(&cols, w, h, wpc);
+        if xs <= xe {
+            let c0 = (xs / 64) * 64;
+            let (ncols, nrows) = (xe + 1 - c0, ye + 1 - ys);
+            let wpc = nrows.div_ceil(64);
+            let mut cols = vec![0u64; wpc * ncols];
+            for (start, end) in self.one_runs() {
+                let (x0, x1) = (start / h, (end - 1) / h);
+                for x in x0..=x1 {
+                    let a = if x == x0 { start % h } else { 0 };
+                    let b = if x == x1 { (end - 1) % h + 1 } else { h };
+                    let col = &mut cols[(x - c0) * wpc..(x - c0 + 1) * wpc];
+                    bits::set_bits(col, a - ys, b - ys);
+                }
+            }
+            let span = bits::Span {
+                src_wpr: wpc,
+                src_row0: 0,
+                nrows: ncols,
+                src_word0: 0,
+                ncols: nrows,
+                dst_wpr: wpr,
+                dst_row0: ys,
+                dst_word0: c0 / 64,
+            };
+            bits::transpose_span(&cols, &mut rows, &span);
+        }
         BitMask::from_words(w, h, rows)
+    }
+
+    /// Column-major `start..end` pixel ranges of the non-empty runs of ones.
+    fn one_runs(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let mut pos = 0usize;
+        self.counts.iter().enumerate().filter_map(move |(i, &c)| {
+            let start = pos;
+            pos += c as usize;
+            (i % 2 == 1 && c > 0).then_some((start, pos))
+        })
     }
 
     /// Number of set pixels (sum of the odd-indexed runs), as `mask.area`.

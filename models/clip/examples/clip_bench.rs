@@ -37,7 +37,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn time(runs: usize, mut f: impl FnMut() -> candle_core::Result<()>) -> candle_core::Result<f64> {
+/// (median, min) seconds of `runs` calls after one warm-up call.
+fn time(
+    runs: usize,
+    mut f: impl FnMut() -> candle_core::Result<()>,
+) -> candle_core::Result<(f64, f64)> {
     f()?;
     let mut t = Vec::new();
     for _ in 0..runs {
@@ -45,7 +49,14 @@ fn time(runs: usize, mut f: impl FnMut() -> candle_core::Result<()>) -> candle_c
         f()?;
         t.push(s.elapsed().as_secs_f64());
     }
-    Ok(median(t))
+    let min = t.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok((median(t), min))
+}
+
+fn report(case: &str, threads: usize, (median, min): (f64, f64)) {
+    println!(
+        "{{\"impl\":\"tog\",\"case\":\"{case}\",\"threads\":{threads},\"median_s\":{median:.5},\"min_s\":{min:.5}}}"
+    );
 }
 
 fn main() -> candle_core::Result<()> {
@@ -64,18 +75,18 @@ fn main() -> candle_core::Result<()> {
         } else {
             runs.div_ceil(3).max(3)
         };
-        let s = time(r, || model.get_image_features(&px).map(|_| ()))?;
-        println!("{{\"impl\":\"tog\",\"case\":\"image_b{batch}\",\"threads\":{threads},\"median_s\":{s:.5}}}");
+        let t = time(r, || model.get_image_features(&px).map(|_| ()))?;
+        report(&format!("image_b{batch}"), threads, t);
     }
     for len in [77usize, 8] {
         // <|startoftext|> tokens… <|endoftext|>: the EOS is the last token, so all `len` positions count.
         let mut ids: Vec<u32> = (0..len as u32).map(|i| 320 + i * 7).collect();
         ids[0] = 49406;
         ids[len - 1] = 49407;
-        let s = time(runs, || {
+        let t = time(runs, || {
             model.text_features_from_ids(&ids, 1, len).map(|_| ())
         })?;
-        println!("{{\"impl\":\"tog\",\"case\":\"text_b1_len{len}\",\"threads\":{threads},\"median_s\":{s:.5}}}");
+        report(&format!("text_b1_len{len}"), threads, t);
     }
     Ok(())
 }

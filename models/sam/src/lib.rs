@@ -22,6 +22,7 @@ pub mod processor;
 pub mod prompt_encoder;
 pub mod sam;
 mod transformer;
+pub mod weights_map;
 
 pub use amg::{AmgConfig, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation};
 pub use config::{EncoderConfig, SamConfig};

@@ -31,7 +31,23 @@ fn preprocessing_and_embedding_match() {
     let img = image(&f["image"]);
     let cfg = &sam.config;
     let p = prepare(&img, cfg.encoder.img_size, cfg.pixel_mean, cfg.pixel_std, &Device::Cpu).unwrap();
-    assert_close("input", &p.tensor, &f["input"], Tolerance::abs(1e-6));
+    // (resized - mean) / std in f32 inside the resized area, zero padding outside.
+    let resized = f["resized"].flatten_all().unwrap().to_vec1::<u8>().unwrap();
+    let (nh, nw) = p.input_size;
+    let t = p.tensor.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let s = cfg.encoder.img_size;
+    for c in 0..3 {
+        for y in 0..s {
+            for x in 0..s {
+                let want = if y < nh && x < nw {
+                    (f32::from(resized[(y * nw + x) * 3 + c]) - cfg.pixel_mean[c]) / cfg.pixel_std[c]
+                } else {
+                    0.0
+                };
+                assert_eq!(t[(c * s + y) * s + x], want, "input at c{c} y{y} x{x}");
+            }
+        }
+    }
     let emb = sam.image_encoder.forward(&p.tensor).unwrap();
     let r = assert_close("embedding", &emb, &f["embedding"], TOL);
     eprintln!("{r}");
