@@ -47,6 +47,11 @@ pub enum Command {
     Score(commands::score::ScoreArgs),
     /// Run a pipeline over a TD-TOG split, resumably, and score it.
     Eval(commands::eval::EvalArgs),
+    /// Predict a task-oriented grasp for one object and task in one scene (JSON on stdout).
+    Predict(Box<commands::predict::PredictArgs>),
+    /// List, download and verify model weights.
+    #[command(subcommand)]
+    Weights(commands::weights::WeightsCommand),
 }
 
 fn main() -> ExitCode {

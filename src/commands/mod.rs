@@ -7,8 +7,10 @@ use crate::{Cli, Command};
 pub mod eval;
 pub mod kb;
 pub mod pose;
+pub mod predict;
 pub mod score;
 pub mod viz;
+pub mod weights;
 
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -18,5 +20,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Viz(args) => viz::run(args, &cli.global),
         Command::Score(args) => score::run(args, &cli.global),
         Command::Eval(args) => eval::run(args, &cli.global),
+        Command::Predict(args) => predict::run(*args, &cli.global),
+        Command::Weights(cmd) => weights::run(cmd, &cli.global),
     }
 }

@@ -89,6 +89,21 @@ def tokenizer_cases():
         "quotes \"double\" and 'single'", "brackets [x] {y} (z)", "math 2+2=4, 3*3=9", "under_score", "slash/path\\back",
         "...", "?!?!", "--", "$9.99", "#hashtag @user", "x" * 100,
     ]
+    # TD-TOG-style descriptions D_o (the paper quotes "round thin paintbrush with wooden handle and light bristles")
+    cases += [
+        "round thin paintbrush with wooden handle and light bristles",
+        "Round thin paintbrush with wooden handle and light bristles.",
+        "digital thermometer with a white body and grey tip",
+        "paint roller with a blue handle and a white fluffy roller",
+        "pizza cutter with a black plastic handle and a steel wheel",
+        "orange bottle of vitamins with a white lid",
+        "Vitamin C bottle (1000mg), yellow label",
+        "small silver screw with a flat head, 3cm long",
+        "long Phillips-head screw; zinc-plated",
+        "red-handled scissors with pointed blades",
+        "vegetable peeler with a green rubber grip",
+        "a 12\" adjustable wrench",
+    ]
     long = " ".join(f"word{i}" for i in range(60))
     cases += [long, "a " * 90, " ".join(string.ascii_lowercase) * 4, "pneumonoultramicroscopicsilicovolcanoconiosis " * 12]
     return cases

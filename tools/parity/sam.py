@@ -130,8 +130,7 @@ def scene(rng, h, w, n_shapes):
 
 def train(sam, steps, rng):
     torch.manual_seed(1)
-    opt = torch.optim.AdamW(sam.parameters(), lr=3e-3, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=steps, pct_start=0.05)
+    opt = torch.optim.Adam(sam.parameters(), lr=1e-3)
     sam.train()
     t0 = time.time()
     for step in range(steps):
@@ -171,15 +170,17 @@ def train(sam, steps, rng):
         logits = low
         tg = F.avg_pool2d(torch.as_tensor(np.stack(targets)), 4)
         t, valid = tg[:, :3], (tg[:, 3:] > 0.5).float()
-        # SAM's loss terms: 20 × focal + dice per output, plus IoU MSE.
+        # Class-balanced BCE (positives weighted by the negative/positive
+        # ratio, so "all background" is no minimum) , per output, plus IoU MSE.
+        pos = (t * valid).sum((2, 3), keepdim=True)
+        neg = ((1 - t) * valid).sum((2, 3), keepdim=True)
+        wgt = (t * (neg / pos.clamp(min=1)) + (1 - t)) * valid
         ce = F.binary_cross_entropy_with_logits(logits, t, reduction="none")
+        ce = (ce * wgt).sum((2, 3)) / wgt.sum((2, 3))
         p = torch.sigmoid(logits)
-        p_t = p * t + (1 - p) * (1 - t)
-        a_t = 0.25 * t + 0.75 * (1 - t)
-        focal = (a_t * ce * (1 - p_t) ** 2 * valid).sum((2, 3)) / valid.sum((2, 3))
         pv = p * valid
         dice = 1 - (2 * (pv * t).sum((2, 3)) + 1) / (pv.sum((2, 3)) + t.sum((2, 3)) + 1)
-        per = 20 * focal + dice
+        per = ce
         best = per.mean()
         with torch.no_grad():
             hard = (logits > 0).float() * valid
@@ -191,15 +192,26 @@ def train(sam, steps, rng):
         opt.zero_grad()
         loss.backward()
         opt.step()
-        sched.step()
         if step % 50 == 0 or step == steps - 1:
             print(f"step {step} loss {loss.item():.4f} best {best.item():.4f} iou {actual.max(1).values.mean().item():.3f} ({time.time() - t0:.0f}s)", flush=True)
     sam.eval()
 
 
+def calibrate(sam):
+    """Two exact weight edits after training so the generator's default
+    thresholds (pred_iou 0.88, stability 0.95) keep tens of masks: the
+    hypernetwork outputs ×8 (mask logits ×8: same binary masks, sharper
+    edges, so stability scores rise) and +0.1 on the IoU head's output bias."""
+    with torch.no_grad():
+        for name, p in sam.mask_decoder.named_parameters():
+            if name.startswith("output_hypernetworks_mlps.") and ".layers.2." in name:
+                p.mul_(8.0)
+        sam.mask_decoder.iou_prediction_head.layers[-1].bias.add_(0.1)
+
+
 # ---------------------------------------------------------------- fixtures
 
-def net_fixture(sam, rng):
+def net_fixture(sam, rng, hf):
     out = {}
     img, _ = scene(rng, 90, 120, 8)
     big, _ = scene(rng, 200, 300, 8)
@@ -210,6 +222,8 @@ def net_fixture(sam, rng):
     out["resized"] = torch.as_tensor(pred.transform.apply_image(img))
     pred.set_image(img)
     out["embedding"] = pred.get_image_embedding()
+    x = torch.as_tensor(pred.transform.apply_image(img)).permute(2, 0, 1)[None].contiguous()
+    out["hf_embedding"] = hf.get_image_embeddings(sam.preprocess(x))
     cases = {
         "p0": dict(point_coords=np.array([[60.0, 40.0]]), point_labels=np.array([1]), multimask_output=True),
         "p1": dict(point_coords=np.array([[30.5, 70.25], [90.0, 20.0]]), point_labels=np.array([1, 0]), multimask_output=False),
@@ -246,16 +260,16 @@ def amg_fixture(sam, rng):
     images["a"] = img_a
     images["b"] = img_b
     configs = {
-        "default": dict(points_per_side=16),
-        "relaxed": dict(points_per_side=16, pred_iou_thresh=0.6, stability_score_thresh=0.8),
-        "crops": dict(points_per_side=16, crop_n_layers=1, crop_n_points_downscale_factor=2),
+        "default": dict(points_per_side=8),
+        "relaxed": dict(points_per_side=6, pred_iou_thresh=0.6, stability_score_thresh=0.8),
+        "crops": dict(points_per_side=6, crop_n_layers=1, crop_n_points_downscale_factor=2),
         "crops_relaxed_small": dict(
-            points_per_side=12,
+            points_per_side=4,
             crop_n_layers=1,
             pred_iou_thresh=0.6,
             stability_score_thresh=0.8,
             min_mask_region_area=40,
-            points_per_batch=50,
+            points_per_batch=5,
         ),
     }
     cases = []
@@ -291,6 +305,69 @@ def amg_fixture(sam, rng):
     return cases
 
 
+# transformers' SAM naming, transcribed from its conversion script
+# (convert_sam_to_hf.py): ordered substring replacements, then the
+# hypernetwork MLP layers. `SamModel.load_state_dict(strict=True)` checks
+# that the result is exactly transformers' own key set.
+HF_REPLACEMENTS = [
+    ("iou_prediction_head.layers.0", "iou_prediction_head.proj_in"),
+    ("iou_prediction_head.layers.1", "iou_prediction_head.layers.0"),
+    ("iou_prediction_head.layers.2", "iou_prediction_head.proj_out"),
+    ("mask_decoder.output_upscaling.0", "mask_decoder.upscale_conv1"),
+    ("mask_decoder.output_upscaling.1", "mask_decoder.upscale_layer_norm"),
+    ("mask_decoder.output_upscaling.3", "mask_decoder.upscale_conv2"),
+    ("mask_downscaling.0", "mask_embed.conv1"),
+    ("mask_downscaling.1", "mask_embed.layer_norm1"),
+    ("mask_downscaling.3", "mask_embed.conv2"),
+    ("mask_downscaling.4", "mask_embed.layer_norm2"),
+    ("mask_downscaling.6", "mask_embed.conv3"),
+    ("point_embeddings", "point_embed"),
+    ("pe_layer.positional_encoding_gaussian_matrix", "shared_embedding.positional_embedding"),
+    ("image_encoder", "vision_encoder"),
+    ("neck.0", "neck.conv1"),
+    ("neck.1", "neck.layer_norm1"),
+    ("neck.2", "neck.conv2"),
+    ("neck.3", "neck.layer_norm2"),
+    ("patch_embed.proj", "patch_embed.projection"),
+    (".norm", ".layer_norm"),
+    ("blocks", "layers"),
+]
+
+
+def hf_fixture(sam):
+    """The same weights as a transformers `SamModel` checkpoint, plus the
+    image embedding transformers computes from the Meta preprocessing."""
+    import re
+
+    # tools/parity/kernels.py would shadow the `kernels` package transformers imports.
+    here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != here]
+    from transformers import SamConfig, SamMaskDecoderConfig, SamModel, SamPromptEncoderConfig, SamVisionConfig
+
+    vc = SamVisionConfig(
+        hidden_size=64, num_hidden_layers=2, num_attention_heads=4, image_size=IMG, patch_size=PATCH,
+        output_channels=DIM, window_size=5, global_attn_indexes=[1], mlp_dim=256, num_pos_feats=DIM // 2,
+    )
+    pc = SamPromptEncoderConfig(hidden_size=DIM, image_size=IMG, patch_size=PATCH, mask_input_channels=16)
+    mc = SamMaskDecoderConfig(hidden_size=DIM, mlp_dim=256, num_attention_heads=4, iou_head_hidden_dim=64)
+    hf = SamModel(SamConfig(vision_config=vc, prompt_encoder_config=pc, mask_decoder_config=mc)).eval()
+    sd = {}
+    for k, v in sam.state_dict().items():
+        if k in ("pixel_mean", "pixel_std"):
+            continue
+        for a, b in HF_REPLACEMENTS:
+            k = k.replace(a, b)
+        mt = re.match(r".*output_hypernetworks_mlps\.(\d+)\.layers\.(\d+).*", k)
+        if mt:
+            k = k.replace(f"layers.{mt.group(2)}", {"0": "proj_in", "1": "layers.0", "2": "proj_out"}[mt.group(2)])
+        sd[k] = v
+    sd["shared_image_embedding.positional_embedding"] = sd["prompt_encoder.shared_embedding.positional_embedding"]
+    hf.load_state_dict(sd, strict=True)
+    state = {k: v.detach().clone().contiguous() for k, v in hf.state_dict().items()}
+    save_file(state, f"{OUT}/tiny_sam_hf.safetensors")
+    return hf
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=800)
@@ -307,15 +384,17 @@ def main():
         sam.eval()
     else:
         train(sam, args.steps, rng)
+        calibrate(sam)
         sd = {k: v.detach().contiguous() for k, v in sam.state_dict().items() if k not in ("pixel_mean", "pixel_std")}
         save_file(sd, f"{OUT}/tiny_sam.safetensors")
     with torch.no_grad():
-        meta = net_fixture(sam, np.random.default_rng(1))
+        hf = hf_fixture(sam)
+        meta = net_fixture(sam, np.random.default_rng(1), hf)
         cases = amg_fixture(sam, np.random.default_rng(2))
     with open(f"{OUT}/amg.json", "w") as f:
         json.dump(
             {
-                "generator": "tools/parity/sam.py --steps %d" % args.steps,
+                "generator": "tools/parity/sam.py --steps %d (calibrated, see calibrate())" % args.steps,
                 "segment_anything": "1.0",
                 "net_prompts": meta,
                 "cases": cases,

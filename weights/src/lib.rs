@@ -11,6 +11,8 @@
 //!
 //! Model crates never depend on this crate; the engine and CLI do.
 
+#![warn(missing_docs)]
+
 pub mod error;
 pub mod load;
 pub mod manifest;

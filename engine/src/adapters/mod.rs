@@ -14,7 +14,45 @@
 pub mod sam;
 
 pub use crate::clip_recognizer::ClipRecognizer;
-pub use sam::{sam_image, SamSegmenter, SAM_SEGMENTER_NAME};
+pub use sam::{sam_image, sam_preset, SamSegmenter, SAM_SEGMENTER_NAME, SAM_WEIGHTS_IDS};
+
+use candle_core::{DType, Device};
+use tog_weights::{LoadReport, ResolvedFiles};
+
+use crate::error::{EngineError, Result};
 
 /// Manifest id of the CLIP weights the [`ClipRecognizer`] loads.
 pub const CLIP_WEIGHTS_ID: &str = "clip-vit-b32";
+
+/// Builds the model of a resolved manifest entry to check its checkpoint:
+/// every tensor the model needs is present with the right shape (an error
+/// names each that is not). Returns the load report (used and unused tensors).
+pub fn load_check(files: &ResolvedFiles) -> Result<LoadReport> {
+    let id = files.entry.id;
+    let err = |e: &dyn std::fmt::Display| EngineError::Stage {
+        stage: format!("load {id}"),
+        message: e.to_string(),
+    };
+    if id == CLIP_WEIGHTS_ID {
+        let cfg = match files.path("config.json") {
+            Some(p) => tog_clip::ClipConfig::from_json_file(p).map_err(|e| err(&e))?,
+            None => tog_clip::ClipConfig::vit_base_patch32(),
+        };
+        let (_, report) =
+            tog_weights::load_safetensors(&files.weights(), DType::F32, &Device::Cpu, |vb| {
+                tog_clip::ClipModel::new(&cfg, vb)
+            })
+            .map_err(|e| err(&e))?;
+        return Ok(report);
+    }
+    if let Some(cfg) = sam_preset(id) {
+        let (_, report) =
+            SamSegmenter::from_safetensors(&files.weights(), &cfg, AmgConfig::default())?;
+        return Ok(report);
+    }
+    Err(EngineError::Input(format!(
+        "no load check is known for model {id:?}"
+    )))
+}
+
+pub use sam::{AmgConfig, SamConfig};

@@ -5,11 +5,13 @@
 //! `sam-amg`). Size-subset filtering is not done here; the pipeline applies
 //! SSF to every segmenter's output.
 
-use std::path::PathBuf;
+use std::io::Read;
+use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device};
 use image::RgbImage;
-use tog_sam::{AmgConfig, OutputMode, Sam, SamAutomaticMaskGenerator, SamConfig, Segmentation};
+pub use tog_sam::{AmgConfig, SamConfig};
+use tog_sam::{OutputMode, Sam, SamAutomaticMaskGenerator, Segmentation};
 use tog_weights::{LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
@@ -48,16 +50,24 @@ impl SamSegmenter {
         Ok(SamSegmenter { model, amg })
     }
 
-    /// Builds the model of `config` from safetensors `files` with Meta's
-    /// key names; returns the load report. A missing or mis-shaped tensor is
-    /// an error naming it and the files.
+    /// Builds the model of `config` from safetensors `files`, with Meta's
+    /// key names or the hub's transformers names (detected from the files'
+    /// headers, see [`SamNaming::detect`]); returns the load report. A
+    /// missing or mis-shaped tensor is an error naming it and the files.
     pub fn from_safetensors(
         files: &[PathBuf],
         config: &SamConfig,
         amg: AmgConfig,
     ) -> Result<(Self, LoadReport)> {
+        let naming = SamNaming::detect(files)?;
         let (model, report) =
             tog_weights::load_safetensors(files, DType::F32, &Device::Cpu, |vb| {
+                let vb = match naming {
+                    SamNaming::Meta => vb,
+                    SamNaming::Transformers => {
+                        vb.rename_f(tog_sam::weights_map::meta_to_transformers)
+                    }
+                };
                 Sam::new(config, vb).map_err(|e| candle_core::Error::Msg(e.to_string()))
             })
             .map_err(stage_err)?;
@@ -86,6 +96,75 @@ impl SamSegmenter {
     /// The wrapped model.
     pub fn model(&self) -> &Sam {
         &self.model
+    }
+}
+
+/// The tensor naming of a SAM checkpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SamNaming {
+    /// segment-anything's names (`image_encoder.…`), what [`Sam::new`] asks for.
+    Meta,
+    /// The hub's transformers `SamModel` names (`vision_encoder.…`), mapped by
+    /// [`tog_sam::weights_map::meta_to_transformers`].
+    Transformers,
+}
+
+impl SamNaming {
+    /// Reads the safetensors headers of `files`: transformers naming when a
+    /// tensor name starts with `vision_encoder.`, Meta's otherwise (a file
+    /// with neither then fails to load with the missing tensor named).
+    pub fn detect(files: &[PathBuf]) -> Result<Self> {
+        for f in files {
+            if safetensors_names(f)?
+                .iter()
+                .any(|n| n.starts_with("vision_encoder."))
+            {
+                return Ok(SamNaming::Transformers);
+            }
+        }
+        Ok(SamNaming::Meta)
+    }
+}
+
+/// Tensor names in a safetensors file's header (8-byte little-endian length, then JSON).
+fn safetensors_names(path: &Path) -> Result<Vec<String>> {
+    let bad = |m: String| EngineError::format(path, format!("not a safetensors file: {m}"));
+    let mut f = std::fs::File::open(path).map_err(|e| EngineError::io(path, e))?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len)
+        .map_err(|e| bad(format!("header length: {e}")))?;
+    let len = u64::from_le_bytes(len);
+    if len > MAX_HEADER_BYTES {
+        return Err(bad(format!("header of {len} bytes")));
+    }
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header)
+        .map_err(|e| bad(format!("header: {e}")))?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| bad(format!("header JSON: {e}")))?;
+    let obj = v
+        .as_object()
+        .ok_or_else(|| bad("header is not a JSON object".to_string()))?;
+    Ok(obj
+        .keys()
+        .filter(|k| k.as_str() != "__metadata__")
+        .cloned()
+        .collect())
+}
+
+/// The safetensors format caps its header at 100 MB.
+const MAX_HEADER_BYTES: u64 = 100_000_000;
+
+/// Manifest ids of SAM weights and their presets (`sam-vit-b`, `sam-vit-l`, `sam-vit-h`).
+pub const SAM_WEIGHTS_IDS: [&str; 3] = ["sam-vit-b", "sam-vit-l", "sam-vit-h"];
+
+/// The preset of a SAM weights id (`sam-vit-l` → [`SamConfig::vit_l`]).
+pub fn sam_preset(id: &str) -> Option<SamConfig> {
+    match id {
+        "sam-vit-b" => Some(SamConfig::vit_b()),
+        "sam-vit-l" => Some(SamConfig::vit_l()),
+        "sam-vit-h" => Some(SamConfig::vit_h()),
+        _ => None,
     }
 }
 

@@ -68,7 +68,13 @@ fn main() -> candle_core::Result<()> {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(10);
+    // BENCH_CASE=image_b1 (etc.) runs one case only (for profiling).
+    let only = std::env::var("BENCH_CASE").ok();
+    let wanted = |c: &str| only.as_deref().map_or(true, |o| o == c);
     for batch in [1usize, 32] {
+        if !wanted(&format!("image_b{batch}")) {
+            continue;
+        }
         let px = Tensor::randn(0f32, 1.0, (batch, 3, 224, 224), &Device::Cpu)?;
         let r = if batch == 1 {
             runs
@@ -79,6 +85,9 @@ fn main() -> candle_core::Result<()> {
         report(&format!("image_b{batch}"), threads, t);
     }
     for len in [77usize, 8] {
+        if !wanted(&format!("text_b1_len{len}")) {
+            continue;
+        }
         // <|startoftext|> tokens… <|endoftext|>: the EOS is the last token, so all `len` positions count.
         let mut ids: Vec<u32> = (0..len as u32).map(|i| 320 + i * 7).collect();
         ids[0] = 49406;

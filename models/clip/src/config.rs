@@ -22,7 +22,7 @@ pub struct ClipTextConfig {
     /// Layer-norm epsilon.
     #[serde(default = "default_eps")]
     pub layer_norm_eps: f64,
-    /// End-of-text id; `2` selects transformers' legacy argmax pooling.
+    /// End-of-text id (default 49407, as transformers); `2` selects the legacy argmax pooling.
     #[serde(default = "default_eos")]
     pub eos_token_id: u32,
     /// Activation; only `quick_gelu` is supported.
@@ -70,8 +70,9 @@ pub struct ClipConfig {
 fn default_eps() -> f64 {
     1e-5
 }
+// transformers' `CLIPTextConfig` default when the JSON has no `eos_token_id`.
 fn default_eos() -> u32 {
-    2
+    49407
 }
 fn default_act() -> String {
     "quick_gelu".to_string()

@@ -16,6 +16,8 @@
 //! its op-by-op CPU forward is 2.5–3× slower than PyTorch. The towers here run
 //! on `tog_nn::dense` (fused QKV, bias-fused GEMM, slice-level attention).
 
+#![warn(missing_docs)]
+
 pub mod config;
 pub mod error;
 pub mod model;

@@ -7,7 +7,7 @@ use crate::config::{ClipConfig, ClipTextConfig, ClipVisionConfig};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
 use tog_nn::dense::{
-    add_assign, multi_head_attention, quick_gelu, to_vec, AttentionShape, LayerNorm, Linear,
+    add_assign, multi_head_attention_into, quick_gelu, to_vec, AttentionShape, LayerNorm, Linear,
 };
 
 /// One pre-norm transformer block (`encoder.layers.N`).
@@ -42,12 +42,19 @@ impl EncoderLayer {
         })
     }
 
-    /// `x`: `(batch·seq) × width`, updated in place.
-    fn forward(&self, x: &mut [f32], batch: usize, seq: usize, causal: bool) -> Result<()> {
+    /// `x`: `(batch·seq) × width`, updated in place; `t` holds reusable buffers.
+    fn forward(
+        &self,
+        x: &mut [f32],
+        t: &mut Scratch,
+        batch: usize,
+        seq: usize,
+        causal: bool,
+    ) -> Result<()> {
         let width = self.out_proj.out_dim();
         let rows = batch * seq;
-        let h = self.layer_norm1.forward(x)?;
-        let qkv = self.qkv.forward(&h, rows)?;
+        self.layer_norm1.forward_into(x, &mut t.h)?;
+        self.qkv.forward_into(&t.h, rows, &mut t.qkv)?;
         let shape = AttentionShape {
             batch,
             seq,
@@ -55,13 +62,40 @@ impl EncoderLayer {
             head_dim: width / self.heads,
             causal,
         };
-        let a = multi_head_attention(&qkv, shape)?;
-        add_assign(x, &self.out_proj.forward(&a, rows)?)?;
-        let h = self.layer_norm2.forward(x)?;
-        let mut f = self.fc1.forward(&h, rows)?;
-        quick_gelu(&mut f);
-        add_assign(x, &self.fc2.forward(&f, rows)?)
+        multi_head_attention_into(&t.qkv, shape, &mut t.attn)?;
+        self.out_proj.forward_into(&t.attn, rows, &mut t.proj)?;
+        add_assign(x, &t.proj)?;
+        self.layer_norm2.forward_into(x, &mut t.h)?;
+        self.fc1.forward_into(&t.h, rows, &mut t.mlp)?;
+        quick_gelu(&mut t.mlp);
+        self.fc2.forward_into(&t.mlp, rows, &mut t.proj)?;
+        add_assign(x, &t.proj)
     }
+}
+
+/// Activation buffers reused by every layer of one forward pass: fresh
+/// multi-MB vectors per layer cost ~5% in page faults at batch 32.
+#[derive(Default)]
+struct Scratch {
+    h: Vec<f32>,
+    qkv: Vec<f32>,
+    attn: Vec<f32>,
+    proj: Vec<f32>,
+    mlp: Vec<f32>,
+}
+
+fn run_layers(
+    layers: &[EncoderLayer],
+    x: &mut [f32],
+    batch: usize,
+    seq: usize,
+    causal: bool,
+) -> Result<()> {
+    let mut t = Scratch::default();
+    for layer in layers {
+        layer.forward(x, &mut t, batch, seq, causal)?;
+    }
+    Ok(())
 }
 
 fn encoder(
@@ -156,9 +190,7 @@ impl VisionTransformer {
             );
         }
         let mut x = self.pre_layrnorm.forward(&x)?;
-        for layer in &self.layers {
-            layer.forward(&mut x, b, seq, false)?;
-        }
+        run_layers(&self.layers, &mut x, b, seq, false)?;
         let cls: Vec<f32> = (0..b)
             .flat_map(|i| x[i * seq * d..i * seq * d + d].iter().copied())
             .collect();
@@ -204,28 +236,9 @@ impl TextTransformer {
         })
     }
 
-    /// Index of the pooled token in one sequence, as transformers chooses it:
-    /// the first maximal id when `eos_token_id == 2` (legacy configs, incl. the
-    /// OpenAI checkpoints), else the first `eos_token_id`.
+    /// Index of the pooled token in one sequence (see [`pooled_position`]).
     pub fn pooled_position(&self, ids: &[u32]) -> Result<usize> {
-        let pos = if self.cfg.eos_token_id == 2 {
-            ids.iter()
-                .enumerate()
-                .fold(None, |best: Option<(usize, u32)>, (i, &v)| match best {
-                    Some((_, bv)) if bv >= v => best,
-                    _ => Some((i, v)),
-                })
-                .map(|(i, _)| i)
-        } else {
-            ids.iter().position(|&v| v == self.cfg.eos_token_id)
-        };
-        match pos {
-            Some(p) => Ok(p),
-            None => bail!(
-                "token sequence {ids:?} has no end-of-text token {}",
-                self.cfg.eos_token_id
-            ),
-        }
+        pooled_position(ids, self.cfg.eos_token_id)
     }
 
     /// `batch` sequences of `seq` ids (row-major) → `(batch·width)` pooled values.
@@ -264,9 +277,7 @@ impl TextTransformer {
                 );
             }
         }
-        for layer in &self.layers {
-            layer.forward(&mut x, batch, used, true)?;
-        }
+        run_layers(&self.layers, &mut x, batch, used, true)?;
         let sel: Vec<f32> = pooled
             .iter()
             .enumerate()
@@ -381,6 +392,27 @@ impl ClipModel {
     }
 }
 
+/// Index of the pooled token in one sequence, as transformers chooses it:
+/// the first maximal id when `eos_token_id == 2` (legacy configs, incl. the
+/// OpenAI checkpoints), else the first `eos_token_id`. Errors when there is none.
+pub fn pooled_position(ids: &[u32], eos_token_id: u32) -> Result<usize> {
+    let pos = if eos_token_id == 2 {
+        ids.iter()
+            .enumerate()
+            .fold(None, |best: Option<(usize, u32)>, (i, &v)| match best {
+                Some((_, bv)) if bv >= v => best,
+                _ => Some((i, v)),
+            })
+            .map(|(i, _)| i)
+    } else {
+        ids.iter().position(|&v| v == eos_token_id)
+    };
+    match pos {
+        Some(p) => Ok(p),
+        None => bail!("token sequence {ids:?} has no end-of-text token {eos_token_id}"),
+    }
+}
+
 /// Divides each row by its Euclidean norm.
 pub fn l2_normalize(x: &Tensor) -> Result<Tensor> {
     x.broadcast_div(&x.sqr()?.sum_keepdim(candle_core::D::Minus1)?.sqrt()?)
@@ -395,4 +427,19 @@ fn ids_u32(t: &Tensor) -> Result<Vec<u32>> {
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pooled_position;
+
+    #[test]
+    fn pooling_follows_transformers_rules() {
+        // legacy (eos_token_id == 2): first occurrence of the largest id
+        assert_eq!(pooled_position(&[49406, 320, 49407, 49407], 2).unwrap(), 2);
+        // current configs: first occurrence of the end token, even if larger ids follow
+        assert_eq!(pooled_position(&[712, 5, 713, 900], 713).unwrap(), 2);
+        assert!(pooled_position(&[712, 5], 713).is_err());
+        assert!(pooled_position(&[], 2).is_err());
+    }
 }

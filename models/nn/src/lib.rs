@@ -13,6 +13,8 @@
 //! - [`testing`] (feature `testing`): the parity-test comparison helper with
 //!   the tolerance tiers of DESIGN.md.
 
+#![warn(missing_docs)]
+
 pub mod dense;
 pub mod gemm;
 pub mod resize;

@@ -127,22 +127,34 @@ impl SamConfig {
     pub fn validate(&self) -> crate::Result<()> {
         let e = &self.encoder;
         let bad = |m: String| Err(crate::error::input(m));
-        if e.patch_size == 0 || e.img_size % e.patch_size != 0 || e.img_size == 0 {
-            return bad(format!("img_size {} is not a positive multiple of patch_size {}", e.img_size, e.patch_size));
+        if e.patch_size == 0 || !e.img_size.is_multiple_of(e.patch_size) || e.img_size == 0 {
+            return bad(format!(
+                "img_size {} is not a positive multiple of patch_size {}",
+                e.img_size, e.patch_size
+            ));
         }
-        if e.num_heads == 0 || e.embed_dim % e.num_heads != 0 {
-            return bad(format!("embed_dim {} is not divisible by num_heads {}", e.embed_dim, e.num_heads));
+        if e.num_heads == 0 || !e.embed_dim.is_multiple_of(e.num_heads) {
+            return bad(format!(
+                "embed_dim {} is not divisible by num_heads {}",
+                e.embed_dim, e.num_heads
+            ));
         }
         if self.prompt_embed_dim != e.out_chans {
-            return bad(format!("prompt_embed_dim {} must equal encoder out_chans {}", self.prompt_embed_dim, e.out_chans));
+            return bad(format!(
+                "prompt_embed_dim {} must equal encoder out_chans {}",
+                self.prompt_embed_dim, e.out_chans
+            ));
         }
-        if self.decoder_heads == 0 || (self.prompt_embed_dim / 2) % self.decoder_heads != 0 || self.prompt_embed_dim % 8 != 0 {
+        if self.decoder_heads == 0
+            || !(self.prompt_embed_dim / 2).is_multiple_of(self.decoder_heads)
+            || !self.prompt_embed_dim.is_multiple_of(8)
+        {
             return bad(format!(
                 "prompt_embed_dim {} must be a multiple of 8 and half of it divisible by decoder_heads {}",
                 self.prompt_embed_dim, self.decoder_heads
             ));
         }
-        if self.prompt_embed_dim % 2 != 0 || self.mask_in_chans % 4 != 0 {
+        if !self.prompt_embed_dim.is_multiple_of(2) || !self.mask_in_chans.is_multiple_of(4) {
             return bad("prompt_embed_dim must be even and mask_in_chans a multiple of 4".into());
         }
         Ok(())

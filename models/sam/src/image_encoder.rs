@@ -44,7 +44,11 @@ impl CustomOp3 for AddRelPos {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         use rayon::prelude::*;
-        let (a, rh, rw) = (contiguous(s1, l1, "scores")?, contiguous(s2, l2, "rel_h")?, contiguous(s3, l3, "rel_w")?);
+        let (a, rh, rw) = (
+            contiguous(s1, l1, "scores")?,
+            contiguous(s2, l2, "rel_h")?,
+            contiguous(s3, l3, "rel_w")?,
+        );
         let (kh, kw) = (self.kh, self.kw);
         let n = kh * kw;
         if a.len() != self.bq * n || rh.len() != self.bq * kh || rw.len() != self.bq * kw {
@@ -68,7 +72,9 @@ impl CustomOp3 for AddRelPos {
 
 /// `get_rel_pos` for equal query and key sizes: `R[i, j] = table[i - j + size - 1]`.
 fn rel_table(size: usize, table: &Tensor) -> Result<Tensor> {
-    let idx: Vec<u32> = (0..size).flat_map(|i| (0..size).map(move |j| (i + size - 1 - j) as u32)).collect();
+    let idx: Vec<u32> = (0..size)
+        .flat_map(|i| (0..size).map(move |j| (i + size - 1 - j) as u32))
+        .collect();
     let idx = Tensor::from_vec(idx, size * size, table.device())?;
     let hd = table.dim(1)?;
     table.index_select(&idx, 0)?.reshape((size, size, hd))
@@ -110,7 +116,12 @@ impl Attention {
         let (b, h, w, c) = x.dims4()?;
         let (nh, hd, n) = (self.heads, c / self.heads, h * w);
         let bh = b * nh;
-        let qkv = self.qkv.forward(x)?.reshape((b, n, 3, nh, hd))?.permute((2, 0, 3, 1, 4))?.contiguous()?;
+        let qkv = self
+            .qkv
+            .forward(x)?
+            .reshape((b, n, 3, nh, hd))?
+            .permute((2, 0, 3, 1, 4))?
+            .contiguous()?;
         let qkv = qkv.reshape((3, bh, n, hd))?;
         let (q, k, v) = (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?);
         let kt = k.t()?;
@@ -124,14 +135,35 @@ impl Attention {
             let scores = match &self.rel {
                 Some((rh, rw)) => {
                     // rel_h[b, i, x, kh] = q[b, i, x, :] · R_h[r0 + i, kh, :]
-                    let qr = qc.reshape((bh, rows, w, hd))?.transpose(0, 1)?.contiguous()?.reshape((rows, bh * w, hd))?;
+                    let qr = qc
+                        .reshape((bh, rows, w, hd))?
+                        .transpose(0, 1)?
+                        .contiguous()?
+                        .reshape((rows, bh * w, hd))?;
                     let relh = qr.matmul(&rh.narrow(0, r0, rows)?)?;
-                    let relh = relh.reshape((rows, bh, w, h))?.transpose(0, 1)?.contiguous()?;
+                    let relh = relh
+                        .reshape((rows, bh, w, h))?
+                        .transpose(0, 1)?
+                        .contiguous()?;
                     // rel_w[b, i, x, kw] = q[b, i, x, :] · R_w[x, kw, :]
-                    let qw = qc.reshape((bh, rows, w, hd))?.permute((2, 0, 1, 3))?.contiguous()?.reshape((w, bh * rows, hd))?;
-                    let relw = qw.matmul(rw)?.reshape((w, bh, rows, w))?.permute((1, 2, 0, 3))?.contiguous()?;
-                    let op = AddRelPos { bq: bh * rows * w, kh: h, kw: w };
-                    scores.apply_op3_no_bwd(&relh, &relw, &op)?.reshape((bh, rows * w, n))?
+                    let qw = qc
+                        .reshape((bh, rows, w, hd))?
+                        .permute((2, 0, 1, 3))?
+                        .contiguous()?
+                        .reshape((w, bh * rows, hd))?;
+                    let relw = qw
+                        .matmul(rw)?
+                        .reshape((w, bh, rows, w))?
+                        .permute((1, 2, 0, 3))?
+                        .contiguous()?;
+                    let op = AddRelPos {
+                        bq: bh * rows * w,
+                        kh: h,
+                        kw: w,
+                    };
+                    scores
+                        .apply_op3_no_bwd(&relh, &relw, &op)?
+                        .reshape((bh, rows * w, n))?
                 }
                 None => scores,
             };
@@ -139,8 +171,16 @@ impl Attention {
             outs.push(p.matmul(&v)?);
             r0 += rows;
         }
-        let out = if outs.len() == 1 { outs.remove(0) } else { Tensor::cat(&outs, 1)? };
-        let out = out.reshape((b, nh, h, w, hd))?.permute((0, 2, 3, 1, 4))?.contiguous()?.reshape((b, h, w, c))?;
+        let out = if outs.len() == 1 {
+            outs.remove(0)
+        } else {
+            Tensor::cat(&outs, 1)?
+        };
+        let out = out
+            .reshape((b, nh, h, w, hd))?
+            .permute((0, 2, 3, 1, 4))?
+            .contiguous()?
+            .reshape((b, h, w, c))?;
         self.proj.forward(&out)
     }
 }
@@ -174,7 +214,12 @@ fn window_partition(x: &Tensor, ws: usize) -> Result<(Tensor, (usize, usize))> {
     Ok((win, (hp, wp)))
 }
 
-fn window_unpartition(win: &Tensor, ws: usize, (hp, wp): (usize, usize), (h, w): (usize, usize)) -> Result<Tensor> {
+fn window_unpartition(
+    win: &Tensor,
+    ws: usize,
+    (hp, wp): (usize, usize),
+    (h, w): (usize, usize),
+) -> Result<Tensor> {
     let c = win.dim(3)?;
     let b = win.dim(0)? / ((hp / ws) * (wp / ws));
     let x = win
@@ -213,7 +258,9 @@ impl Block {
             self.attn.forward(&y)?
         };
         let x = (x + y)?;
-        let m = self.lin2.forward(&gelu(&self.lin1.forward(&self.norm2.forward(&x)?)?)?)?;
+        let m = self
+            .lin2
+            .forward(&gelu(&self.lin1.forward(&self.norm2.forward(&x)?)?)?)?;
         x + m
     }
 }
@@ -236,23 +283,45 @@ impl ImageEncoderViT {
     /// Builds the encoder from `vb` (the `image_encoder` prefix).
     pub fn new(cfg: &EncoderConfig, vb: VarBuilder) -> Result<Self> {
         let g = cfg.grid();
-        let pos_embed = if cfg.use_abs_pos { Some(vb.get((1, g, g, cfg.embed_dim), "pos_embed")?) } else { None };
+        let pos_embed = if cfg.use_abs_pos {
+            Some(vb.get((1, g, g, cfg.embed_dim), "pos_embed")?)
+        } else {
+            None
+        };
         let blocks = (0..cfg.depth)
             .map(|i| {
-                let window = if cfg.global_attn_indexes.contains(&i) { 0 } else { cfg.window_size };
+                let window = if cfg.global_attn_indexes.contains(&i) {
+                    0
+                } else {
+                    cfg.window_size
+                };
                 Block::new(cfg, window, vb.pp("blocks").pp(i))
             })
             .collect::<Result<Vec<_>>>()?;
         let w0 = vb.get((cfg.out_chans, cfg.embed_dim, 1, 1), "neck.0.weight")?;
         let neck0 = Lin::from_weight(&w0.reshape((cfg.out_chans, cfg.embed_dim))?)?;
-        let conv = candle_nn::Conv2dConfig { padding: 1, ..Default::default() };
+        let conv = candle_nn::Conv2dConfig {
+            padding: 1,
+            ..Default::default()
+        };
         Ok(ImageEncoderViT {
-            patch_embed: PatchConv::new(cfg.in_chans, cfg.embed_dim, cfg.patch_size, vb.pp("patch_embed.proj"))?,
+            patch_embed: PatchConv::new(
+                cfg.in_chans,
+                cfg.embed_dim,
+                cfg.patch_size,
+                vb.pp("patch_embed.proj"),
+            )?,
             pos_embed,
             blocks,
             neck0,
             neck1: Norm2d::new(cfg.out_chans, 1e-6, vb.pp("neck.1"))?,
-            neck2: candle_nn::conv2d_no_bias(cfg.out_chans, cfg.out_chans, 3, conv, vb.pp("neck.2"))?,
+            neck2: candle_nn::conv2d_no_bias(
+                cfg.out_chans,
+                cfg.out_chans,
+                3,
+                conv,
+                vb.pp("neck.2"),
+            )?,
             neck3: Norm2d::new(cfg.out_chans, 1e-6, vb.pp("neck.3"))?,
             cfg: cfg.clone(),
         })
@@ -268,7 +337,12 @@ impl ImageEncoderViT {
         let s = self.cfg.img_size;
         let (_, c, h, w) = x.dims4()?;
         if (c, h, w) != (self.cfg.in_chans, s, s) || x.dtype() != DType::F32 {
-            candle_core::bail!("image encoder: input {:?} {:?} is not (B, {}, {s}, {s}) f32", x.dims(), x.dtype(), self.cfg.in_chans);
+            candle_core::bail!(
+                "image encoder: input {:?} {:?} is not (B, {}, {s}, {s}) f32",
+                x.dims(),
+                x.dtype(),
+                self.cfg.in_chans
+            );
         }
         let mut x = self.patch_embed.forward(x)?;
         if let Some(p) = &self.pos_embed {
@@ -279,7 +353,9 @@ impl ImageEncoderViT {
         }
         let x = self.neck1.forward_channels_last(&self.neck0.forward(&x)?)?;
         let x = x.permute((0, 3, 1, 2))?.contiguous()?.apply(&self.neck2)?;
-        let x = self.neck3.forward_channels_last(&x.permute((0, 2, 3, 1))?.contiguous()?)?;
+        let x = self
+            .neck3
+            .forward_channels_last(&x.permute((0, 2, 3, 1))?.contiguous()?)?;
         x.permute((0, 3, 1, 2))?.contiguous()
     }
 }

@@ -16,8 +16,16 @@ impl Lin {
     /// Loads `weight` (`out × in`) and, when `bias`, `bias` (`out`).
     pub(crate) fn new(in_dim: usize, out_dim: usize, bias: bool, vb: VarBuilder) -> Result<Self> {
         let w = vb.get((out_dim, in_dim), "weight")?;
-        let bias = if bias { Some(vb.get(out_dim, "bias")?) } else { None };
-        Ok(Lin { wt: w.t()?.contiguous()?, bias, out_dim })
+        let bias = if bias {
+            Some(vb.get(out_dim, "bias")?)
+        } else {
+            None
+        };
+        Ok(Lin {
+            wt: w.t()?.contiguous()?,
+            bias,
+            out_dim,
+        })
     }
 
     /// `(…, in) → (…, out)`.
@@ -49,7 +57,11 @@ pub(crate) struct Norm {
 impl Norm {
     /// Loads `weight` and `bias` of length `dim`.
     pub(crate) fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
-        Ok(Norm { weight: vb.get(dim, "weight")?, bias: vb.get(dim, "bias")?, eps: eps as f32 })
+        Ok(Norm {
+            weight: vb.get(dim, "weight")?,
+            bias: vb.get(dim, "bias")?,
+            eps: eps as f32,
+        })
     }
 
     /// Normalises the last dimension.
@@ -72,7 +84,11 @@ pub(crate) struct Norm2d {
 impl Norm2d {
     /// Loads `weight` and `bias` of length `channels`.
     pub(crate) fn new(channels: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
-        Ok(Norm2d { weight: vb.get(channels, "weight")?, bias: vb.get(channels, "bias")?, eps })
+        Ok(Norm2d {
+            weight: vb.get(channels, "weight")?,
+            bias: vb.get(channels, "bias")?,
+            eps,
+        })
     }
 
     /// Normalises the last (channel) dimension.
@@ -100,7 +116,15 @@ impl PatchConv {
         let w = vb.get((out_ch, in_ch, k, k), "weight")?;
         let bias = vb.get(out_ch, "bias")?;
         let wt = w.reshape((out_ch, in_ch * k * k))?.t()?.contiguous()?;
-        Ok(PatchConv { lin: Lin { wt, bias: Some(bias), out_dim: out_ch }, k, in_ch })
+        Ok(PatchConv {
+            lin: Lin {
+                wt,
+                bias: Some(bias),
+                out_dim: out_ch,
+            },
+            k,
+            in_ch,
+        })
     }
 
     /// `(B, C, H, W) → (B, H/k, W/k, O)`; `H` and `W` must be multiples of `k`.
@@ -108,7 +132,11 @@ impl PatchConv {
         let (b, c, h, w) = x.dims4()?;
         let k = self.k;
         if c != self.in_ch || h % k != 0 || w % k != 0 {
-            candle_core::bail!("patch embedding: input {:?} is not (B, {}, k·m, k·n) with k = {k}", x.dims(), self.in_ch);
+            candle_core::bail!(
+                "patch embedding: input {:?} is not (B, {}, k·m, k·n) with k = {k}",
+                x.dims(),
+                self.in_ch
+            );
         }
         let (gh, gw) = (h / k, w / k);
         let patches = x
@@ -139,7 +167,10 @@ impl Up2 {
     pub(crate) fn new(in_ch: usize, out_ch: usize, vb: VarBuilder) -> Result<Self> {
         let w = vb.get((in_ch, out_ch, 2, 2), "weight")?;
         // (C, O, dy, dx) → (C, dy, dx, O)
-        let wt = w.permute((0, 2, 3, 1))?.contiguous()?.reshape((in_ch, 4 * out_ch))?;
+        let wt = w
+            .permute((0, 2, 3, 1))?
+            .contiguous()?
+            .reshape((in_ch, 4 * out_ch))?;
         let bias = vb.get(out_ch, "bias")?;
         Ok(Up2 { wt, bias, out_ch })
     }
@@ -148,8 +179,12 @@ impl Up2 {
     pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, h, w, c) = x.dims4()?;
         let y = x.reshape((b * h * w, c))?.matmul(&self.wt)?;
-        let y = y.reshape((b, h, w, 2, 2, self.out_ch))?.broadcast_add(&self.bias)?;
-        y.permute((0, 1, 3, 2, 4, 5))?.contiguous()?.reshape((b, 2 * h, 2 * w, self.out_ch))
+        let y = y
+            .reshape((b, h, w, 2, 2, self.out_ch))?
+            .broadcast_add(&self.bias)?;
+        y.permute((0, 1, 3, 2, 4, 5))?
+            .contiguous()?
+            .reshape((b, 2 * h, 2 * w, self.out_ch))
     }
 }
 
@@ -157,6 +192,10 @@ impl Lin {
     /// A bias-free layer from an `out × in` weight.
     pub(crate) fn from_weight(w: &Tensor) -> Result<Self> {
         let (out_dim, _) = w.dims2()?;
-        Ok(Lin { wt: w.t()?.contiguous()?, bias: None, out_dim })
+        Ok(Lin {
+            wt: w.t()?.contiguous()?,
+            bias: None,
+            out_dim,
+        })
     }
 }

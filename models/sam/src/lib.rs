@@ -11,6 +11,8 @@
 //!
 //! All tensors are f32 on the CPU.
 
+#![warn(missing_docs)]
+
 pub mod amg;
 pub mod config;
 pub mod error;

@@ -87,7 +87,13 @@ impl MaskDecoder {
                 vb.pp("transformer"),
             )?,
             output_tokens: Tensor::cat(&[&iou_token, &mask_tokens], 0)?,
-            iou_head: Mlp::new(c, cfg.iou_head_hidden_dim, nm, cfg.iou_head_depth, vb.pp("iou_prediction_head"))?,
+            iou_head: Mlp::new(
+                c,
+                cfg.iou_head_hidden_dim,
+                nm,
+                cfg.iou_head_depth,
+                vb.pp("iou_prediction_head"),
+            )?,
             up1: Up2::new(c, c / 4, vb.pp("output_upscaling.0"))?,
             up_norm: Norm2d::new(c / 4, 1e-6, vb.pp("output_upscaling.1"))?,
             up2: Up2::new(c / 4, c / 8, vb.pp("output_upscaling.3"))?,
@@ -107,21 +113,38 @@ impl MaskDecoder {
     /// `src (1, g·g, C)` is the image embedding plus the dense (no-mask)
     /// embedding, channels-last; `pe (1, g·g, C)` the dense positional
     /// encoding; `sparse (B, T, C)` the prompt tokens.
-    pub fn decode_tokens(&self, src: &Tensor, pe: &Tensor, sparse: &Tensor) -> Result<DecodedTokens> {
+    pub fn decode_tokens(
+        &self,
+        src: &Tensor,
+        pe: &Tensor,
+        sparse: &Tensor,
+    ) -> Result<DecodedTokens> {
         let b = sparse.dim(0)?;
         let nm = self.hyper.len();
-        let out = self.output_tokens.unsqueeze(0)?.broadcast_as((b, nm + 1, self.dim))?;
+        let out = self
+            .output_tokens
+            .unsqueeze(0)?
+            .broadcast_as((b, nm + 1, self.dim))?;
         let tokens = Tensor::cat(&[&out, sparse], 1)?.contiguous()?;
         let (hs, keys) = self.transformer.forward(src, pe, &tokens)?;
         let iou = self.iou_head.forward(&hs.i((.., 0))?.contiguous()?)?;
         let mask_tokens = hs.narrow(1, 1, nm)?.contiguous()?;
-        Ok(DecodedTokens { iou, mask_tokens, keys })
+        Ok(DecodedTokens {
+            iou,
+            mask_tokens,
+            keys,
+        })
     }
 
     /// Low-resolution mask logits `(B, |outputs|, 4g, 4g)` for the selected mask
     /// outputs (indices into `0..num_mask_tokens()`), from [`DecodedTokens`]
     /// restricted to the prompts to upscale.
-    pub fn upscale(&self, mask_tokens: &Tensor, keys: &Tensor, outputs: &[usize]) -> Result<Tensor> {
+    pub fn upscale(
+        &self,
+        mask_tokens: &Tensor,
+        keys: &Tensor,
+        outputs: &[usize],
+    ) -> Result<Tensor> {
         let b = keys.dim(0)?;
         let g = self.grid;
         let x = keys.reshape((b, g, g, self.dim))?;
@@ -130,10 +153,15 @@ impl MaskDecoder {
         let x = x.reshape((b, 16 * g * g, self.dim / 8))?;
         let mut hyper = Vec::with_capacity(outputs.len());
         for &i in outputs {
-            let mlp = self.hyper.get(i).ok_or_else(|| candle_core::Error::Msg(format!("no mask output {i}")))?;
+            let mlp = self
+                .hyper
+                .get(i)
+                .ok_or_else(|| candle_core::Error::Msg(format!("no mask output {i}")))?;
             hyper.push(mlp.forward(&mask_tokens.i((.., i))?.contiguous()?)?);
         }
         let hyper = Tensor::stack(&hyper, 1)?; // (B, k, C/8)
-        hyper.matmul(&x.t()?)?.reshape((b, outputs.len(), 4 * g, 4 * g))
+        hyper
+            .matmul(&x.t()?)?
+            .reshape((b, outputs.len(), 4 * g, 4 * g))
     }
 }

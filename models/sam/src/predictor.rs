@@ -55,7 +55,13 @@ impl Sam {
     pub fn embed_image(&self, img: &RgbImage) -> Result<ImageEmbedding> {
         let cfg = &self.config;
         let dev = Device::Cpu;
-        let p = prepare(img, cfg.encoder.img_size, cfg.pixel_mean, cfg.pixel_std, &dev)?;
+        let p = prepare(
+            img,
+            cfg.encoder.img_size,
+            cfg.pixel_mean,
+            cfg.pixel_std,
+            &dev,
+        )?;
         let embedding = self.image_encoder.forward(&p.tensor)?;
         self.embedding_from_tensor(embedding, p.original_size, p.input_size)
     }
@@ -70,13 +76,24 @@ impl Sam {
         let c = self.config.prompt_embed_dim;
         let g = self.config.embedding_size();
         if embedding.dims() != [1, c, g, g] {
-            return Err(input(format!("image embedding {:?} is not (1, {c}, {g}, {g})", embedding.dims())));
+            return Err(input(format!(
+                "image embedding {:?} is not (1, {c}, {g}, {g})",
+                embedding.dims()
+            )));
         }
-        let cl = |t: &Tensor| -> candle_core::Result<Tensor> { t.flatten_from(2)?.transpose(1, 2)?.contiguous() };
+        let cl = |t: &Tensor| -> candle_core::Result<Tensor> {
+            t.flatten_from(2)?.transpose(1, 2)?.contiguous()
+        };
         let dense = self.prompt_encoder.no_mask_embed().reshape((1, c, 1, 1))?;
         let src = cl(&embedding.broadcast_add(&dense)?)?;
         let pe = cl(self.prompt_encoder.dense_pe())?;
-        Ok(ImageEmbedding { embedding, src, pe, original_size, input_size })
+        Ok(ImageEmbedding {
+            embedding,
+            src,
+            pe,
+            original_size,
+            input_size,
+        })
     }
 
     /// Sparse tokens `(B, T, C)` of prompts already in the resized-input frame;
@@ -89,7 +106,9 @@ impl Sam {
             let e = self.prompt_encoder.embed_prompt(&p.points, p.bbox);
             let t = e.len() / c;
             if *tokens.get_or_insert(t) != t {
-                return Err(input("prompts of one batch must have the same number of points and boxes"));
+                return Err(input(
+                    "prompts of one batch must have the same number of points and boxes",
+                ));
             }
             data.extend(e);
         }
@@ -102,14 +121,32 @@ impl Sam {
 
     /// Decodes prompts given in the resized-input frame. `multimask` selects
     /// the 3 multimask outputs, otherwise the single-mask output.
-    pub fn predict_transformed(&self, emb: &ImageEmbedding, prompts: &[Prompt], multimask: bool) -> Result<Vec<Prediction>> {
+    pub fn predict_transformed(
+        &self,
+        emb: &ImageEmbedding,
+        prompts: &[Prompt],
+        multimask: bool,
+    ) -> Result<Vec<Prediction>> {
         let sparse = self.sparse_tokens(prompts)?;
-        let dec = self.mask_decoder.decode_tokens(&emb.src, &emb.pe, &sparse)?;
+        let dec = self
+            .mask_decoder
+            .decode_tokens(&emb.src, &emb.pe, &sparse)?;
         let nm = self.mask_decoder.num_mask_tokens();
-        let outputs: Vec<usize> = if multimask { (1..nm).collect() } else { vec![0] };
-        let low = self.mask_decoder.upscale(&dec.mask_tokens, &dec.keys, &outputs)?;
+        let outputs: Vec<usize> = if multimask {
+            (1..nm).collect()
+        } else {
+            vec![0]
+        };
+        let low = self
+            .mask_decoder
+            .upscale(&dec.mask_tokens, &dec.keys, &outputs)?;
         let iou = dec.iou.to_vec2::<f32>()?;
-        let up = Upsampler::new(low.dim(2)?, self.config.encoder.img_size, emb.input_size, emb.original_size);
+        let up = Upsampler::new(
+            low.dim(2)?,
+            self.config.encoder.img_size,
+            emb.input_size,
+            emb.original_size,
+        );
         let mut out = Vec::with_capacity(prompts.len());
         for (b, iou) in iou.iter().enumerate() {
             let lr = low.get(b)?;

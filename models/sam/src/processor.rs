@@ -17,7 +17,10 @@ pub fn preprocess_shape(h: usize, w: usize, target: usize) -> (usize, usize) {
 /// Maps `(x, y)` in an `orig (h, w)` image to the resized-input frame (`apply_coords`).
 pub fn apply_coords(p: [f64; 2], orig: (usize, usize), target: usize) -> [f64; 2] {
     let (nh, nw) = preprocess_shape(orig.0, orig.1, target);
-    [p[0] * (nw as f64 / orig.1 as f64), p[1] * (nh as f64 / orig.0 as f64)]
+    [
+        p[0] * (nw as f64 / orig.1 as f64),
+        p[1] * (nh as f64 / orig.0 as f64),
+    ]
 }
 
 /// Maps an `[x0, y0, x1, y1]` box to the resized-input frame (`apply_boxes`).
@@ -44,7 +47,10 @@ fn bilinear_coeffs(in_size: usize, out_size: usize) -> (Vec<usize>, usize, Vec<i
     for xx in 0..out_size {
         let center = (xx as f64 + 0.5) * scale;
         let xmin = (center - support + 0.5).max(0.0) as usize;
-        let xmax = ((center + support + 0.5) as usize).min(in_size).saturating_sub(xmin).min(taps);
+        let xmax = ((center + support + 0.5) as usize)
+            .min(in_size)
+            .saturating_sub(xmin)
+            .min(taps);
         let mut ww = 0.0;
         for (x, kx) in k.iter_mut().enumerate().take(xmax) {
             let t = ((x + xmin) as f64 - center + 0.5) * ss;
@@ -54,9 +60,21 @@ fn bilinear_coeffs(in_size: usize, out_size: usize) -> (Vec<usize>, usize, Vec<i
         }
         let row = &mut weights[xx * taps..(xx + 1) * taps];
         for (x, slot) in row.iter_mut().enumerate() {
-            let w = if x < xmax { if ww != 0.0 { k[x] / ww } else { k[x] } } else { 0.0 };
+            let w = if x < xmax {
+                if ww != 0.0 {
+                    k[x] / ww
+                } else {
+                    k[x]
+                }
+            } else {
+                0.0
+            };
             let fixed = w * f64::from(1u32 << PRECISION_BITS);
-            *slot = if fixed < 0.0 { (fixed - 0.5) as i32 } else { (fixed + 0.5) as i32 };
+            *slot = if fixed < 0.0 {
+                (fixed - 0.5) as i32
+            } else {
+                (fixed + 0.5) as i32
+            };
         }
         starts.push(xmin);
     }
@@ -70,9 +88,18 @@ fn clip8(acc: i64) -> u8 {
 
 /// Resizes interleaved RGB8 (`w × h × 3`) as Pillow's `Image.resize(…, BILINEAR)`:
 /// horizontal pass, rounding to 8 bits, vertical pass.
-pub fn resize_bilinear_rgb8(src: &[u8], w: usize, h: usize, ow: usize, oh: usize) -> Result<Vec<u8>> {
+pub fn resize_bilinear_rgb8(
+    src: &[u8],
+    w: usize,
+    h: usize,
+    ow: usize,
+    oh: usize,
+) -> Result<Vec<u8>> {
     if src.len() != w * h * 3 || w == 0 || h == 0 || ow == 0 || oh == 0 {
-        return Err(input(format!("resize: {} bytes is not a non-empty {w}x{h} RGB image (→ {ow}x{oh})", src.len())));
+        return Err(input(format!(
+            "resize: {} bytes is not a non-empty {w}x{h} RGB image (→ {ow}x{oh})",
+            src.len()
+        )));
     }
     let round = 1i64 << (PRECISION_BITS - 1);
     let horiz = if ow != w {
@@ -137,29 +164,54 @@ impl RgbImage {
     /// Wraps RGB8 bytes, checking the size.
     pub fn new(width: usize, height: usize, data: Vec<u8>) -> Result<Self> {
         if data.len() != width * height * 3 {
-            return Err(input(format!("{} bytes is not a {width}x{height} RGB8 image", data.len())));
+            return Err(input(format!(
+                "{} bytes is not a {width}x{height} RGB8 image",
+                data.len()
+            )));
         }
         if width < MIN_SIDE || height < MIN_SIDE {
             return Err(input(format!(
                 "image is {width}x{height}; SAM needs at least {MIN_SIDE} pixels per side (upscale it first)"
             )));
         }
-        Ok(RgbImage { width, height, data })
+        Ok(RgbImage {
+            width,
+            height,
+            data,
+        })
     }
 
     /// Converts gray (1 channel), gray+alpha (2), RGB (3) or RGBA (4) 8-bit
     /// data: gray is replicated to RGB; alpha is dropped (not composited),
     /// which is what segment-anything's callers do with `image[..., :3]`.
-    pub fn from_channels(width: usize, height: usize, channels: usize, data: &[u8]) -> Result<Self> {
+    pub fn from_channels(
+        width: usize,
+        height: usize,
+        channels: usize,
+        data: &[u8],
+    ) -> Result<Self> {
         if data.len() != width * height * channels {
-            return Err(input(format!("{} bytes is not a {width}x{height}x{channels} image", data.len())));
+            return Err(input(format!(
+                "{} bytes is not a {width}x{height}x{channels} image",
+                data.len()
+            )));
         }
         let rgb: Vec<u8> = match channels {
             1 => data.iter().flat_map(|&g| [g, g, g]).collect(),
-            2 => data.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0]]).collect(),
+            2 => data
+                .chunks_exact(2)
+                .flat_map(|p| [p[0], p[0], p[0]])
+                .collect(),
             3 => data.to_vec(),
-            4 => data.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
-            c => return Err(input(format!("{c}-channel images are not supported; give 1, 2, 3 or 4 channels"))),
+            4 => data
+                .chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect(),
+            c => {
+                return Err(input(format!(
+                    "{c}-channel images are not supported; give 1, 2, 3 or 4 channels"
+                )))
+            }
         };
         Self::new(width, height, rgb)
     }
@@ -174,13 +226,22 @@ impl RgbImage {
     /// The pixels of `[x0, x1) × [y0, y1)`.
     pub fn crop(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Result<Self> {
         if x1 > self.width || y1 > self.height || x0 >= x1 || y0 >= y1 {
-            return Err(input(format!("crop [{x0}, {y0}, {x1}, {y1}] outside {}x{}", self.width, self.height)));
+            return Err(input(format!(
+                "crop [{x0}, {y0}, {x1}, {y1}] outside {}x{}",
+                self.width, self.height
+            )));
         }
         let mut data = Vec::with_capacity((x1 - x0) * (y1 - y0) * 3);
         for y in y0..y1 {
-            data.extend_from_slice(&self.data[(y * self.width + x0) * 3..(y * self.width + x1) * 3]);
+            data.extend_from_slice(
+                &self.data[(y * self.width + x0) * 3..(y * self.width + x1) * 3],
+            );
         }
-        Ok(RgbImage { width: x1 - x0, height: y1 - y0, data })
+        Ok(RgbImage {
+            width: x1 - x0,
+            height: y1 - y0,
+            data,
+        })
     }
 }
 
@@ -198,14 +259,21 @@ pub struct Prepared {
 
 /// `ResizeLongestSide(S).apply_image`, then `(x - mean) / std` in f32 and
 /// zero padding to `S × S` (`Sam.preprocess`).
-pub fn prepare(img: &RgbImage, s: usize, mean: [f32; 3], std: [f32; 3], dev: &Device) -> Result<Prepared> {
+pub fn prepare(
+    img: &RgbImage,
+    s: usize,
+    mean: [f32; 3],
+    std: [f32; 3],
+    dev: &Device,
+) -> Result<Prepared> {
     let (nh, nw) = preprocess_shape(img.height, img.width, s);
     let resized = resize_bilinear_rgb8(&img.data, img.width, img.height, nw, nh)?;
     let mut t = vec![0f32; 3 * s * s];
     for y in 0..nh {
         for x in 0..nw {
             for c in 0..3 {
-                t[c * s * s + y * s + x] = (f32::from(resized[(y * nw + x) * 3 + c]) - mean[c]) / std[c];
+                t[c * s * s + y * s + x] =
+                    (f32::from(resized[(y * nw + x) * 3 + c]) - mean[c]) / std[c];
             }
         }
     }
@@ -229,7 +297,12 @@ pub(crate) struct Axis {
 impl Axis {
     pub(crate) fn new(in_size: usize, out_size: usize) -> Self {
         let scale = in_size as f32 / out_size as f32;
-        let mut a = Axis { i0: vec![], i1: vec![], w0: vec![], w1: vec![] };
+        let mut a = Axis {
+            i0: vec![],
+            i1: vec![],
+            w0: vec![],
+            w1: vec![],
+        };
         for o in 0..out_size {
             let src = (scale * (o as f32 + 0.5) - 0.5).max(0.0);
             let i0 = (src as usize).min(in_size - 1);
@@ -247,7 +320,14 @@ impl Axis {
 /// One bilinear resize of a row-major `h × w` plane, only for the output rows
 /// and columns whose flags are set (others stay 0), in PyTorch's order:
 /// width first, then `row0 · w0 + row1 · w1`.
-fn bilinear_plane(src: &[f32], w: usize, ax_y: &Axis, ax_x: &Axis, rows: Option<&[bool]>, cols: Option<&[bool]>) -> Vec<f32> {
+fn bilinear_plane(
+    src: &[f32],
+    w: usize,
+    ax_y: &Axis,
+    ax_x: &Axis,
+    rows: Option<&[bool]>,
+    cols: Option<&[bool]>,
+) -> Vec<f32> {
     let (ow, oh) = (ax_x.i0.len(), ax_y.i0.len());
     let mut need_src = vec![false; src.len() / w.max(1)];
     for y in 0..oh {
@@ -299,7 +379,12 @@ pub struct Upsampler {
 
 impl Upsampler {
     /// For low-res side `low`, network side `s`, resized input `(h, w)` and original `(h, w)`.
-    pub fn new(low: usize, s: usize, input_size: (usize, usize), original_size: (usize, usize)) -> Self {
+    pub fn new(
+        low: usize,
+        s: usize,
+        input_size: (usize, usize),
+        original_size: (usize, usize),
+    ) -> Self {
         let second_y = Axis::new(input_size.0, original_size.0);
         let second_x = Axis::new(input_size.1, original_size.1);
         let mut need_rows = vec![false; s];
@@ -325,7 +410,61 @@ impl Upsampler {
 
     /// Full-resolution logits (`h × w`, row-major) of one low-res plane.
     pub fn apply(&self, low_res: &[f32]) -> Vec<f32> {
-        let big = bilinear_plane(low_res, self.low, &self.first_y, &self.first_x, Some(&self.need_rows), Some(&self.need_cols));
+        let big = bilinear_plane(
+            low_res,
+            self.low,
+            &self.first_y,
+            &self.first_x,
+            Some(&self.need_rows),
+            Some(&self.need_cols),
+        );
         bilinear_plane(&big, self.s, &self.second_y, &self.second_x, None, None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preprocess_shape_rounds_half_up() {
+        assert_eq!(preprocess_shape(480, 640, 1024), (768, 1024));
+        assert_eq!(preprocess_shape(90, 120, 256), (192, 256));
+        // 200 * 256 / 300 = 170.67 → 171
+        assert_eq!(preprocess_shape(200, 300, 256), (171, 256));
+    }
+
+    #[test]
+    fn conversions_are_documented_ones() {
+        let g = RgbImage::from_channels(8, 8, 1, &[7u8; 64]).unwrap();
+        assert!(g.data.iter().all(|&v| v == 7));
+        let rgba: Vec<u8> = (0..64).flat_map(|_| [1u8, 2, 3, 200]).collect();
+        let c = RgbImage::from_channels(8, 8, 4, &rgba).unwrap();
+        assert_eq!(&c.data[..6], &[1, 2, 3, 1, 2, 3]);
+        let w = RgbImage::from_u16(8, 8, 1, &[0x1234u16; 64]).unwrap();
+        assert!(w.data.iter().all(|&v| v == 0x12));
+    }
+
+    #[test]
+    fn bad_images_are_clear_errors() {
+        let tiny = RgbImage::new(7, 20, vec![0; 7 * 20 * 3])
+            .unwrap_err()
+            .to_string();
+        assert!(tiny.contains("at least 8"), "{tiny}");
+        let short = RgbImage::new(10, 10, vec![0; 10]).unwrap_err().to_string();
+        assert!(short.contains("10x10"), "{short}");
+        let five = RgbImage::from_channels(8, 8, 5, &[0; 320])
+            .unwrap_err()
+            .to_string();
+        assert!(five.contains("5-channel"), "{five}");
+    }
+
+    #[test]
+    fn bilinear_axis_matches_pytorch_definition() {
+        // 4 → 8, align_corners=False: src = (o + 0.5) / 2 - 0.5, clamped at 0.
+        let a = Axis::new(4, 8);
+        assert_eq!(a.i0, vec![0, 0, 0, 1, 1, 2, 2, 3]);
+        assert_eq!(a.i1, vec![1, 1, 1, 2, 2, 3, 3, 3]);
+        assert_eq!(a.w1, vec![0.0, 0.25, 0.75, 0.25, 0.75, 0.25, 0.75, 0.25]);
     }
 }

@@ -48,8 +48,9 @@ impl PromptEncoder {
         let c = cfg.prompt_embed_dim;
         let g = vb.get((2, c / 2), "pe_layer.positional_encoding_gaussian_matrix")?;
         let gauss = g.flatten_all()?.to_vec1::<f32>()?;
-        let point_embeddings =
-            (0..4).map(|i| row(&vb.pp("point_embeddings").pp(i), "weight", c)).collect::<Result<Vec<_>>>()?;
+        let point_embeddings = (0..4)
+            .map(|i| row(&vb.pp("point_embeddings").pp(i), "weight", c))
+            .collect::<Result<Vec<_>>>()?;
         let not_a_point = row(&vb.pp("not_a_point_embed"), "weight", c)?;
         let no_mask = vb.get((1, c), "no_mask_embed.weight")?;
         let mut pe = PromptEncoder {
@@ -89,7 +90,10 @@ impl PromptEncoder {
             }
         }
         // (H, W, C) → (1, C, H, W)
-        Tensor::from_vec(data, (g, g, c), dev)?.permute((2, 0, 1))?.contiguous()?.unsqueeze(0)
+        Tensor::from_vec(data, (g, g, c), dev)?
+            .permute((2, 0, 1))?
+            .contiguous()?
+            .unsqueeze(0)
     }
 
     /// The dense positional encoding of the embedding grid, `(1, C, g, g)` (`get_dense_pe`).
@@ -114,7 +118,11 @@ impl PromptEncoder {
     /// Sparse embeddings of one prompt set, `tokens × C` flattened: its
     /// points (coordinates in the resized-input frame), then, when given, the
     /// box corners. Without a box a padding point is appended, as upstream.
-    pub fn embed_prompt(&self, points: &[([f64; 2], PointLabel)], bbox: Option<[f64; 4]>) -> Vec<f32> {
+    pub fn embed_prompt(
+        &self,
+        points: &[([f64; 2], PointLabel)],
+        bbox: Option<[f64; 4]>,
+    ) -> Vec<f32> {
         let c = self.embed_dim;
         let pad = bbox.is_none();
         let n = points.len() + usize::from(pad) + if bbox.is_some() { 2 } else { 0 };
@@ -128,8 +136,14 @@ impl PromptEncoder {
             self.pe(self.norm(p[0]), self.norm(p[1]), dst);
             match label {
                 PointLabel::Padding => dst.copy_from_slice(&self.not_a_point),
-                PointLabel::Background => dst.iter_mut().zip(&self.point_embeddings[0]).for_each(|(d, e)| *d += e),
-                PointLabel::Foreground => dst.iter_mut().zip(&self.point_embeddings[1]).for_each(|(d, e)| *d += e),
+                PointLabel::Background => dst
+                    .iter_mut()
+                    .zip(&self.point_embeddings[0])
+                    .for_each(|(d, e)| *d += e),
+                PointLabel::Foreground => dst
+                    .iter_mut()
+                    .zip(&self.point_embeddings[1])
+                    .for_each(|(d, e)| *d += e),
             }
             t += 1;
         }
@@ -137,7 +151,9 @@ impl PromptEncoder {
             for (k, corner) in [[b[0], b[1]], [b[2], b[3]]].iter().enumerate() {
                 let dst = &mut out[t * c..(t + 1) * c];
                 self.pe(self.norm(corner[0]), self.norm(corner[1]), dst);
-                dst.iter_mut().zip(&self.point_embeddings[2 + k]).for_each(|(d, e)| *d += e);
+                dst.iter_mut()
+                    .zip(&self.point_embeddings[2 + k])
+                    .for_each(|(d, e)| *d += e);
                 t += 1;
             }
         }

@@ -27,7 +27,9 @@ pub(crate) struct Attention {
 /// `(B, N, h·d) → (B, h, N, d)`.
 fn split(x: &Tensor, heads: usize) -> Result<Tensor> {
     let (b, n, c) = x.dims3()?;
-    x.reshape((b, n, heads, c / heads))?.transpose(1, 2)?.contiguous()
+    x.reshape((b, n, heads, c / heads))?
+        .transpose(1, 2)?
+        .contiguous()
 }
 
 /// `(B, h, N, d) → (B, N, h·d)`.
@@ -68,7 +70,12 @@ impl Attention {
         let (b, t, _) = q.dims3()?;
         let (h, d) = (self.heads, self.internal / self.heads);
         // (B, T, h, d) → (h, B·T, d)
-        let qh = self.q.forward(q)?.reshape((b * t, h, d))?.transpose(0, 1)?.contiguous()?;
+        let qh = self
+            .q
+            .forward(q)?
+            .reshape((b * t, h, d))?
+            .transpose(0, 1)?
+            .contiguous()?;
         let kh = split(&self.k.forward(k)?, h)?.squeeze(0)?; // (h, N, d)
         let vh = split(&self.v.forward(v)?, h)?.squeeze(0)?;
         let a = (qh.matmul(&kh.t()?)? / self.scale())?;
@@ -84,8 +91,13 @@ impl Attention {
         let n = q.dim(1)?;
         let (h, d) = (self.heads, self.internal / self.heads);
         let qh = split(&self.q.forward(q)?, h)?.squeeze(0)?; // (h, N, d)
-        // (B, T, h, d) → (h, d, B·T)
-        let kh = self.k.forward(k)?.reshape((b * t, h, d))?.permute((1, 2, 0))?.contiguous()?;
+                                                             // (B, T, h, d) → (h, d, B·T)
+        let kh = self
+            .k
+            .forward(k)?
+            .reshape((b * t, h, d))?
+            .permute((1, 2, 0))?
+            .contiguous()?;
         let vh = split(&self.v.forward(v)?, h)?; // (B, h, T, d)
         let a = (qh.matmul(&kh)? / self.scale())?.reshape((h, n, b, t))?;
         let a = candle_nn::ops::softmax_last_dim(&a)?;
@@ -143,7 +155,13 @@ impl TwoWayBlock {
         })
     }
 
-    fn forward(&self, queries: &Tensor, keys: Keys, query_pe: &Tensor, key_pe: &Tensor) -> Result<(Tensor, Tensor)> {
+    fn forward(
+        &self,
+        queries: &Tensor,
+        keys: Keys,
+        query_pe: &Tensor,
+        key_pe: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
         let queries = if self.skip_first_layer_pe {
             self.self_attn.forward(queries, queries, queries)?
         } else {
@@ -157,11 +175,21 @@ impl TwoWayBlock {
             Keys::PerPrompt(k) => (k, false),
         };
         let k = keys.broadcast_add(key_pe)?;
-        let attn = if shared { self.t2i.forward_shared_kv(&q, &k, &keys)? } else { self.t2i.forward(&q, &k, &keys)? };
+        let attn = if shared {
+            self.t2i.forward_shared_kv(&q, &k, &keys)?
+        } else {
+            self.t2i.forward(&q, &k, &keys)?
+        };
         let queries = self.norm2.forward(&(queries + attn)?)?;
-        let queries = self.norm3.forward(&(&queries + self.mlp.forward(&queries)?)?)?;
+        let queries = self
+            .norm3
+            .forward(&(&queries + self.mlp.forward(&queries)?)?)?;
         let q = (&queries + query_pe)?;
-        let attn = if shared { self.i2t.forward_shared_q(&k, &q, &queries)? } else { self.i2t.forward(&k, &q, &queries)? };
+        let attn = if shared {
+            self.i2t.forward_shared_q(&k, &q, &queries)?
+        } else {
+            self.i2t.forward(&k, &q, &queries)?
+        };
         let keys = self.norm4.forward(&keys.broadcast_add(&attn)?)?;
         Ok((queries, keys))
     }
@@ -176,7 +204,13 @@ pub(crate) struct TwoWayTransformer {
 }
 
 impl TwoWayTransformer {
-    pub(crate) fn new(depth: usize, dim: usize, heads: usize, mlp_dim: usize, vb: VarBuilder) -> Result<Self> {
+    pub(crate) fn new(
+        depth: usize,
+        dim: usize,
+        heads: usize,
+        mlp_dim: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         let layers = (0..depth)
             .map(|i| TwoWayBlock::new(dim, heads, mlp_dim, i == 0, vb.pp("layers").pp(i)))
             .collect::<Result<Vec<_>>>()?;
@@ -189,7 +223,12 @@ impl TwoWayTransformer {
 
     /// `image (1, N, C)` shared by all prompts, `pe (1, N, C)`, `tokens (B, T, C)`
     /// → `(queries (B, T, C), keys (B, N, C))`.
-    pub(crate) fn forward(&self, image: &Tensor, pe: &Tensor, tokens: &Tensor) -> Result<(Tensor, Tensor)> {
+    pub(crate) fn forward(
+        &self,
+        image: &Tensor,
+        pe: &Tensor,
+        tokens: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
         let b = tokens.dim(0)?;
         let mut queries = tokens.clone();
         let mut keys = Keys::Shared(image.clone());
@@ -200,7 +239,9 @@ impl TwoWayTransformer {
         }
         let keys = match keys {
             Keys::PerPrompt(k) if k.dim(0)? == b => k,
-            Keys::PerPrompt(k) | Keys::Shared(k) => k.broadcast_as((b, k.dim(1)?, k.dim(2)?))?.contiguous()?,
+            Keys::PerPrompt(k) | Keys::Shared(k) => {
+                k.broadcast_as((b, k.dim(1)?, k.dim(2)?))?.contiguous()?
+            }
         };
         let q = (&queries + tokens)?;
         let k = keys.broadcast_add(pe)?;

@@ -10,19 +10,40 @@
 
 /// Ordered substring replacements, Meta → transformers.
 pub const REPLACEMENTS: [(&str, &str); 21] = [
-    ("iou_prediction_head.layers.0", "iou_prediction_head.proj_in"),
-    ("iou_prediction_head.layers.1", "iou_prediction_head.layers.0"),
-    ("iou_prediction_head.layers.2", "iou_prediction_head.proj_out"),
-    ("mask_decoder.output_upscaling.0", "mask_decoder.upscale_conv1"),
-    ("mask_decoder.output_upscaling.1", "mask_decoder.upscale_layer_norm"),
-    ("mask_decoder.output_upscaling.3", "mask_decoder.upscale_conv2"),
+    (
+        "iou_prediction_head.layers.0",
+        "iou_prediction_head.proj_in",
+    ),
+    (
+        "iou_prediction_head.layers.1",
+        "iou_prediction_head.layers.0",
+    ),
+    (
+        "iou_prediction_head.layers.2",
+        "iou_prediction_head.proj_out",
+    ),
+    (
+        "mask_decoder.output_upscaling.0",
+        "mask_decoder.upscale_conv1",
+    ),
+    (
+        "mask_decoder.output_upscaling.1",
+        "mask_decoder.upscale_layer_norm",
+    ),
+    (
+        "mask_decoder.output_upscaling.3",
+        "mask_decoder.upscale_conv2",
+    ),
     ("mask_downscaling.0", "mask_embed.conv1"),
     ("mask_downscaling.1", "mask_embed.layer_norm1"),
     ("mask_downscaling.3", "mask_embed.conv2"),
     ("mask_downscaling.4", "mask_embed.layer_norm2"),
     ("mask_downscaling.6", "mask_embed.conv3"),
     ("point_embeddings", "point_embed"),
-    ("pe_layer.positional_encoding_gaussian_matrix", "shared_embedding.positional_embedding"),
+    (
+        "pe_layer.positional_encoding_gaussian_matrix",
+        "shared_embedding.positional_embedding",
+    ),
     ("image_encoder", "vision_encoder"),
     ("neck.0", "neck.conv1"),
     ("neck.1", "neck.layer_norm1"),
@@ -64,15 +85,45 @@ mod tests {
 
     #[test]
     fn names_follow_the_conversion_script() {
-        assert_eq!(m("image_encoder.blocks.3.norm1.weight"), "vision_encoder.layers.3.layer_norm1.weight");
-        assert_eq!(m("image_encoder.blocks.0.attn.rel_pos_h"), "vision_encoder.layers.0.attn.rel_pos_h");
-        assert_eq!(m("image_encoder.neck.2.weight"), "vision_encoder.neck.conv2.weight");
-        assert_eq!(m("image_encoder.patch_embed.proj.bias"), "vision_encoder.patch_embed.projection.bias");
-        assert_eq!(m("mask_decoder.transformer.norm_final_attn.bias"), "mask_decoder.transformer.layer_norm_final_attn.bias");
-        assert_eq!(m("mask_decoder.output_hypernetworks_mlps.2.layers.1.weight"), "mask_decoder.output_hypernetworks_mlps.2.layers.0.weight");
-        assert_eq!(m("mask_decoder.output_hypernetworks_mlps.0.layers.2.bias"), "mask_decoder.output_hypernetworks_mlps.0.proj_out.bias");
-        assert_eq!(m("mask_decoder.iou_prediction_head.layers.1.weight"), "mask_decoder.iou_prediction_head.layers.0.weight");
-        assert_eq!(m("mask_decoder.output_upscaling.1.weight"), "mask_decoder.upscale_layer_norm.weight");
-        assert_eq!(m("prompt_encoder.point_embeddings.3.weight"), "prompt_encoder.point_embed.3.weight");
+        assert_eq!(
+            m("image_encoder.blocks.3.norm1.weight"),
+            "vision_encoder.layers.3.layer_norm1.weight"
+        );
+        assert_eq!(
+            m("image_encoder.blocks.0.attn.rel_pos_h"),
+            "vision_encoder.layers.0.attn.rel_pos_h"
+        );
+        assert_eq!(
+            m("image_encoder.neck.2.weight"),
+            "vision_encoder.neck.conv2.weight"
+        );
+        assert_eq!(
+            m("image_encoder.patch_embed.proj.bias"),
+            "vision_encoder.patch_embed.projection.bias"
+        );
+        assert_eq!(
+            m("mask_decoder.transformer.norm_final_attn.bias"),
+            "mask_decoder.transformer.layer_norm_final_attn.bias"
+        );
+        assert_eq!(
+            m("mask_decoder.output_hypernetworks_mlps.2.layers.1.weight"),
+            "mask_decoder.output_hypernetworks_mlps.2.layers.0.weight"
+        );
+        assert_eq!(
+            m("mask_decoder.output_hypernetworks_mlps.0.layers.2.bias"),
+            "mask_decoder.output_hypernetworks_mlps.0.proj_out.bias"
+        );
+        assert_eq!(
+            m("mask_decoder.iou_prediction_head.layers.1.weight"),
+            "mask_decoder.iou_prediction_head.layers.0.weight"
+        );
+        assert_eq!(
+            m("mask_decoder.output_upscaling.1.weight"),
+            "mask_decoder.upscale_layer_norm.weight"
+        );
+        assert_eq!(
+            m("prompt_encoder.point_embeddings.3.weight"),
+            "prompt_encoder.point_embed.3.weight"
+        );
     }
 }

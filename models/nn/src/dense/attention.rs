@@ -25,6 +25,13 @@ pub struct AttentionShape {
 /// [`super::Linear::concat`] of the three projections produces); the result is
 /// `(batch·seq) × width`, heads concatenated, ready for the output projection.
 pub fn multi_head_attention(qkv: &[f32], s: AttentionShape) -> Result<Vec<f32>> {
+    let mut out = Vec::new();
+    multi_head_attention_into(qkv, s, &mut out)?;
+    Ok(out)
+}
+
+/// As [`multi_head_attention`], writing into `out` (resized, allocation reused).
+pub fn multi_head_attention_into(qkv: &[f32], s: AttentionShape, out: &mut Vec<f32>) -> Result<()> {
     let width = s.heads * s.head_dim;
     let (n, hd) = (s.seq, s.head_dim);
     if qkv.len() != s.batch * n * 3 * width {
@@ -83,7 +90,8 @@ pub fn multi_head_attention(qkv: &[f32], s: AttentionShape) -> Result<Vec<f32>> 
             Ok(out)
         })
         .collect::<Result<_>>()?;
-    let mut out = vec![0.0f32; s.batch * n * width];
+    out.clear();
+    out.resize(s.batch * n * width, 0.0);
     for (bh, head) in heads.iter().enumerate() {
         let (b, h) = (bh / s.heads, bh % s.heads);
         for (i, r) in head.chunks(hd).enumerate() {
@@ -91,7 +99,7 @@ pub fn multi_head_attention(qkv: &[f32], s: AttentionShape) -> Result<Vec<f32>> 
             out[o..o + hd].copy_from_slice(r);
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -104,6 +104,14 @@ impl Linear {
 
     /// `x` is `rows × in_dim` row-major; returns `rows × out_dim`.
     pub fn forward(&self, x: &[f32], rows: usize) -> Result<Vec<f32>> {
+        let mut out = Vec::new();
+        self.forward_into(x, rows, &mut out)?;
+        Ok(out)
+    }
+
+    /// As [`Self::forward`], writing into `out` (resized; its allocation is reused, which
+    /// spares the page faults of a fresh multi-MB buffer per layer).
+    pub fn forward_into(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) -> Result<()> {
         if x.len() != rows * self.in_dim {
             bail!(
                 "linear: input has {} values, expected {rows} x {}",
@@ -111,26 +119,24 @@ impl Linear {
                 self.in_dim
             );
         }
-        let mut out = match &self.bias {
+        out.clear();
+        match &self.bias {
             Some(b) => {
-                let mut o = Vec::with_capacity(rows * self.out_dim);
                 for _ in 0..rows {
-                    o.extend_from_slice(b);
+                    out.extend_from_slice(b);
                 }
-                o
             }
-            None => vec![0.0; rows * self.out_dim],
-        };
+            None => out.resize(rows * self.out_dim, 0.0),
+        }
         let w = MatRef::row_major(&self.weight_t, self.in_dim, self.out_dim);
         matmul(
-            &mut out,
+            out,
             self.out_dim,
             self.bias.is_some(),
             MatRef::row_major(x, rows, self.in_dim),
             w,
             Threads::Pool,
-        )?;
-        Ok(out)
+        )
     }
 }
 

@@ -10,7 +10,7 @@ mod attention;
 mod linear;
 mod norm;
 
-pub use attention::{multi_head_attention, AttentionShape};
+pub use attention::{multi_head_attention, multi_head_attention_into, AttentionShape};
 pub use linear::Linear;
 pub use norm::LayerNorm;
 

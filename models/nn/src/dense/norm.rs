@@ -37,18 +37,26 @@ impl LayerNorm {
 
     /// Normalises each `dim`-wide row of `x` into a new buffer.
     pub fn forward(&self, x: &[f32]) -> Result<Vec<f32>> {
+        let mut out = Vec::new();
+        self.forward_into(x, &mut out)?;
+        Ok(out)
+    }
+
+    /// As [`Self::forward`], writing into `out` (resized, allocation reused).
+    pub fn forward_into(&self, x: &[f32], out: &mut Vec<f32>) -> Result<()> {
         let dim = self.weight.len();
         if dim == 0 || x.len() % dim != 0 {
             bail!("layer norm: {} values are not rows of {dim}", x.len());
         }
-        let mut out = vec![0.0; x.len()];
+        out.clear();
+        out.resize(x.len(), 0.0);
         let row = |(o, r): (&mut [f32], &[f32])| self.row(r, o);
         if x.len() >= PAR_MIN {
             out.par_chunks_mut(dim).zip(x.par_chunks(dim)).for_each(row);
         } else {
             out.chunks_mut(dim).zip(x.chunks(dim)).for_each(row);
         }
-        Ok(out)
+        Ok(())
     }
 
     fn row(&self, x: &[f32], out: &mut [f32]) {

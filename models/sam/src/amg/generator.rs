@@ -1,6 +1,8 @@
 //! `SamAutomaticMaskGenerator`.
 
-use super::grid::{build_all_layer_point_grids, generate_crop_boxes, is_box_near_crop_edge, CropBox};
+use super::grid::{
+    build_all_layer_point_grids, generate_crop_boxes, is_box_near_crop_edge, CropBox,
+};
 use crate::error::{input, Result};
 use crate::predictor::{ImageEmbedding, Prompt};
 use crate::processor::{apply_coords, RgbImage, Upsampler};
@@ -133,7 +135,12 @@ pub struct SamAutomaticMaskGenerator<'a> {
 /// `batched_mask_to_box` for one mask: inclusive `[x0, y0, x1, y1]`, zeros when empty.
 fn inclusive_box(m: &BitMask) -> [f32; 4] {
     match m.bbox() {
-        Some(b) => [b.x0 as f32, b.y0 as f32, (b.x1 - 1) as f32, (b.y1 - 1) as f32],
+        Some(b) => [
+            b.x0 as f32,
+            b.y0 as f32,
+            (b.x1 - 1) as f32,
+            (b.y1 - 1) as f32,
+        ],
         None => [0.0; 4],
     }
 }
@@ -142,12 +149,24 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
     /// Checks the parameters as upstream's constructor does.
     pub fn new(model: &'a Sam, cfg: AmgConfig) -> Result<Self> {
         let grids = match (&cfg.points_per_side, &cfg.point_grids) {
-            (Some(n), None) => build_all_layer_point_grids(*n, cfg.crop_n_layers, cfg.crop_n_points_downscale_factor),
+            (Some(n), None) => build_all_layer_point_grids(
+                *n,
+                cfg.crop_n_layers,
+                cfg.crop_n_points_downscale_factor,
+            ),
             (None, Some(g)) => g.clone(),
-            _ => return Err(input("exactly one of points_per_side and point_grids must be given")),
+            _ => {
+                return Err(input(
+                    "exactly one of points_per_side and point_grids must be given",
+                ))
+            }
         };
         if grids.len() < cfg.crop_n_layers + 1 {
-            return Err(input(format!("{} point grids for {} crop layers", grids.len(), cfg.crop_n_layers + 1)));
+            return Err(input(format!(
+                "{} point grids for {} crop layers",
+                grids.len(),
+                cfg.crop_n_layers + 1
+            )));
         }
         if cfg.points_per_batch == 0 {
             return Err(input("points_per_batch must be positive"));
@@ -174,7 +193,12 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
                 .iter()
                 .map(|c| 1.0 / (((c.crop[2] - c.crop[0]) * (c.crop[3] - c.crop[1])) as f32))
                 .collect();
-            let keep = batched_nms(&boxes, &scores, &vec![0; boxes.len()], self.cfg.crop_nms_thresh)?;
+            let keep = batched_nms(
+                &boxes,
+                &scores,
+                &vec![0; boxes.len()],
+                self.cfg.crop_nms_thresh,
+            )?;
             data = keep.into_iter().map(|i| data[i].clone()).collect();
         }
         if self.cfg.min_mask_region_area > 0 {
@@ -183,25 +207,55 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         data.into_iter().map(|c| self.record(c)).collect()
     }
 
+    /// A segmenter-style entry point (for the engine's `Segmenter`): the
+    /// generated masks as image-sized binary masks with their predicted IoU,
+    /// in output order, whatever `output_mode` says.
+    pub fn segment(&self, img: &RgbImage) -> Result<Vec<(BitMask, f32)>> {
+        self.generate(img)?
+            .into_iter()
+            .map(|r| {
+                let m = match r.segmentation {
+                    Segmentation::Binary(m) => m,
+                    Segmentation::Rle(rle) => rle.decode()?,
+                    Segmentation::CocoRle { size, counts } => {
+                        Rle::from_compressed(size[0], size[1], &counts)?.decode()?
+                    }
+                };
+                Ok((m, r.predicted_iou))
+            })
+            .collect()
+    }
+
     fn record(&self, c: Cand) -> Result<MaskRecord> {
         let area = c.rle.area();
         let segmentation = match self.cfg.output_mode {
             OutputMode::BinaryMask => Segmentation::Binary(c.rle.decode()?),
             OutputMode::UncompressedRle => Segmentation::Rle(c.rle.clone()),
-            OutputMode::CocoRle => {
-                Segmentation::CocoRle { size: [c.rle.height(), c.rle.width()], counts: c.rle.to_compressed() }
-            }
+            OutputMode::CocoRle => Segmentation::CocoRle {
+                size: [c.rle.height(), c.rle.width()],
+                counts: c.rle.to_compressed(),
+            },
         };
         let b = c.bbox;
         let cb = c.crop;
         Ok(MaskRecord {
             segmentation,
             area,
-            bbox: [b[0] as f64, b[1] as f64, (b[2] - b[0]) as f64, (b[3] - b[1]) as f64],
+            bbox: [
+                b[0] as f64,
+                b[1] as f64,
+                (b[2] - b[0]) as f64,
+                (b[3] - b[1]) as f64,
+            ],
             predicted_iou: c.iou,
             point_coords: c.point,
             stability_score: c.stability,
-            crop_box: [cb[0] as f64, cb[1] as f64, (cb[2] - cb[0]) as f64, (cb[3] - cb[1]) as f64],
+            crop_box: [
+                cb[0] as f64,
+                cb[1] as f64,
+                (cb[2] - cb[0]) as f64,
+                (cb[3] - cb[1]) as f64,
+            ],
         })
     }
 
@@ -220,7 +274,10 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
             })
             .collect::<Result<_>>()?;
         let boxes: Vec<[f32; 4]> = fixed.iter().map(|(m, _)| inclusive_box(m)).collect();
-        let scores: Vec<f32> = fixed.iter().map(|(_, u)| if *u { 1.0 } else { 0.0 }).collect();
+        let scores: Vec<f32> = fixed
+            .iter()
+            .map(|(_, u)| if *u { 1.0 } else { 0.0 })
+            .collect();
         let thresh = self.cfg.box_nms_thresh.max(self.cfg.crop_nms_thresh);
         let keep = batched_nms(&boxes, &scores, &vec![0; boxes.len()], thresh)?;
         for &i in &keep {
@@ -234,11 +291,21 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
 
     fn process_crop(&self, img: &RgbImage, crop: &CropBox) -> Result<Vec<Cand>> {
         let [x0, y0, x1, y1] = crop.xyxy;
-        let cropped = if crop.xyxy == [0, 0, img.width, img.height] { img.clone() } else { img.crop(x0, y0, x1, y1)? };
+        let cropped = if crop.xyxy == [0, 0, img.width, img.height] {
+            img.clone()
+        } else {
+            img.crop(x0, y0, x1, y1)?
+        };
         let emb = self.model.embed_image(&cropped)?;
         let (ch, cw) = (cropped.height, cropped.width);
-        let grid = self.grids.get(crop.layer).ok_or_else(|| input("missing point grid"))?;
-        let points: Vec<[f64; 2]> = grid.iter().map(|p| [p[0] * cw as f64, p[1] * ch as f64]).collect();
+        let grid = self
+            .grids
+            .get(crop.layer)
+            .ok_or_else(|| input("missing point grid"))?;
+        let points: Vec<[f64; 2]> = grid
+            .iter()
+            .map(|p| [p[0] * cw as f64, p[1] * ch as f64])
+            .collect();
         let mut data = Vec::new();
         for batch in points.chunks(self.cfg.points_per_batch) {
             data.extend(self.process_batch(&emb, batch, crop, (img.height, img.width))?);
@@ -246,13 +313,23 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         // Per-crop NMS on crop-frame boxes, scored by predicted IoU.
         let boxes: Vec<[f32; 4]> = data.iter().map(|c: &Cand| c.bbox).collect();
         let scores: Vec<f32> = data.iter().map(|c| c.iou).collect();
-        let keep = batched_nms(&boxes, &scores, &vec![0; boxes.len()], self.cfg.box_nms_thresh)?;
+        let keep = batched_nms(
+            &boxes,
+            &scores,
+            &vec![0; boxes.len()],
+            self.cfg.box_nms_thresh,
+        )?;
         let (ox, oy) = (x0 as f32, y0 as f32);
         Ok(keep
             .into_iter()
             .map(|i| {
                 let mut c = data[i].clone();
-                c.bbox = [c.bbox[0] + ox, c.bbox[1] + oy, c.bbox[2] + ox, c.bbox[3] + oy];
+                c.bbox = [
+                    c.bbox[0] + ox,
+                    c.bbox[1] + oy,
+                    c.bbox[2] + ox,
+                    c.bbox[3] + oy,
+                ];
                 c.point = [c.point[0] + x0 as f64, c.point[1] + y0 as f64];
                 c
             })
@@ -262,12 +339,24 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
     /// Decodes one batch of points (crop pixel coordinates) and applies the
     /// per-mask filters in upstream's order. Boxes and points stay in the
     /// crop frame; masks are uncropped to the image.
-    fn process_batch(&self, emb: &ImageEmbedding, points: &[[f64; 2]], crop: &CropBox, orig: (usize, usize)) -> Result<Vec<Cand>> {
+    fn process_batch(
+        &self,
+        emb: &ImageEmbedding,
+        points: &[[f64; 2]],
+        crop: &CropBox,
+        orig: (usize, usize),
+    ) -> Result<Vec<Cand>> {
         let model = self.model;
         let s = model.config.encoder.img_size;
         let prompts: Vec<Prompt> = points
             .iter()
-            .map(|p| Prompt { points: vec![(apply_coords(*p, emb.original_size, s), PointLabel::Foreground)], bbox: None })
+            .map(|p| Prompt {
+                points: vec![(
+                    apply_coords(*p, emb.original_size, s),
+                    PointLabel::Foreground,
+                )],
+                bbox: None,
+            })
             .collect();
         let nm = model.mask_decoder.num_mask_tokens();
         let outputs: Vec<usize> = (1..nm).collect();
@@ -276,14 +365,22 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         const MICRO: usize = 16;
         for (mb, chunk) in prompts.chunks(MICRO).enumerate() {
             let sparse = model.sparse_tokens(chunk)?;
-            let dec = model.mask_decoder.decode_tokens(&emb.src, &emb.pe, &sparse)?;
+            let dec = model
+                .mask_decoder
+                .decode_tokens(&emb.src, &emb.pe, &sparse)?;
             let iou = dec.iou.to_vec2::<f32>()?;
             let passes = |v: f32| self.cfg.pred_iou_thresh <= 0.0 || v > self.cfg.pred_iou_thresh;
-            let selected: Vec<usize> = (0..chunk.len()).filter(|&b| outputs.iter().any(|&k| passes(iou[b][k]))).collect();
+            let selected: Vec<usize> = (0..chunk.len())
+                .filter(|&b| outputs.iter().any(|&k| passes(iou[b][k])))
+                .collect();
             if selected.is_empty() {
                 continue;
             }
-            let idx = Tensor::from_vec(selected.iter().map(|&b| b as u32).collect::<Vec<_>>(), selected.len(), emb.src.device())?;
+            let idx = Tensor::from_vec(
+                selected.iter().map(|&b| b as u32).collect::<Vec<_>>(),
+                selected.len(),
+                emb.src.device(),
+            )?;
             let low = model.mask_decoder.upscale(
                 &dec.mask_tokens.index_select(&idx, 0)?,
                 &dec.keys.index_select(&idx, 0)?,
@@ -296,7 +393,7 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
             let jobs: Vec<(usize, usize, usize)> = selected
                 .iter()
                 .enumerate()
-                .flat_map(|(j, &b)| outputs.iter().enumerate().map(move |(o, &k)| (j, b, o * 0 + k)))
+                .flat_map(|(j, &b)| outputs.iter().map(move |&k| (j, b, k)))
                 .filter(|&(_, b, k)| passes(iou[b][k]))
                 .collect();
             let per: Vec<Option<Cand>> = jobs
@@ -333,7 +430,9 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
             union += u64::from(v > lo);
         }
         let stability = inter as f32 / union as f32;
-        if self.cfg.stability_score_thresh > 0.0 && !(stability >= self.cfg.stability_score_thresh) {
+        // NaN (empty at the low cut) fails, as upstream's `>=` does.
+        let keep = stability >= self.cfg.stability_score_thresh;
+        if self.cfg.stability_score_thresh > 0.0 && !keep {
             return Ok(None);
         }
         let mask = BitMask::from_fn(w, h, |x, y| logits[y * w + x] > t);
@@ -347,6 +446,13 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         } else {
             mask.paste(ow, oh, crop.xyxy[0] as i64, crop.xyxy[1] as i64)
         };
-        Ok(Some(Cand { rle: Rle::encode(&full)?, bbox, iou, point, stability, crop: crop.xyxy }))
+        Ok(Some(Cand {
+            rle: Rle::encode(&full)?,
+            bbox,
+            iou,
+            point,
+            stability,
+            crop: crop.xyxy,
+        }))
     }
 }

@@ -31,7 +31,11 @@ fn linspace_offset(n: usize) -> Vec<f64> {
 }
 
 /// `build_all_layer_point_grids`: layer `i` has `int(n / scale^i)` points per side.
-pub fn build_all_layer_point_grids(n: usize, n_layers: usize, scale_per_layer: usize) -> Vec<Vec<[f64; 2]>> {
+pub fn build_all_layer_point_grids(
+    n: usize,
+    n_layers: usize,
+    scale_per_layer: usize,
+) -> Vec<Vec<[f64; 2]>> {
     (0..=n_layers)
         .map(|i| {
             let div = (scale_per_layer as f64).powi(i as i32);
@@ -59,8 +63,16 @@ impl CropBox {
 /// `generate_crop_boxes((h, w), n_layers, overlap_ratio)`: the whole image,
 /// then for layer `i` a `2^(i+1)`-per-side grid of overlapping crops (x
 /// outer, y inner, as upstream's `product(x0s, y0s)`).
-pub fn generate_crop_boxes(h: usize, w: usize, n_layers: usize, overlap_ratio: f64) -> Vec<CropBox> {
-    let mut out = vec![CropBox { xyxy: [0, 0, w, h], layer: 0 }];
+pub fn generate_crop_boxes(
+    h: usize,
+    w: usize,
+    n_layers: usize,
+    overlap_ratio: f64,
+) -> Vec<CropBox> {
+    let mut out = vec![CropBox {
+        xyxy: [0, 0, w, h],
+        layer: 0,
+    }];
     let short = h.min(w) as f64;
     let crop_len = |orig: usize, n: usize, overlap: usize| -> usize {
         ((overlap as f64 * (n as f64 - 1.0) + orig as f64) / n as f64).ceil() as usize
@@ -74,7 +86,10 @@ pub fn generate_crop_boxes(h: usize, w: usize, n_layers: usize, overlap_ratio: f
         let y0s: Vec<usize> = (0..n).map(|k| (ch.saturating_sub(overlap)) * k).collect();
         for &x0 in &x0s {
             for &y0 in &y0s {
-                out.push(CropBox { xyxy: [x0, y0, (x0 + cw).min(w), (y0 + ch).min(h)], layer: i + 1 });
+                out.push(CropBox {
+                    xyxy: [x0, y0, (x0 + cw).min(w), (y0 + ch).min(h)],
+                    layer: i + 1,
+                });
             }
         }
     }
@@ -85,7 +100,12 @@ pub fn generate_crop_boxes(h: usize, w: usize, n_layers: usize, overlap_ratio: f
 /// when, after uncropping, a side is within `atol` of a crop edge that is not
 /// within `atol` of the image edge.
 pub fn is_box_near_crop_edge(b: [f32; 4], crop: [usize; 4], orig: [usize; 4], atol: f32) -> bool {
-    let off = [crop[0] as f32, crop[1] as f32, crop[0] as f32, crop[1] as f32];
+    let off = [
+        crop[0] as f32,
+        crop[1] as f32,
+        crop[0] as f32,
+        crop[1] as f32,
+    ];
     (0..4).any(|i| {
         let v = b[i] + off[i];
         let near_crop = (v - crop[i] as f32).abs() <= atol;
@@ -113,7 +133,16 @@ mod tests {
         // → [[0,0,640,480],[0,0,402,322],[0,159,402,480],[239,0,640,322],[239,159,640,480]] (overlap int(163.84) = 163, crop 402×322).
         let b = generate_crop_boxes(480, 640, 1, 512.0 / 1500.0);
         let got: Vec<[usize; 4]> = b.iter().map(|c| c.xyxy).collect();
-        assert_eq!(got, vec![[0, 0, 640, 480], [0, 0, 402, 322], [0, 159, 402, 480], [239, 0, 640, 322], [239, 159, 640, 480]]);
+        assert_eq!(
+            got,
+            vec![
+                [0, 0, 640, 480],
+                [0, 0, 402, 322],
+                [0, 159, 402, 480],
+                [239, 0, 640, 322],
+                [239, 159, 640, 480]
+            ]
+        );
     }
 
     #[test]
@@ -121,8 +150,18 @@ mod tests {
         let crop = [100, 0, 300, 200];
         let img = [0, 0, 300, 400];
         // Touches the crop's left edge (x = 100), which is inside the image.
-        assert!(is_box_near_crop_edge([5.0, 50.0, 60.0, 80.0], crop, img, 20.0));
+        assert!(is_box_near_crop_edge(
+            [5.0, 50.0, 60.0, 80.0],
+            crop,
+            img,
+            20.0
+        ));
         // Touches the crop's right edge, which is the image's right edge.
-        assert!(!is_box_near_crop_edge([50.0, 50.0, 199.0, 80.0], crop, img, 20.0));
+        assert!(!is_box_near_crop_edge(
+            [50.0, 50.0, 199.0, 80.0],
+            crop,
+            img,
+            20.0
+        ));
     }
 }

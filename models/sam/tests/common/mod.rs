@@ -1,5 +1,5 @@
 //! Shared helpers of tog-sam's integration tests.
-#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -33,7 +33,10 @@ pub fn tiny_config() -> SamConfig {
 }
 
 pub fn fixture(name: &str) -> HashMap<String, Tensor> {
-    load_fixture(fixture_path(env!("CARGO_MANIFEST_DIR"), &format!("sam/{name}")))
+    load_fixture(fixture_path(
+        env!("CARGO_MANIFEST_DIR"),
+        &format!("sam/{name}"),
+    ))
 }
 
 pub fn tiny_sam() -> Sam {

@@ -1,0 +1,87 @@
+//! Benchmark driver for tools/bench/sam_vs_torch.sh (not a test).
+//!
+//! `cargo run --release -p tog-sam --example bench -- WEIGHTS.safetensors MODE`
+//! with MODE one of `encoder`, `decoder`, `amg16`, `amg32`; prints one JSON line.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use std::time::Instant;
+use tog_sam::processor::apply_coords;
+use tog_sam::{AmgConfig, PointLabel, Prompt, RgbImage, Sam, SamAutomaticMaskGenerator, SamConfig};
+
+/// The synthetic 640×480 test image both sides build.
+fn test_image() -> RgbImage {
+    let (w, h) = (640usize, 480usize);
+    let mut d = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            d.extend_from_slice(&[
+                ((x * 7 + y * 3) % 256) as u8,
+                ((x * y) % 256) as u8,
+                (((x ^ y) * 5) % 256) as u8,
+            ]);
+        }
+    }
+    RgbImage::new(w, h, d).unwrap()
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let (path, mode) = (&args[1], args[2].as_str());
+    let vb =
+        unsafe { VarBuilder::from_mmaped_safetensors(&[path], DType::F32, &Device::Cpu).unwrap() };
+    let sam = Sam::new(&SamConfig::vit_l(), vb).unwrap();
+    let img = test_image();
+    match mode {
+        "encoder" => {
+            let x = Tensor::zeros((1, 3, 1024, 1024), DType::F32, &Device::Cpu).unwrap();
+            let x = (x + 0.5).unwrap();
+            let t = Instant::now();
+            let e = sam.image_encoder.forward(&x).unwrap();
+            println!(
+                "{{\"mode\":\"encoder\",\"seconds\":{:.3},\"shape\":{:?}}}",
+                t.elapsed().as_secs_f64(),
+                e.dims()
+            );
+        }
+        "decoder" => {
+            let emb = sam.embed_image(&img).unwrap();
+            let prompts: Vec<Prompt> = (0..64)
+                .map(|i| {
+                    let p = [(i % 8) as f64 * 80.0 + 40.0, (i / 8) as f64 * 60.0 + 30.0];
+                    Prompt {
+                        points: vec![(apply_coords(p, (480, 640), 1024), PointLabel::Foreground)],
+                        bbox: None,
+                    }
+                })
+                .collect();
+            let t = Instant::now();
+            let out = sam.predict_transformed(&emb, &prompts, true).unwrap();
+            println!(
+                "{{\"mode\":\"decoder\",\"seconds\":{:.3},\"prompts\":{}}}",
+                t.elapsed().as_secs_f64(),
+                out.len()
+            );
+        }
+        m if m.starts_with("amg") => {
+            let n: usize = m[3..].parse().unwrap();
+            let gen = SamAutomaticMaskGenerator::new(
+                &sam,
+                AmgConfig {
+                    points_per_side: Some(n),
+                    ..AmgConfig::default()
+                },
+            )
+            .unwrap();
+            let t = Instant::now();
+            let masks = gen.generate(&img).unwrap();
+            println!(
+                "{{\"mode\":\"{m}\",\"seconds\":{:.3},\"masks\":{}}}",
+                t.elapsed().as_secs_f64(),
+                masks.len()
+            );
+        }
+        other => panic!("unknown mode {other}"),
+    }
+}

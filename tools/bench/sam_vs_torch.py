@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""Reference side of tools/bench/sam_vs_torch.sh: segment-anything ViT-L with
+random weights (seeded), CPU, 2 threads. `python sam_vs_torch.py WEIGHTS MODE`,
+MODE in make-weights, encoder, decoder, amg16, amg32; prints one JSON line."""
+import json
+import sys
+import time
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from segment_anything import SamAutomaticMaskGenerator, SamPredictor, sam_model_registry
+
+torch.set_num_threads(2)
+
+
+def image():
+    y, x = np.mgrid[0:480, 0:640]
+    return np.stack([(x * 7 + y * 3) % 256, (x * y) % 256, ((x ^ y) * 5) % 256], -1).astype(np.uint8)
+
+
+def main():
+    path, mode = sys.argv[1], sys.argv[2]
+    if mode == "make-weights":
+        torch.manual_seed(0)
+        sam = sam_model_registry["vit_l"]()
+        sd = {k: v.contiguous() for k, v in sam.state_dict().items() if k not in ("pixel_mean", "pixel_std")}
+        save_file(sd, path)
+        return
+    sam = sam_model_registry["vit_l"]()
+    sam.load_state_dict(load_file(path), strict=False)
+    sam.eval()
+    img = image()
+    with torch.no_grad():
+        if mode == "encoder":
+            x = torch.full((1, 3, 1024, 1024), 0.5)
+            t = time.time()
+            sam.image_encoder(x)
+            out = {"seconds": time.time() - t}
+        elif mode == "decoder":
+            pred = SamPredictor(sam)
+            pred.set_image(img)
+            pts = np.array([[(i % 8) * 80.0 + 40.0, (i // 8) * 60.0 + 30.0] for i in range(64)])
+            tp = torch.as_tensor(pred.transform.apply_coords(pts, pred.original_size))
+            t = time.time()
+            pred.predict_torch(tp[:, None, :], torch.ones(64, 1, dtype=torch.int), multimask_output=True, return_logits=True)
+            out = {"seconds": time.time() - t, "prompts": 64}
+        else:
+            gen = SamAutomaticMaskGenerator(sam, points_per_side=int(mode[3:]))
+            t = time.time()
+            masks = gen.generate(img)
+            out = {"seconds": time.time() - t, "masks": len(masks)}
+    out["mode"] = mode
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
