@@ -57,7 +57,10 @@ pub enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if let Some(n) = cli.global.threads {
-        if let Err(err) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+        if let Err(err) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+        {
             eprintln!("error: cannot set up {n} worker threads: {err}");
             return ExitCode::FAILURE;
         }
