@@ -13,7 +13,8 @@ use tog_eval::engine_pipeline::{EnginePipeline, SegmentSource};
 use tog_eval::pipeline::{OraclePipeline, Pipeline};
 use tog_eval::trials::enumerate_trials;
 
-use super::score::{write_json, ScoringArgs};
+use super::common::{self, write_json};
+use super::score::ScoringArgs;
 use crate::GlobalArgs;
 
 /// Pipelines `tog eval` can run.
@@ -65,18 +66,13 @@ pub struct EvalArgs {
 
 /// The knowledge-base source named by the flags.
 fn kb_source(args: &EvalArgs) -> anyhow::Result<KbSource> {
-    Ok(match (&args.kb, &args.kb_os_tog, &args.kb_td_tog) {
-        (Some(d), None, None) => KbSource::Dir(d.clone()),
-        (None, Some(f), None) => KbSource::OsTog(f.clone()),
-        (None, None, Some(j)) => KbSource::TdTog {
-            json: j.clone(),
-            images: match &args.kb_images {
-                Some(i) => i.clone(),
-                None => j.parent().map(PathBuf::from).unwrap_or_else(|| PathBuf::from(".")),
-            },
-        },
-        _ => anyhow::bail!("this pipeline needs a knowledge base: give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON"),
-    })
+    common::kb_source(
+        args.kb.as_deref(),
+        args.kb_os_tog.as_deref(),
+        args.kb_td_tog.as_deref(),
+        args.kb_images.as_deref(),
+        "this pipeline needs a knowledge base: give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON",
+    )
 }
 
 /// The annotation file of a split directory.

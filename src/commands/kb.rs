@@ -15,6 +15,7 @@ use tog_engine::kb::{
     add_entry, parse_grasps, AddOutcome, AddRequest, KbSource, KnowledgeBase, Problem, ProblemKind,
 };
 
+use super::common::{self, print_json};
 use crate::GlobalArgs;
 
 /// Which knowledge base to read (exactly one source).
@@ -101,45 +102,18 @@ pub fn run(cmd: KbCommand, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
 
 fn source_of(args: &ReadArgs) -> anyhow::Result<KbSource> {
     let s = &args.source;
-    Ok(match (&s.dir, &s.os_tog, &s.td_tog) {
-        (Some(d), None, None) => KbSource::Dir(d.clone()),
-        (None, Some(f), None) => KbSource::OsTog(f.clone()),
-        (None, None, Some(j)) => {
-            let images = match &args.images {
-                Some(i) => i.clone(),
-                None => j
-                    .parent()
-                    .map(PathBuf::from)
-                    .unwrap_or_else(|| PathBuf::from(".")),
-            };
-            KbSource::TdTog {
-                json: j.clone(),
-                images,
-            }
-        }
-        _ => bail!("give exactly one of DIR, --os-tog FILE, --td-tog JSON"),
-    })
+    common::kb_source(
+        s.dir.as_deref(),
+        s.os_tog.as_deref(),
+        s.td_tog.as_deref(),
+        args.images.as_deref(),
+        "give exactly one of DIR, --os-tog FILE, --td-tog JSON",
+    )
 }
 
 /// Loads leniently and applies `--tasks`; the problems include the override's.
 fn load(args: &ReadArgs) -> anyhow::Result<(KnowledgeBase, Vec<Problem>)> {
-    let source = source_of(args)?;
-    let loaded = KnowledgeBase::load(&source).with_context(|| {
-        format!(
-            "cannot read the knowledge base {}",
-            source.primary_file().display()
-        )
-    })?;
-    let (mut kb, mut problems) = (loaded.kb, loaded.problems);
-    if let Some(t) = &args.tasks {
-        problems.extend(kb.apply_task_overrides(t)?);
-    }
-    Ok((kb, problems))
-}
-
-fn print_json(v: &Value) -> anyhow::Result<()> {
-    println!("{}", serde_json::to_string_pretty(v)?);
-    Ok(())
+    common::load_kb(&source_of(args)?, args.tasks.as_deref())
 }
 
 fn list(args: &ReadArgs) -> anyhow::Result<ExitCode> {

@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 use crate::{Cli, Command};
 
+pub mod common;
 pub mod eval;
 pub mod kb;
 pub mod pose;

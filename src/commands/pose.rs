@@ -5,9 +5,10 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use serde_json::Value;
-use tog_engine::pose::{grasp_pose, DepthMap, Intrinsics};
+use tog_engine::pose::grasp_pose;
 use tog_engine::types::Grasp;
 
+use super::common::{print_json, read_depth, read_intrinsics, read_json, read_matrix};
 use crate::GlobalArgs;
 
 /// Arguments of `tog pose`.
@@ -33,12 +34,6 @@ pub struct PoseArgs {
     pub window: usize,
 }
 
-fn read_json(path: &Path, what: &str) -> anyhow::Result<Value> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading the {what} file {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
-}
-
 /// Reads a grasp from a bare grasp object or an object with a `grasp` field.
 fn read_grasp(path: &Path) -> anyhow::Result<Grasp> {
     let v = read_json(path, "grasp")?;
@@ -58,39 +53,11 @@ fn read_grasp(path: &Path) -> anyhow::Result<Grasp> {
     })
 }
 
-fn read_matrix(path: &Path) -> anyhow::Result<[[f64; 4]; 4]> {
-    let v = read_json(path, "base-from-camera")?;
-    let m = v.get("matrix").cloned().unwrap_or(v);
-    serde_json::from_value(m)
-        .with_context(|| format!("{}: expected a 4x4 array of numbers", path.display()))
-}
-
-fn read_depth(path: &Path, scale: f64) -> anyhow::Result<DepthMap> {
-    let img =
-        image::open(path).with_context(|| format!("reading the depth image {}", path.display()))?;
-    let image::DynamicImage::ImageLuma16(d) = img else {
-        bail!(
-            "{}: expected a 16-bit grayscale PNG, got {:?}",
-            path.display(),
-            img.color()
-        );
-    };
-    let (w, h) = d.dimensions();
-    DepthMap::new(w as usize, h as usize, d.into_raw(), scale)
-        .with_context(|| format!("depth image {}", path.display()))
-}
-
 /// Runs `tog pose`.
 pub fn run(args: PoseArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let grasp = read_grasp(&args.grasp)?;
-    let k: Intrinsics = serde_json::from_value(read_json(&args.intrinsics, "intrinsics")?)
-        .with_context(|| {
-            format!(
-                "{}: expected {{fx, fy, ppx, ppy}}",
-                args.intrinsics.display()
-            )
-        })?;
-    let depth = read_depth(&args.depth, args.depth_scale)?;
+    let k = read_intrinsics(&args.intrinsics)?;
+    let depth = read_depth(&args.depth, args.depth_scale, None)?;
     let base = args
         .base_from_camera
         .as_deref()
@@ -98,6 +65,6 @@ pub fn run(args: PoseArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         .transpose()?;
     let pose = grasp_pose(&grasp, &depth, &k, base.as_ref(), args.window)
         .with_context(|| format!("grasp from {}", args.grasp.display()))?;
-    println!("{}", serde_json::to_string_pretty(&pose)?);
+    print_json(&pose)?;
     Ok(ExitCode::SUCCESS)
 }

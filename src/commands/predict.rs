@@ -19,23 +19,24 @@
 //! stdout): unreadable inputs, an object absent from the knowledge base, an
 //! unknown task, missing weights.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use image::RgbImage;
 use serde_json::{json, Value};
 use tog_engine::adapters::{sam_preset, AmgConfig, ClipRecognizer, SamSegmenter, CLIP_WEIGHTS_ID};
-use tog_engine::kb::{KbSource, KnowledgeBase};
+use tog_engine::kb::KnowledgeBase;
 use tog_engine::pipeline::baseline::AlignedTransfer;
 use tog_engine::pipeline::testing::{FixedSegmenter, MeanColourRecognizer};
 use tog_engine::pipeline::{Pipeline, PipelineConfig};
-use tog_engine::pose::{grasp_pose, DepthMap, Intrinsics};
+use tog_engine::pose::grasp_pose;
 use tog_engine::proposer::AntipodalProposer;
 use tog_engine::stages::{ObjectRecognizer, Segmenter};
 use tog_engine::types::{Segment, Trace};
 use tog_weights::Resolver;
 
+use super::common::{self, print_json, read_depth, read_intrinsics, read_json, read_matrix};
 use crate::GlobalArgs;
 
 mod segments;
@@ -162,34 +163,15 @@ pub fn sam_weights_id(model: SamModelArg) -> &'static str {
     }
 }
 
-fn kb_source(args: &PredictArgs) -> anyhow::Result<KbSource> {
-    Ok(match (&args.kb, &args.kb_os_tog, &args.kb_td_tog) {
-        (Some(d), None, None) => KbSource::Dir(d.clone()),
-        (None, Some(f), None) => KbSource::OsTog(f.clone()),
-        (None, None, Some(j)) => KbSource::TdTog {
-            json: j.clone(),
-            images: args.kb_images.clone().unwrap_or_else(|| {
-                j.parent()
-                    .map(PathBuf::from)
-                    .unwrap_or_else(|| PathBuf::from("."))
-            }),
-        },
-        _ => bail!("give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON"),
-    })
-}
-
 fn load_kb(args: &PredictArgs) -> anyhow::Result<KnowledgeBase> {
-    let source = kb_source(args)?;
-    let loaded = KnowledgeBase::load(&source).with_context(|| {
-        format!(
-            "cannot read the knowledge base {}",
-            source.primary_file().display()
-        )
-    })?;
-    let (mut kb, mut problems) = (loaded.kb, loaded.problems);
-    if let Some(t) = &args.tasks {
-        problems.extend(kb.apply_task_overrides(t)?);
-    }
+    let source = common::kb_source(
+        args.kb.as_deref(),
+        args.kb_os_tog.as_deref(),
+        args.kb_td_tog.as_deref(),
+        args.kb_images.as_deref(),
+        "give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON",
+    )?;
+    let (kb, problems) = common::load_kb(&source, args.tasks.as_deref())?;
     if !problems.is_empty() {
         eprintln!(
             "warning: the knowledge base has {} problem(s); entries with problems are skipped (run `tog kb check`)",
@@ -197,12 +179,6 @@ fn load_kb(args: &PredictArgs) -> anyhow::Result<KnowledgeBase> {
         );
     }
     Ok(kb)
-}
-
-fn read_json(path: &Path, what: &str) -> anyhow::Result<Value> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading the {what} file {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
 }
 
 /// The segmenter stage and, for `--segments`, the masks it returns.
@@ -282,47 +258,18 @@ fn report_json(id: &str, r: &tog_weights::LoadReport) -> Value {
     })
 }
 
-fn read_depth(path: &Path, scale: f64, image: &RgbImage) -> anyhow::Result<DepthMap> {
-    let img =
-        image::open(path).with_context(|| format!("reading the depth image {}", path.display()))?;
-    let image::DynamicImage::ImageLuma16(d) = img else {
-        bail!(
-            "{}: expected a 16-bit grayscale PNG, got {:?}",
-            path.display(),
-            img.color()
-        );
-    };
-    if d.dimensions() != image.dimensions() {
-        bail!(
-            "{}: depth is {:?}, the colour image is {:?}; depth must be aligned to colour",
-            path.display(),
-            d.dimensions(),
-            image.dimensions()
-        );
-    }
-    let (w, h) = d.dimensions();
-    DepthMap::new(w as usize, h as usize, d.into_raw(), scale)
-        .with_context(|| format!("depth image {}", path.display()))
-}
-
 /// `(pose, pose_error)` for the chosen grasp, when depth was given.
 fn pose_of(args: &PredictArgs, trace: &Trace, image: &RgbImage) -> anyhow::Result<(Value, Value)> {
     let (Some(depth_path), Some(k_path)) = (&args.depth, &args.intrinsics) else {
         return Ok((Value::Null, Value::Null));
     };
-    let k: Intrinsics = serde_json::from_value(read_json(k_path, "intrinsics")?)
-        .with_context(|| format!("{}: expected {{fx, fy, ppx, ppy}}", k_path.display()))?;
-    let depth = read_depth(depth_path, args.depth_scale, image)?;
-    let base = match &args.base_from_camera {
-        None => None,
-        Some(p) => {
-            let v = read_json(p, "base-from-camera")?;
-            let m = v.get("matrix").cloned().unwrap_or(v);
-            let m: [[f64; 4]; 4] = serde_json::from_value(m)
-                .with_context(|| format!("{}: expected a 4x4 array of numbers", p.display()))?;
-            Some(m)
-        }
-    };
+    let k = read_intrinsics(k_path)?;
+    let depth = read_depth(depth_path, args.depth_scale, Some(image.dimensions()))?;
+    let base = args
+        .base_from_camera
+        .as_deref()
+        .map(read_matrix)
+        .transpose()?;
     let Some(grasp) = &trace.grasp else {
         return Ok((
             Value::Null,
@@ -443,6 +390,6 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         "trace_file": args.trace_out,
         "viz": viz,
     });
-    println!("{}", serde_json::to_string_pretty(&out)?);
+    print_json(&out)?;
     Ok(ExitCode::SUCCESS)
 }

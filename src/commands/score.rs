@@ -1,14 +1,14 @@
 //! `tog score`: score a predictions file against TD-TOG annotations.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use tog_eval::annotations::Dataset;
-use tog_eval::report::Report;
 use tog_eval::score::ScoreOptions;
 use tog_eval::trials::{SplitConfig, SplitKind};
 
+use super::common::write_json;
 use crate::GlobalArgs;
 
 /// Which split an annotation file is.
@@ -76,12 +76,6 @@ pub struct ScoreArgs {
     /// Scoring options.
     #[command(flatten)]
     pub scoring: ScoringArgs,
-}
-
-/// Writes a report as pretty JSON.
-pub fn write_json(report: &Report, path: &Path) -> anyhow::Result<()> {
-    let text = serde_json::to_string_pretty(report).context("serialising the report")?;
-    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
 }
 
 /// Runs `tog score`: markdown tables on stdout, the JSON report to `--json-out`.

@@ -4,10 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use serde_json::Value;
 use tog_engine::types::Trace;
 use tog_engine::viz::write_overlays;
 
+use super::common::read_json;
 use crate::GlobalArgs;
 
 /// Arguments of `tog viz`.
@@ -26,10 +26,7 @@ pub struct VizArgs {
 
 /// Runs `tog viz`; prints `{"written": [paths]}`.
 pub fn run(args: VizArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
-    let text = std::fs::read_to_string(&args.trace)
-        .with_context(|| format!("reading the trace file {}", args.trace.display()))?;
-    let v: Value = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not valid JSON", args.trace.display()))?;
+    let v = read_json(&args.trace, "trace")?;
     let v = v.get("trace").cloned().unwrap_or(v);
     let trace: Trace = serde_json::from_value(v)
         .with_context(|| format!("{}: not a pipeline trace", args.trace.display()))?;

@@ -1,0 +1,121 @@
+//! Helpers shared by several `tog` commands: knowledge-base sources, JSON,
+//! depth and matrix readers, and JSON writers.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use serde::Serialize;
+use serde_json::Value;
+use tog_engine::kb::{KbSource, KnowledgeBase, Problem};
+use tog_engine::pose::{DepthMap, Intrinsics};
+
+/// The knowledge-base source named by exactly one of a directory, an OS-TOG
+/// JSON or a TD-TOG JSON (whose images default to the JSON's directory);
+/// `none_msg` is the error when zero or several are given.
+pub fn kb_source(
+    dir: Option<&Path>,
+    os_tog: Option<&Path>,
+    td_tog: Option<&Path>,
+    images: Option<&Path>,
+    none_msg: &str,
+) -> anyhow::Result<KbSource> {
+    Ok(match (dir, os_tog, td_tog) {
+        (Some(d), None, None) => KbSource::Dir(d.to_path_buf()),
+        (None, Some(f), None) => KbSource::OsTog(f.to_path_buf()),
+        (None, None, Some(j)) => KbSource::TdTog {
+            json: j.to_path_buf(),
+            images: match images {
+                Some(i) => i.to_path_buf(),
+                None => j
+                    .parent()
+                    .map(PathBuf::from)
+                    .unwrap_or_else(|| PathBuf::from(".")),
+            },
+        },
+        _ => bail!("{none_msg}"),
+    })
+}
+
+/// Loads a knowledge base leniently and applies the `--tasks` overrides; the
+/// problems include the override's.
+pub fn load_kb(
+    source: &KbSource,
+    tasks: Option<&Path>,
+) -> anyhow::Result<(KnowledgeBase, Vec<Problem>)> {
+    let loaded = KnowledgeBase::load(source).with_context(|| {
+        format!(
+            "cannot read the knowledge base {}",
+            source.primary_file().display()
+        )
+    })?;
+    let (mut kb, mut problems) = (loaded.kb, loaded.problems);
+    if let Some(t) = tasks {
+        problems.extend(kb.apply_task_overrides(t)?);
+    }
+    Ok((kb, problems))
+}
+
+/// Reads a JSON file; `what` names it in the error.
+pub fn read_json(path: &Path, what: &str) -> anyhow::Result<Value> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the {what} file {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
+}
+
+/// Reads colour intrinsics `{fx, fy, ppx, ppy}` from a JSON file.
+pub fn read_intrinsics(path: &Path) -> anyhow::Result<Intrinsics> {
+    serde_json::from_value(read_json(path, "intrinsics")?)
+        .with_context(|| format!("{}: expected {{fx, fy, ppx, ppy}}", path.display()))
+}
+
+/// Reads a base ← camera 4×4 row-major matrix: a bare array or `{"matrix": ...}`.
+pub fn read_matrix(path: &Path) -> anyhow::Result<[[f64; 4]; 4]> {
+    let v = read_json(path, "base-from-camera")?;
+    let m = v.get("matrix").cloned().unwrap_or(v);
+    serde_json::from_value(m)
+        .with_context(|| format!("{}: expected a 4x4 array of numbers", path.display()))
+}
+
+/// Reads a 16-bit grayscale depth PNG (`scale` metres per unit); with
+/// `aligned_to`, the depth must have those `(width, height)` dimensions.
+pub fn read_depth(
+    path: &Path,
+    scale: f64,
+    aligned_to: Option<(u32, u32)>,
+) -> anyhow::Result<DepthMap> {
+    let img =
+        image::open(path).with_context(|| format!("reading the depth image {}", path.display()))?;
+    let image::DynamicImage::ImageLuma16(d) = img else {
+        bail!(
+            "{}: expected a 16-bit grayscale PNG, got {:?}",
+            path.display(),
+            img.color()
+        );
+    };
+    if let Some(dims) = aligned_to {
+        if d.dimensions() != dims {
+            bail!(
+                "{}: depth is {:?}, the colour image is {:?}; depth must be aligned to colour",
+                path.display(),
+                d.dimensions(),
+                dims
+            );
+        }
+    }
+    let (w, h) = d.dimensions();
+    DepthMap::new(w as usize, h as usize, d.into_raw(), scale)
+        .with_context(|| format!("depth image {}", path.display()))
+}
+
+/// Prints a value as pretty JSON on stdout.
+pub fn print_json<T: Serialize + ?Sized>(v: &T) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(())
+}
+
+/// Writes a value as pretty JSON (with a trailing newline) to a file.
+pub fn write_json<T: Serialize + ?Sized>(v: &T, path: &Path) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(v)
+        .with_context(|| format!("serialising {}", path.display()))?;
+    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}
