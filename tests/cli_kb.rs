@@ -2,35 +2,18 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-use image::{GrayImage, RgbImage};
-use serde_json::{json, Value};
+use image::RgbImage;
+use serde_json::json;
+
+use common::{ok_json, p, stdout_json, tog};
 
 const W: u32 = 12;
 const H: u32 = 10;
-
-fn tog(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tog"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn stdout_json(out: &Output) -> Value {
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "stdout is not JSON ({e}): {}",
-            String::from_utf8_lossy(&out.stdout)
-        )
-    })
-}
-
-fn p(path: &Path) -> &str {
-    path.to_str().unwrap()
-}
 
 fn rgb(path: &Path, w: u32, h: u32) -> PathBuf {
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
@@ -42,16 +25,7 @@ fn rgb(path: &Path, w: u32, h: u32) -> PathBuf {
 
 fn mask(path: &Path, w: u32, h: u32, r: [u32; 4]) -> PathBuf {
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-    GrayImage::from_fn(w, h, |x, y| {
-        image::Luma([if x >= r[0] && x < r[2] && y >= r[1] && y < r[3] {
-            255
-        } else {
-            0
-        }])
-    })
-    .save(path)
-    .unwrap();
-    path.to_path_buf()
+    common::mask_png(path, w, h, &[r])
 }
 
 /// Every file and directory under `dir` with its bytes.
@@ -106,22 +80,12 @@ fn add_then_list_and_check_round_trip() {
         "--category",
         "mug",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let added = stdout_json(&out);
+    let added = ok_json(&out);
     assert_eq!(added["added"], json!(true));
     assert_eq!(added["entry"]["mask"], json!("entries/mug_01/mask.png"));
 
     let out = tog(&["kb", "list", p(&kb)]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let listed = stdout_json(&out);
+    let listed = ok_json(&out);
     let entries = listed["entries"].as_array().unwrap();
     assert_eq!(entries.len(), 1);
     let e = &entries[0];
@@ -256,11 +220,7 @@ fn a_failing_add_leaves_the_kb_unchanged() {
         "--description",
         "x",
     ]);
-    assert!(
-        ok.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
+    common::ok(&ok);
     let before = snapshot(&kb);
     let wrong = mask(&t.join("in/wrong.png"), W, H + 1, [2, 2, 6, 6]);
     let cases: Vec<Vec<String>> = vec![
@@ -346,12 +306,7 @@ fn lists_os_tog_and_td_tog_sources() {
                    "tasks": [{"name": "frying", "constraints": "grasp"}]});
     std::fs::write(&db, v.to_string()).unwrap();
     let out = tog(&["kb", "list", "--os-tog", p(&db)]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let l = stdout_json(&out);
+    let l = ok_json(&out);
     assert_eq!(l["entries"][0]["key"], json!("pan"));
     assert_eq!(
         l["entries"][0]["tasks"],
@@ -379,12 +334,7 @@ fn lists_os_tog_and_td_tog_sources() {
         "--images",
         p(&images),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let l = stdout_json(&out);
+    let l = ok_json(&out);
     assert_eq!(l["entries"][0]["key"], json!("pan_02"));
     assert_eq!(l["entries"][0]["category"], json!("pan"));
     assert_eq!(l["entries"][0]["grasps"], json!(1));

@@ -10,10 +10,16 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use image::{GrayImage, Luma, Rgb, RgbImage};
+use common::{
+    depth_png, f64s, fails_with, fixture_path, inside, ok_json, p, read_json_file, stderr,
+    stdout_json, Rect,
+};
+use image::{GrayImage, Rgb, RgbImage};
 use serde_json::{json, Value};
 use tog_kernels::{BitMask, Rle};
 
@@ -22,9 +28,6 @@ const H: u32 = 180;
 const RED: [u8; 3] = [200, 30, 30];
 const GREY: [u8; 3] = [120, 120, 120];
 const BLUE: [u8; 3] = [30, 30, 200];
-
-/// Half-open pixel rectangle `[x0, y0, x1, y1)`.
-type Rect = [u32; 4];
 
 /// The scene's hammer: handle (the `grasp` affordance) and head; and a blue square.
 const HANDLE: Rect = [30, 95, 130, 115];
@@ -55,28 +58,6 @@ fn tog_env(args: &[&str], env: &[(&str, &Path)]) -> Output {
     c.output().unwrap()
 }
 
-fn stdout_json(out: &Output) -> Value {
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "stdout is not JSON ({e}): {}\nstderr: {}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        )
-    })
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-fn p(path: &Path) -> &str {
-    path.to_str().unwrap()
-}
-
-fn inside(r: Rect, x: u32, y: u32) -> bool {
-    x >= r[0] && x < r[2] && y >= r[1] && y < r[3]
-}
-
 fn paint(img: &mut RgbImage, r: Rect, c: [u8; 3]) {
     for (x, y, px) in img.enumerate_pixels_mut() {
         if inside(r, x, y) {
@@ -86,16 +67,7 @@ fn paint(img: &mut RgbImage, r: Rect, c: [u8; 3]) {
 }
 
 fn mask_png(path: &Path, rects: &[Rect]) -> PathBuf {
-    GrayImage::from_fn(W, H, |x, y| {
-        Luma([if rects.iter().any(|r| inside(*r, x, y)) {
-            255
-        } else {
-            0
-        }])
-    })
-    .save(path)
-    .unwrap();
-    path.to_path_buf()
+    common::mask_png(path, W, H, rects)
 }
 
 fn bitmask(rects: &[Rect]) -> BitMask {
@@ -162,24 +134,31 @@ fn fixture() -> Fixture {
     }
 }
 
-fn predict(f: &Fixture, segments: &Path, task: &str, extra: &[&str]) -> Output {
-    let mut args = vec![
+/// `tog predict --image <scene> --kb <kb> --object OBJECT --task TASK`.
+fn question<'a>(f: &'a Fixture, object: &'a str, task: &'a str) -> Vec<&'a str> {
+    vec![
         "predict",
         "--image",
         p(&f.scene),
         "--kb",
         p(&f.kb),
         "--object",
-        "hammer_01",
+        object,
         "--task",
         task,
-        "--segments",
-        p(segments),
-        "--recognizer",
-        "mean-colour",
-    ];
+    ]
+}
+
+fn predict(f: &Fixture, segments: &Path, task: &str, extra: &[&str]) -> Output {
+    let mut args = question(f, "hammer_01", task);
+    args.extend(["--segments", p(segments), "--recognizer", "mean-colour"]);
     args.extend_from_slice(extra);
     tog(&args)
+}
+
+/// A successful `hitting` prediction on the fixture's segments, plus `extra`.
+fn hitting(f: &Fixture, extra: &[&str]) -> Value {
+    ok_json(&predict(f, &f.segments, "hitting", extra))
 }
 
 fn grasp_centre(v: &Value) -> (f64, f64) {
@@ -192,14 +171,7 @@ fn offline_predict_grasps_the_handle_for_hitting() {
     let f = fixture();
     let viz = f.dir.join("viz");
     let trace_path = f.dir.join("trace.json");
-    let out = predict(
-        &f,
-        &f.segments,
-        "hitting",
-        &["--viz", p(&viz), "--trace-out", p(&trace_path)],
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    let v = hitting(&f, &["--viz", p(&viz), "--trace-out", p(&trace_path)]);
 
     assert_eq!(
         v["stages"],
@@ -224,8 +196,7 @@ fn offline_predict_grasps_the_handle_for_hitting() {
     assert_eq!(v["pose"], Value::Null);
 
     // The full trace: same grasp; the task region (COCO RLE) holds its centre.
-    let trace: Value =
-        serde_json::from_str(&std::fs::read_to_string(&trace_path).unwrap()).unwrap();
+    let trace = read_json_file(&trace_path);
     assert_eq!(trace["grasp"], v["grasp"]);
     let region: tog_engine::types::mask_rle::Rle =
         serde_json::from_value(trace["task_region"].clone()).unwrap();
@@ -248,8 +219,7 @@ fn offline_predict_grasps_the_handle_for_hitting() {
 fn handover_avoids_the_handle() {
     let f = fixture();
     let out = predict(&f, &f.segments, "handover", &[]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    let v = ok_json(&out);
     // handover is `NOT grasp`: the region is the hammer minus its handle (the head).
     let (cx, cy) = grasp_centre(&v);
     assert!(
@@ -272,8 +242,7 @@ fn rle_segments_give_the_same_result_as_png_masks() {
     std::fs::write(&rle_path, list.to_string()).unwrap();
     let a = stdout_json(&predict(&f, &f.segments, "hitting", &[]));
     let b = predict(&f, &rle_path, "hitting", &[]);
-    assert!(b.status.success(), "{}", stderr(&b));
-    let b = stdout_json(&b);
+    let b = ok_json(&b);
     assert_eq!(a["grasp"], b["grasp"]);
     assert_eq!(a["summary"], b["summary"]);
 
@@ -284,38 +253,19 @@ fn rle_segments_give_the_same_result_as_png_masks() {
     )
     .unwrap();
     let bad = predict(&f, &rle_path, "hitting", &[]);
-    assert_eq!(bad.status.code(), Some(1));
-    let msg = stderr(&bad);
-    assert!(
-        msg.contains("segments.json") && msg.contains("[0]"),
-        "{msg}"
-    );
+    fails_with(&bad, &["segments.json", "[0]"]);
 }
 
 #[test]
 fn depth_and_intrinsics_add_the_robot_pose() {
     let f = fixture();
     let depth = f.dir.join("depth.png");
-    image::ImageBuffer::<Luma<u16>, Vec<u16>>::from_pixel(W, H, Luma([500]))
-        .save(&depth)
-        .unwrap();
+    depth_png(&depth, W, H, 500);
     let k = f.dir.join("k.json");
     std::fs::write(&k, r#"{"fx": 600, "fy": 500, "ppx": 120, "ppy": 90}"#).unwrap();
-    let out = predict(
-        &f,
-        &f.segments,
-        "hitting",
-        &["--depth", p(&depth), "--intrinsics", p(&k)],
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    let v = hitting(&f, &["--depth", p(&depth), "--intrinsics", p(&k)]);
     let (cx, cy) = grasp_centre(&v);
-    let pos: Vec<f64> = v["pose"]["camera"]["position_m"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
+    let pos = f64s(&v["pose"]["camera"]["position_m"]);
     // Pinhole back-projection at 500 mm.
     let want = [(cx - 120.0) * 0.5 / 600.0, (cy - 90.0) * 0.5 / 500.0, 0.5];
     for (g, w) in pos.iter().zip(want) {
@@ -324,17 +274,8 @@ fn depth_and_intrinsics_add_the_robot_pose() {
     assert_eq!(v["pose_error"], Value::Null);
 
     // No valid depth at the grasp: a null pose with the reason, exit 0.
-    image::ImageBuffer::<Luma<u16>, Vec<u16>>::from_pixel(W, H, Luma([0]))
-        .save(&depth)
-        .unwrap();
-    let out = predict(
-        &f,
-        &f.segments,
-        "hitting",
-        &["--depth", p(&depth), "--intrinsics", p(&k)],
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    depth_png(&depth, W, H, 0);
+    let v = hitting(&f, &["--depth", p(&depth), "--intrinsics", p(&k)]);
     assert_eq!(v["pose"], Value::Null);
     assert!(v["pose_error"].as_str().unwrap().contains("no valid depth"));
     assert!(v["grasp"].is_object());
@@ -343,43 +284,20 @@ fn depth_and_intrinsics_add_the_robot_pose() {
 #[test]
 fn question_errors_exit_1_with_the_reason() {
     let f = fixture();
-    let mut args: Vec<String> = [
-        "predict",
-        "--image",
-        p(&f.scene),
-        "--kb",
-        p(&f.kb),
-        "--object",
-        "wrench_02",
-        "--task",
-        "hitting",
-        "--segments",
-        p(&f.segments),
-        "--recognizer",
-        "mean-colour",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let mut args: Vec<String> = question(&f, "wrench_02", "hitting")
+        .into_iter()
+        .chain(["--segments", p(&f.segments), "--recognizer", "mean-colour"])
+        .map(|s| s.to_string())
+        .collect();
     let run = |a: &[String]| tog(&a.iter().map(String::as_str).collect::<Vec<_>>());
     let out = run(&args);
-    assert_eq!(out.status.code(), Some(1));
     assert!(out.stdout.is_empty());
-    let msg = stderr(&out);
-    assert!(
-        msg.contains("wrench_02") && msg.contains("hammer_01"),
-        "{msg}"
-    );
+    fails_with(&out, &["wrench_02", "hammer_01"]);
 
     args[6] = "hammer_01".into();
     args[8] = "juggling".into();
     let out = run(&args);
-    assert_eq!(out.status.code(), Some(1));
-    let msg = stderr(&out);
-    assert!(
-        msg.contains("unknown task \"juggling\"") && msg.contains("handover"),
-        "{msg}"
-    );
+    fails_with(&out, &["unknown task \"juggling\"", "handover"]);
 
     // A mask whose size differs from the scene names the file.
     let bad = f.dir.join("bad_segments");
@@ -388,26 +306,13 @@ fn question_errors_exit_1_with_the_reason() {
     args[8] = "hitting".into();
     args[10] = p(&bad).into();
     let out = run(&args);
-    assert_eq!(out.status.code(), Some(1));
-    let msg = stderr(&out);
-    assert!(msg.contains("m.png") && msg.contains("10x10"), "{msg}");
+    fails_with(&out, &["m.png", "10x10"]);
 
     // Neither --segments nor --segmenter.
-    let out = tog(&[
-        "predict",
-        "--image",
-        p(&f.scene),
-        "--kb",
-        p(&f.kb),
-        "--object",
-        "hammer_01",
-        "--task",
-        "hitting",
-        "--recognizer",
-        "mean-colour",
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("--segmenter sam"), "{}", stderr(&out));
+    let mut args = question(&f, "hammer_01", "hitting");
+    args.extend(["--recognizer", "mean-colour"]);
+    let out = tog(&args);
+    fails_with(&out, &["--segmenter sam"]);
 }
 
 #[test]
@@ -416,8 +321,7 @@ fn an_empty_segments_dir_gives_a_null_grasp_with_diagnostics() {
     let empty = f.dir.join("no_segments");
     std::fs::create_dir_all(&empty).unwrap();
     let out = predict(&f, &empty, "hitting", &[]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    let v = ok_json(&out);
     assert_eq!(v["grasp"], Value::Null);
     assert_eq!(v["summary"]["segments_raw"], 0);
     let codes: Vec<&str> = v["diagnostics"]
@@ -435,53 +339,33 @@ fn missing_weights_name_the_file_and_the_pull_command() {
     let f = fixture();
     let weights = f.dir.join("weights");
     std::fs::create_dir_all(&weights).unwrap();
-    let base = [
-        "predict",
-        "--image",
-        p(&f.scene),
-        "--kb",
-        p(&f.kb),
-        "--object",
-        "hammer_01",
-        "--task",
-        "hitting",
-    ];
-    let mut clip = base.to_vec();
+    let base = question(&f, "hammer_01", "hitting");
+    let mut clip = base.clone();
     clip.extend(["--segments", p(&f.segments), "--recognizer", "clip"]);
     let out = tog_env(&clip, &[("TOG_WEIGHTS_DIR", &weights)]);
-    assert_eq!(out.status.code(), Some(1));
-    let msg = stderr(&out);
-    assert!(
-        msg.contains("model.safetensors") && msg.contains("tog weights pull clip-vit-b32"),
-        "{msg}"
+    let msg = fails_with(
+        &out,
+        &["model.safetensors", "tog weights pull clip-vit-b32"],
     );
     assert!(msg.contains(p(&weights)), "names where it looked: {msg}");
 
-    let mut sam = base.to_vec();
+    let mut sam = base.clone();
     sam.extend(["--segmenter", "sam", "--recognizer", "mean-colour"]);
     let out = tog(&sam);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("sam-vit-l"), "{}", stderr(&out));
+    fails_with(&out, &["sam-vit-l"]);
 
     // A checkpoint that is not ViT-L: the error names a tensor and the file.
-    let tiny =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sam/tiny_sam.safetensors");
+    let tiny = fixture_path("sam/tiny_sam.safetensors");
     sam.extend(["--sam-checkpoint", p(&tiny)]);
     let out = tog(&sam);
-    assert_eq!(out.status.code(), Some(1));
-    let msg = stderr(&out);
-    assert!(
-        msg.contains("tiny_sam.safetensors") && msg.contains("image_encoder."),
-        "{msg}"
-    );
+    fails_with(&out, &["tiny_sam.safetensors", "image_encoder."]);
 }
 
 #[test]
 fn weights_list_and_verify() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tog(&["weights", "list", "--weights-dir", p(tmp.path())]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    let v = ok_json(&out);
     let clip = v["models"]
         .as_array()
         .unwrap()
@@ -502,7 +386,7 @@ fn weights_list_and_verify() {
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(stdout_json(&out)["ok"], false);
 
-    let fx = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/clip/tiny");
+    let fx = fixture_path("clip/tiny");
     for f in ["model.safetensors", "tokenizer.json", "config.json"] {
         std::fs::copy(fx.join(f), tmp.path().join(f)).unwrap();
     }
@@ -513,34 +397,21 @@ fn weights_list_and_verify() {
         "--weights-dir",
         p(tmp.path()),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    let v = ok_json(&out);
     assert_eq!(v["ok"], true);
     assert!(v["models"][0]["load"]["tensors_used"].as_u64().unwrap() > 0);
 
     let out = tog(&["weights", "verify", "nope"]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("unknown model id"));
+    fails_with(&out, &["unknown model id"]);
 }
 
 #[test]
 fn usage_errors_exit_2() {
     let f = fixture();
-    let base = [
-        "predict",
-        "--image",
-        p(&f.scene),
-        "--kb",
-        p(&f.kb),
-        "--object",
-        "hammer_01",
-        "--task",
-        "hitting",
-        "--recognizer",
-        "mean-colour",
-    ];
+    let mut base = question(&f, "hammer_01", "hitting");
+    base.extend(["--recognizer", "mean-colour"]);
     let with = |extra: &[&str]| {
-        let mut a = base.to_vec();
+        let mut a = base.clone();
         a.extend_from_slice(extra);
         tog(&a)
     };
@@ -558,36 +429,15 @@ fn usage_errors_exit_2() {
 fn clip_recognizer_runs_with_weights_from_the_weights_dir() {
     // The tiny random CLIP fixture has exactly the manifest's files of clip-vit-b32.
     let f = fixture();
-    let tiny = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/clip/tiny");
-    let out = tog_env(
-        &[
-            "predict",
-            "--image",
-            p(&f.scene),
-            "--kb",
-            p(&f.kb),
-            "--object",
-            "hammer_01",
-            "--task",
-            "hitting",
-            "--segments",
-            p(&f.segments),
-            "--recognizer",
-            "clip",
-        ],
-        &[("TOG_WEIGHTS_DIR", &tiny)],
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = stdout_json(&out);
+    let tiny = fixture_path("clip/tiny");
+    let mut args = question(&f, "hammer_01", "hitting");
+    args.extend(["--segments", p(&f.segments), "--recognizer", "clip"]);
+    let out = tog_env(&args, &[("TOG_WEIGHTS_DIR", &tiny)]);
+    let v = ok_json(&out);
     assert_eq!(v["stages"]["recognizer"], "clip-zero-shot");
     assert_eq!(v["weights"][0]["id"], "clip-vit-b32");
     assert!(v["weights"][0]["tensors_used"].as_u64().unwrap() > 0);
-    let scores: Vec<f64> = v["summary"]["recognition"]["scores"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s.as_f64().unwrap())
-        .collect();
+    let scores = f64s(&v["summary"]["recognition"]["scores"]);
     assert_eq!(scores.len(), 2);
     assert!(
         (scores.iter().sum::<f64>() - 1.0).abs() < 1e-5,

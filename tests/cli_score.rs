@@ -3,35 +3,28 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use serde_json::Value;
 
-fn tog(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tog"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use common::{fails_with, fixture_path, ok, p, read_json_file, stderr, tog};
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/eval")
-        .join(name)
+    fixture_path("eval").join(name)
 }
 
-fn p(path: &Path) -> &str {
-    path.to_str().unwrap()
-}
-
-fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "tog failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
+/// `tog score --annotations A --predictions P`.
+fn score(annotations: &Path, predictions: &Path) -> Output {
+    tog(&[
+        "score",
+        "--annotations",
+        p(annotations),
+        "--predictions",
+        p(predictions),
+    ])
 }
 
 #[test]
@@ -51,10 +44,8 @@ fn score_prints_markdown_and_writes_the_pycocotools_numbers() {
     let md = String::from_utf8_lossy(&out.stdout);
     assert!(md.contains("| Scenes | N | IoU | AP |"), "{md}");
     assert!(md.contains("| KC-KSC |"), "{md}");
-    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
-    let expected: Value =
-        serde_json::from_str(&std::fs::read_to_string(fixture("category.expected.json")).unwrap())
-            .unwrap();
+    let report: Value = read_json_file(&json_out);
+    let expected: Value = read_json_file(&fixture("category.expected.json"));
     let ap = report["segmentation"]["all"]["coco"]["ap"]
         .as_f64()
         .unwrap();
@@ -121,31 +112,19 @@ fn interrupted_eval_resumes_to_the_same_report() {
     let preds = part.path().join("predictions.jsonl");
     let text = std::fs::read_to_string(&preds).unwrap();
     assert_eq!(text.lines().count(), 7);
-    let partial: Value =
-        serde_json::from_str(&std::fs::read_to_string(part.path().join("report.json")).unwrap())
-            .unwrap();
+    let partial: Value = read_json_file(&part.path().join("report.json"));
     assert_eq!(partial["trials_predicted"], 7);
     let cut = text.len() - text.lines().last().unwrap().len() / 2 - 1;
     std::fs::write(&preds, &text.as_bytes()[..cut]).unwrap();
     // Scoring the damaged file tolerates the truncated tail.
-    let scored = tog(&[
-        "score",
-        "--annotations",
-        p(&split.path().join("annotations.json")),
-        "--predictions",
-        p(&preds),
-    ]);
+    let scored = score(&split.path().join("annotations.json"), &preds);
     ok(&scored);
-    assert!(String::from_utf8_lossy(&scored.stderr).contains("line 7 is truncated"));
+    assert!(stderr(&scored).contains("line 7 is truncated"));
     // Resume in two steps.
     ok(&eval(split.path(), part.path(), Some("20")));
     let out = eval(split.path(), part.path(), None);
     ok(&out);
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("26 already done"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(stderr(&out).contains("26 already done"), "{}", stderr(&out));
     assert_eq!(
         std::fs::read_to_string(part.path().join("report.json")).unwrap(),
         full_report
@@ -154,7 +133,7 @@ fn interrupted_eval_resumes_to_the_same_report() {
     // A finished run resumed does nothing and reports the same.
     let again = eval(split.path(), part.path(), None);
     ok(&again);
-    assert!(String::from_utf8_lossy(&again.stderr).contains("0 run now"));
+    assert!(stderr(&again).contains("0 run now"));
     assert_eq!(
         std::fs::read_to_string(part.path().join("report.json")).unwrap(),
         full_report
@@ -171,44 +150,19 @@ fn malformed_predictions_name_line_and_field() {
     bad["grasp"] =
         serde_json::json!({"cx": 1.0, "cy": 2.0, "w": 3.0, "h": "wide", "theta_rad": 0.0});
     std::fs::write(&preds, format!("{first}\n{bad}\n")).unwrap();
-    let out = tog(&[
-        "score",
-        "--annotations",
-        p(&fixture("category.annotations.json")),
-        "--predictions",
-        p(&preds),
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("line 2") && err.contains("grasp.h") && err.contains("image 1"),
-        "{err}"
-    );
+    let out = score(&fixture("category.annotations.json"), &preds);
+    fails_with(&out, &["line 2", "grasp.h", "image 1"]);
 }
 
 #[test]
 fn malformed_annotations_name_record_and_field() {
     let dir = tempfile::tempdir().unwrap();
-    let mut ds: Value = serde_json::from_str(
-        &std::fs::read_to_string(fixture("category.annotations.json")).unwrap(),
-    )
-    .unwrap();
+    let mut ds: Value = read_json_file(&fixture("category.annotations.json"));
     ds["annotations"][3]["grasps"][1] = serde_json::json!([10.0, 10.0, 5.0, 2.0]);
     let ann = dir.path().join("a.json");
     std::fs::write(&ann, ds.to_string()).unwrap();
-    let out = tog(&[
-        "score",
-        "--annotations",
-        p(&ann),
-        "--predictions",
-        p(&fixture("category.predictions.jsonl")),
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("annotations[3] (id 4, image_id 4)") && err.contains("grasps[1]"),
-        "{err}"
-    );
+    let out = score(&ann, &fixture("category.predictions.jsonl"));
+    fails_with(&out, &["annotations[3] (id 4, image_id 4)", "grasps[1]"]);
 }
 
 /// Writes a one-scene split at `dir`: each object is a filled rectangle
@@ -289,8 +243,7 @@ fn eval_runs_the_engine_baseline_against_a_td_tog_reference_kb() {
     ];
     let res = tog(&args);
     ok(&res);
-    let r: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let r: Value = read_json_file(&out.join("report.json"));
     assert_eq!(r["trials"], 6);
     assert_eq!(r["trials_predicted"], 6);
     // Mean colour tells the two objects apart.
@@ -310,6 +263,5 @@ fn eval_runs_the_engine_baseline_against_a_td_tog_reference_kb() {
         "--out",
         p(&out),
     ]);
-    assert_eq!(bad.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("needs a knowledge base"));
+    fails_with(&bad, &["needs a knowledge base"]);
 }

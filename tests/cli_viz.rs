@@ -2,10 +2,12 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::process::{Command, Output};
+mod common;
+
+use std::path::Path;
+use std::process::Output;
 
 use image::{Rgb, RgbImage};
-use serde_json::Value;
 use tog_engine::pipeline::baseline::AlignedTransfer;
 use tog_engine::pipeline::testing::{FixedGrasps, FixedSegmenter, MeanColourRecognizer};
 use tog_engine::pipeline::Pipeline;
@@ -13,11 +15,19 @@ use tog_engine::proposer::AntipodalProposer;
 use tog_engine::types::Grasp;
 use tog_kernels::BitMask;
 
-fn tog(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tog"))
-        .args(args)
-        .output()
-        .unwrap()
+use common::{fails_with, ok_json, p, tog};
+
+/// `tog viz --image I --trace T --out O`.
+fn viz(image: &Path, trace: &Path, out: &Path) -> Output {
+    tog(&[
+        "viz",
+        "--image",
+        p(image),
+        "--trace",
+        p(trace),
+        "--out",
+        p(out),
+    ])
 }
 
 /// A scene with one red bar and a full trace on it: the scene-level stages
@@ -74,21 +84,8 @@ fn viz_writes_five_overlays() {
     // Wrapped in a `trace` field, as a predict result would be.
     std::fs::write(&trace_path, format!("{{\"trace\": {trace}}}")).unwrap();
     let out_dir = dir.path().join("viz");
-    let out = tog(&[
-        "viz",
-        "--image",
-        img_path.to_str().unwrap(),
-        "--trace",
-        trace_path.to_str().unwrap(),
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = viz(&img_path, &trace_path, &out_dir);
+    let v = ok_json(&out);
     assert_eq!(v["written"].as_array().unwrap().len(), 5);
     let grasp = image::open(out_dir.join("05_grasp.png")).unwrap().to_rgb8();
     assert_eq!(grasp.dimensions(), (160, 120));
@@ -107,32 +104,10 @@ fn viz_refuses_a_trace_of_another_image() {
     let trace_path = dir.path().join("trace.json");
     std::fs::write(&trace_path, trace).unwrap();
     let out_dir = dir.path().join("viz");
-    let out = tog(&[
-        "viz",
-        "--image",
-        small.to_str().unwrap(),
-        "--trace",
-        trace_path.to_str().unwrap(),
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("160x120"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = viz(&small, &trace_path, &out_dir);
+    fails_with(&out, &["160x120"]);
     assert!(!out_dir.exists(), "nothing written");
     std::fs::write(&trace_path, "{\"nope\": 1}").unwrap();
-    let out = tog(&[
-        "viz",
-        "--image",
-        small.to_str().unwrap(),
-        "--trace",
-        trace_path.to_str().unwrap(),
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("not a pipeline trace"));
+    let out = viz(&small, &trace_path, &out_dir);
+    fails_with(&out, &["not a pipeline trace"]);
 }

@@ -1,5 +1,6 @@
 //! The README's main-job command on the committed demo (examples/demo/):
 //! it must keep working on a fresh clone, without weights.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
 use std::process::Command;

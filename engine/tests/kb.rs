@@ -3,10 +3,12 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod kb_common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use image::{GrayImage, RgbImage};
+use kb_common::{mask, task_names};
 use serde_json::json;
 use tog_engine::kb::{
     add_entry, AddOutcome, AddRequest, KbSource, KnowledgeBase, ProblemKind, MANIFEST_FILE,
@@ -17,28 +19,7 @@ const W: u32 = 16;
 const H: u32 = 12;
 
 fn rgb(dir: &Path, name: &str, w: u32, h: u32) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-    RgbImage::from_fn(w, h, |x, y| image::Rgb([x as u8 * 10, y as u8 * 20, 7]))
-        .save(&p)
-        .unwrap();
-    p
-}
-
-/// A mask PNG with the rectangle [x0, x1) × [y0, y1) set to 255.
-fn mask(dir: &Path, name: &str, w: u32, h: u32, r: [u32; 4]) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-    GrayImage::from_fn(w, h, |x, y| {
-        image::Luma([if x >= r[0] && x < r[2] && y >= r[1] && y < r[3] {
-            255
-        } else {
-            0
-        }])
-    })
-    .save(&p)
-    .unwrap();
-    p
+    kb_common::rgb_png(dir, name, w, h, |x, y| [x as u8 * 10, y as u8 * 20, 7])
 }
 
 fn write_manifest(dir: &Path, v: serde_json::Value) {
@@ -122,12 +103,7 @@ fn loads_a_clean_knowledge_base() {
         kb.categories().into_iter().collect::<Vec<_>>(),
         ["cable", "hammer"]
     );
-    let tasks: Vec<&str> = kb
-        .applicable_tasks("hammer_04")
-        .unwrap()
-        .iter()
-        .map(|t| t.name.as_str())
-        .collect();
+    let tasks = task_names(&kb, "hammer_04");
     assert_eq!(tasks, ["transport", "handover", "hitting"]);
     let q = kb.task_region("hammer_04", "handover").unwrap();
     assert_eq!(q.branch, RegionBranch::Subtract("grasp".into()));

@@ -2,9 +2,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod kb_common;
+
 use std::path::{Path, PathBuf};
 
-use image::{GrayImage, RgbImage};
+use kb_common::{kinds_and_fields, mask, task_names};
 use serde_json::json;
 use tog_engine::kb::{decode_segmentation, KbSource, KnowledgeBase, ProblemKind};
 use tog_engine::tasks::{RegionBranch, TaskRule};
@@ -12,27 +14,7 @@ use tog_kernels::rle::Rle;
 use tog_kernels::BitMask;
 
 fn rgb(dir: &Path, name: &str, w: u32, h: u32) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-    RgbImage::from_fn(w, h, |x, y| image::Rgb([x as u8, y as u8, 1]))
-        .save(&p)
-        .unwrap();
-    p
-}
-
-fn mask(dir: &Path, name: &str, w: u32, h: u32, r: [u32; 4]) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-    GrayImage::from_fn(w, h, |x, y| {
-        image::Luma([if x >= r[0] && x < r[2] && y >= r[1] && y < r[3] {
-            255
-        } else {
-            0
-        }])
-    })
-    .save(&p)
-    .unwrap();
-    p
+    kb_common::rgb_png(dir, name, w, h, |x, y| [x as u8, y as u8, 1])
 }
 
 #[test]
@@ -84,12 +66,7 @@ fn os_tog_database() {
     let q = kb.task_region("hammer", "handover").unwrap();
     assert_eq!(q.mask.area(), 8 * 6 - 3 * 6);
     // os_tog tasks have no categories: hitting applies to any object with a grasp mask.
-    let t: Vec<&str> = kb
-        .applicable_tasks("hammer")
-        .unwrap()
-        .iter()
-        .map(|t| t.name.as_str())
-        .collect();
+    let t = task_names(&kb, "hammer");
     assert_eq!(t, ["transport", "handover", "hitting"]);
 
     // Broken database: every problem at once.
@@ -108,10 +85,7 @@ fn os_tog_database() {
     )
     .unwrap();
     let problems = KnowledgeBase::check(&src);
-    let got: Vec<(ProblemKind, &str)> = problems
-        .iter()
-        .map(|p| (p.kind, p.field.as_str()))
-        .collect();
+    let got = kinds_and_fields(&problems);
     assert_eq!(
         got,
         [
@@ -209,10 +183,7 @@ fn td_tog_reference_split() {
     v["images"][0]["file_name"] = json!("ref/none.png");
     std::fs::write(&json, v.to_string()).unwrap();
     let problems = KnowledgeBase::check(&src);
-    let got: Vec<(ProblemKind, &str)> = problems
-        .iter()
-        .map(|p| (p.kind, p.field.as_str()))
-        .collect();
+    let got = kinds_and_fields(&problems);
     assert_eq!(
         got,
         [

@@ -3,8 +3,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod kb_common;
+
 use std::path::PathBuf;
 
+use kb_common::task_names;
 use serde_json::Value;
 use tog_engine::kb::{KbSource, KnowledgeBase};
 use tog_kernels::rle::Rle;
@@ -69,12 +72,7 @@ fn td_tog_masks_match_pycocotools() {
     assert_eq!(kb.get("mug_03").unwrap().category, "mug");
     let p = kb.get("pizza_cutter_02").unwrap();
     assert_eq!(p.category, "pizza cutter");
-    let tasks: Vec<&str> = kb
-        .applicable_tasks("pizza_cutter_02")
-        .unwrap()
-        .iter()
-        .map(|t| t.name.as_str())
-        .collect();
+    let tasks = task_names(&kb, "pizza_cutter_02");
     assert_eq!(tasks, ["transport", "handover", "cutting"]);
     let q = kb.task_region("pizza_cutter_02", "cutting").unwrap();
     assert_eq!(q.mask, p.object_mask.and(&p.affordances["grasp"]).unwrap());

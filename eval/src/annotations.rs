@@ -28,7 +28,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use serde_json::Value;
+use serde_json::{Map, Value};
 use tog_kernels::rle::Rle;
 
 use crate::json::{self, AnnRecord, Origin};
@@ -153,13 +153,8 @@ impl Dataset {
         let mut affordance_names = BTreeMap::new();
         if let Some(v) = root.get("affordances") {
             for (i, a) in json::array(&top, "affordances", v)?.iter().enumerate() {
-                let o = AnnRecord {
-                    path,
-                    record: format!("affordances[{i}]"),
-                };
-                let m = json::object(&o, "(record)", a)?;
-                let id = json::int(&o, "id", json::req(&o, m, "id")?)?;
-                let name = json::string(&o, "name", json::req(&o, m, "name")?)?.to_string();
+                let (o, m, id) = open_record(path, "affordances", i, a)?;
+                let name = json::req_string(&o, m, "name")?.to_string();
                 if affordance_names.insert(id, name).is_some() {
                     return Err(o.err("id", format!("duplicate affordance id {id}")));
                 }
@@ -168,43 +163,26 @@ impl Dataset {
         let mut super_categories = BTreeMap::new();
         if let Some(v) = root.get("super_categories") {
             for (i, a) in json::array(&top, "super_categories", v)?.iter().enumerate() {
-                let o = AnnRecord {
-                    path,
-                    record: format!("super_categories[{i}]"),
-                };
-                let m = json::object(&o, "(record)", a)?;
-                let id = json::int(&o, "id", json::req(&o, m, "id")?)?;
-                let name = json::string(&o, "name", json::req(&o, m, "name")?)?.to_string();
+                let (o, m, id) = open_record(path, "super_categories", i, a)?;
+                let name = json::req_string(&o, m, "name")?.to_string();
                 super_categories.insert(id, name);
             }
         }
 
         let mut images = Vec::new();
         let mut image_index = HashMap::new();
-        for (i, v) in json::array(&top, "images", json::req(&top, root, "images")?)?
-            .iter()
-            .enumerate()
-        {
-            let o = AnnRecord {
-                path,
-                record: format!("images[{i}]"),
-            };
-            let m = json::object(&o, "(record)", v)?;
-            let id = json::int(&o, "id", json::req(&o, m, "id")?)?;
-            let o = AnnRecord {
-                path,
-                record: format!("images[{i}] (id {id})"),
-            };
-            let width = json::uint(&o, "width", json::req(&o, m, "width")?)?;
-            let height = json::uint(&o, "height", json::req(&o, m, "height")?)?;
+        for (i, v) in top_array(&top, root, "images")?.iter().enumerate() {
+            let (_, m, id) = open_record(path, "images", i, v)?;
+            let o = id_record(path, "images", i, id);
+            let width = json::req_uint(&o, m, "width")?;
+            let height = json::req_uint(&o, m, "height")?;
             if width == 0 || height == 0 {
                 return Err(o.err(
                     "width",
                     format!("image is {width}x{height}; both sides must be positive"),
                 ));
             }
-            let file_name =
-                json::string(&o, "file_name", json::req(&o, m, "file_name")?)?.to_string();
+            let file_name = json::req_string(&o, m, "file_name")?.to_string();
             let depth_name = match m.get("depth_name") {
                 None | Some(Value::Null) => None,
                 Some(d) => Some(json::string(&o, "depth_name", d)?.to_string()),
@@ -223,21 +201,10 @@ impl Dataset {
 
         let mut categories = Vec::new();
         let mut category_index = HashMap::new();
-        for (i, v) in json::array(&top, "categories", json::req(&top, root, "categories")?)?
-            .iter()
-            .enumerate()
-        {
-            let o = AnnRecord {
-                path,
-                record: format!("categories[{i}]"),
-            };
-            let m = json::object(&o, "(record)", v)?;
-            let id = json::int(&o, "id", json::req(&o, m, "id")?)?;
-            let o = AnnRecord {
-                path,
-                record: format!("categories[{i}] (id {id})"),
-            };
-            let name = json::string(&o, "name", json::req(&o, m, "name")?)?.to_string();
+        for (i, v) in top_array(&top, root, "categories")?.iter().enumerate() {
+            let (_, m, id) = open_record(path, "categories", i, v)?;
+            let o = id_record(path, "categories", i, id);
+            let name = json::req_string(&o, m, "name")?.to_string();
             let supercategory = match m.get("supercategory") {
                 Some(Value::String(s)) if !s.is_empty() => s.clone(),
                 None | Some(Value::Null) | Some(Value::String(_)) => {
@@ -263,10 +230,7 @@ impl Dataset {
         let mut annotations = Vec::new();
         let mut by_image: HashMap<i64, Vec<usize>> = HashMap::new();
         let mut ann_ids = HashMap::new();
-        for (i, v) in json::array(&top, "annotations", json::req(&top, root, "annotations")?)?
-            .iter()
-            .enumerate()
-        {
+        for (i, v) in top_array(&top, root, "annotations")?.iter().enumerate() {
             let ann = parse_annotation(
                 path,
                 i,
@@ -277,10 +241,7 @@ impl Dataset {
                 &affordance_names,
             )?;
             if ann_ids.insert(ann.id, i).is_some() {
-                let o = AnnRecord {
-                    path,
-                    record: format!("annotations[{i}] (id {})", ann.id),
-                };
+                let o = id_record(path, "annotations", i, ann.id);
                 return Err(o.err("id", format!("duplicate annotation id {}", ann.id)));
             }
             by_image
@@ -358,6 +319,39 @@ pub fn subcategory_suffix(name: &str) -> Option<&str> {
     }
 }
 
+/// The required top-level array `key`.
+fn top_array<'v>(
+    top: &AnnRecord<'_>,
+    root: &'v Map<String, Value>,
+    key: &str,
+) -> Result<&'v Vec<Value>> {
+    json::array(top, key, json::req(top, root, key)?)
+}
+
+/// The origin of record `i` (COCO id `id`) of the top-level array `list`.
+fn id_record<'p>(path: &'p Path, list: &str, i: usize, id: i64) -> AnnRecord<'p> {
+    AnnRecord {
+        path,
+        record: format!("{list}[{i}] (id {id})"),
+    }
+}
+
+/// Record `i` of the top-level array `list`: its origin, its object and its `id`.
+fn open_record<'p, 'v>(
+    path: &'p Path,
+    list: &str,
+    i: usize,
+    v: &'v Value,
+) -> Result<(AnnRecord<'p>, &'v Map<String, Value>, i64)> {
+    let o = AnnRecord {
+        path,
+        record: format!("{list}[{i}]"),
+    };
+    let m = json::object(&o, "(record)", v)?;
+    let id = json::req_int(&o, m, "id")?;
+    Ok((o, m, id))
+}
+
 fn parse_annotation(
     path: &Path,
     i: usize,
@@ -367,17 +361,9 @@ fn parse_annotation(
     category_index: &HashMap<i64, usize>,
     affordance_names: &BTreeMap<i64, String>,
 ) -> Result<Annotation> {
-    let o = AnnRecord {
-        path,
-        record: format!("annotations[{i}]"),
-    };
-    let m = json::object(&o, "(record)", v)?;
-    let id = json::int(&o, "id", json::req(&o, m, "id")?)?;
-    let o = AnnRecord {
-        path,
-        record: format!("annotations[{i}] (id {id})"),
-    };
-    let image_id = json::int(&o, "image_id", json::req(&o, m, "image_id")?)?;
+    let (_, m, id) = open_record(path, "annotations", i, v)?;
+    let o = id_record(path, "annotations", i, id);
+    let image_id = json::req_int(&o, m, "image_id")?;
     let o = AnnRecord {
         path,
         record: format!("annotations[{i}] (id {id}, image_id {image_id})"),
@@ -386,7 +372,7 @@ fn parse_annotation(
         .get(&image_id)
         .map(|&k| &images[k])
         .ok_or_else(|| o.err("image_id", format!("no image with id {image_id}")))?;
-    let category_id = json::int(&o, "category_id", json::req(&o, m, "category_id")?)?;
+    let category_id = json::req_int(&o, m, "category_id")?;
     if !category_index.contains_key(&category_id) {
         return Err(o.err("category_id", format!("no category with id {category_id}")));
     }

@@ -87,6 +87,25 @@ pub(crate) fn req<'v>(
         .ok_or_else(|| o.err(name, "missing".to_string()))
 }
 
+/// The required member `name` of `m` as an integer (see [`int`]).
+pub(crate) fn req_int(o: &dyn Origin, m: &Map<String, Value>, name: &str) -> crate::Result<i64> {
+    int(o, name, req(o, m, name)?)
+}
+
+/// The required member `name` of `m` as a non-negative integer (see [`uint`]).
+pub(crate) fn req_uint(o: &dyn Origin, m: &Map<String, Value>, name: &str) -> crate::Result<usize> {
+    uint(o, name, req(o, m, name)?)
+}
+
+/// The required member `name` of `m` as a string.
+pub(crate) fn req_string<'v>(
+    o: &dyn Origin,
+    m: &'v Map<String, Value>,
+    name: &str,
+) -> crate::Result<&'v str> {
+    string(o, name, req(o, m, name)?)
+}
+
 /// `v` as an integer (a JSON integer, or a float with no fractional part).
 pub(crate) fn int(o: &dyn Origin, field: &str, v: &Value) -> crate::Result<i64> {
     if let Some(i) = v.as_i64() {

@@ -144,15 +144,15 @@ fn parse_record(v: &Value, path: &Path, line: usize, ds: &Dataset) -> Result<Pre
         record: String::new(),
     };
     let m = json::object(&o, "(record)", v)?;
-    let image_id = json::int(&o, "image_id", json::req(&o, m, "image_id")?)?;
+    let image_id = json::req_int(&o, m, "image_id")?;
     let image = ds.image(image_id).ok_or_else(|| {
         o.err(
             "image_id",
             format!("no image with id {image_id} in {}", ds.path.display()),
         )
     })?;
-    let object = json::string(&o, "object", json::req(&o, m, "object")?)?.to_string();
-    let task = json::string(&o, "task", json::req(&o, m, "task")?)?.to_string();
+    let object = json::req_string(&o, m, "object")?.to_string();
+    let task = json::req_string(&o, m, "task")?.to_string();
     let o = PredRecord {
         path,
         line,

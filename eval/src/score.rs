@@ -224,32 +224,27 @@ pub fn score_trials(
             annotation_id: r.annotation_id,
             task: r.task.clone(),
         };
+        let bad = |field: &str, message: String| EvalError::Prediction {
+            path: preds.path.clone(),
+            line: r.line,
+            record: format!(
+                " (image {}, object {}, task {})",
+                r.image_id, r.object, r.task
+            ),
+            field: field.into(),
+            message,
+        };
         if !index.contains_key(&key) {
-            return Err(EvalError::Prediction {
-                path: preds.path.clone(),
-                line: r.line,
-                record: format!(
-                    " (image {}, object {}, task {})",
-                    r.image_id, r.object, r.task
-                ),
-                field: "task".into(),
-                message: format!(
+            return Err(bad(
+                "task",
+                format!(
                     "no such trial: task {:?} is not applicable to object {:?} (annotation {})",
                     r.task, r.object, r.annotation_id
                 ),
-            });
+            ));
         }
         if by_key.insert(key, &r.prediction).is_some() {
-            return Err(EvalError::Prediction {
-                path: preds.path.clone(),
-                line: r.line,
-                record: format!(
-                    " (image {}, object {}, task {})",
-                    r.image_id, r.object, r.task
-                ),
-                field: "(record)".into(),
-                message: "a second record for this trial".into(),
-            });
+            return Err(bad("(record)", "a second record for this trial".into()));
         }
     }
     let label_of = |a: &Annotation| -> String {

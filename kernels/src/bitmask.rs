@@ -317,15 +317,7 @@ impl BitMask {
 
     /// Fails unless `other` has the same size.
     pub fn check_same_size(&self, other: &BitMask) -> Result<()> {
-        if self.dims() != other.dims() {
-            return Err(KernelError::SizeMismatch {
-                expected_w: self.width,
-                expected_h: self.height,
-                got_w: other.width,
-                got_h: other.height,
-            });
-        }
-        Ok(())
+        check_dims(self.dims(), other.dims())
     }
 
     fn zip_words(&self, other: &BitMask, op: impl Fn(u64, u64) -> u64) -> Result<BitMask> {
@@ -424,4 +416,18 @@ pub(crate) fn compute_bbox(
         x1: x1 as u32,
         y1: y1 as u32,
     })
+}
+
+/// Fails with [`KernelError::SizeMismatch`] unless the `(width, height)`
+/// sizes agree (shared by the mask representations).
+pub(crate) fn check_dims(expected: (usize, usize), got: (usize, usize)) -> Result<()> {
+    if expected != got {
+        return Err(KernelError::SizeMismatch {
+            expected_w: expected.0,
+            expected_h: expected.1,
+            got_w: got.0,
+            got_h: got.1,
+        });
+    }
+    Ok(())
 }

@@ -147,14 +147,16 @@ pub fn order_by_score<T: BoxCoord>(scores: &[T]) -> Vec<usize> {
     order
 }
 
-/// Greedy NMS over the boxes listed in `order`.
-fn greedy<T: BoxCoord>(
-    boxes: &[[T; 4]],
-    areas: &[T],
+/// Greedy suppression shared by the NMS variants: visits `order` (indices
+/// below `n`), keeps each index not yet suppressed and suppresses every later
+/// one for which `overlaps(kept, later)` holds; returns the kept indices in
+/// visit order.
+pub(crate) fn greedy_suppress(
+    n: usize,
     order: &[usize],
-    iou_threshold: f64,
+    mut overlaps: impl FnMut(usize, usize) -> bool,
 ) -> Vec<usize> {
-    let mut suppressed = vec![false; boxes.len()];
+    let mut suppressed = vec![false; n];
     let mut keep = Vec::new();
     for (oi, &i) in order.iter().enumerate() {
         if suppressed[i] {
@@ -162,18 +164,27 @@ fn greedy<T: BoxCoord>(
         }
         keep.push(i);
         for &j in &order[oi + 1..] {
-            if suppressed[j] {
-                continue;
-            }
-            let inter = box_intersection(&boxes[i], &boxes[j]);
-            // As torchvision: 0/0 is NaN and NaN > thr is false.
-            let ovr = inter / (areas[i] + areas[j] - inter);
-            if ovr.to_f64() > iou_threshold {
+            if !suppressed[j] && overlaps(i, j) {
                 suppressed[j] = true;
             }
         }
     }
     keep
+}
+
+/// Greedy NMS over the boxes listed in `order`.
+fn greedy<T: BoxCoord>(
+    boxes: &[[T; 4]],
+    areas: &[T],
+    order: &[usize],
+    iou_threshold: f64,
+) -> Vec<usize> {
+    greedy_suppress(boxes.len(), order, |i, j| {
+        let inter = box_intersection(&boxes[i], &boxes[j]);
+        // As torchvision: 0/0 is NaN and NaN > thr is false.
+        let ovr = inter / (areas[i] + areas[j] - inter);
+        ovr.to_f64() > iou_threshold
+    })
 }
 
 /// Non-maximum suppression as `torchvision.ops.nms`: boxes visited by

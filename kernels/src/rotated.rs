@@ -315,20 +315,11 @@ pub fn rotated_nms(
         )));
     }
     let order = crate::boxes::order_by_score(scores);
-    let mut suppressed = vec![false; rects.len()];
-    let mut keep = Vec::new();
-    for (oi, &i) in order.iter().enumerate() {
-        if suppressed[i] {
-            continue;
-        }
-        keep.push(i);
-        for &j in &order[oi + 1..] {
-            if !suppressed[j] && iou_unchecked(&rects[i], &rects[j]) > iou_threshold {
-                suppressed[j] = true;
-            }
-        }
-    }
-    Ok(keep)
+    Ok(crate::boxes::greedy_suppress(
+        rects.len(),
+        &order,
+        |i, j| iou_unchecked(&rects[i], &rects[j]) > iou_threshold,
+    ))
 }
 
 /// Difference of two angles modulo π, in `[0, π/2]` (a parallel-jaw grasp

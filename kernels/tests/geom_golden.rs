@@ -4,44 +4,19 @@
 // Test and bench helpers may unwrap and panic on bad fixtures.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod geom_common;
+
+use geom_common::{f64s, fixture, map, unhex, us, usizes};
 use serde_json::Value;
 use tog_kernels::boxes::{batched_nms, box_iou, nms, BoxCoord};
 use tog_kernels::rotated::{intersection_area, rotated_iou, rotated_nms};
-use tog_kernels::{BitMask, RotatedRect};
-
-fn fixture(name: &str) -> Value {
-    let p = format!(
-        "{}/../tests/fixtures/kernels/geom/{name}.json",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap()
-}
-
-fn f64s(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
-
-fn usizes(v: &Value) -> Vec<usize> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_u64().unwrap() as usize)
-        .collect()
-}
+use tog_kernels::RotatedRect;
 
 fn boxes<T: BoxCoord>(v: &Value, cast: fn(f64) -> T) -> Vec<[T; 4]> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|b| {
-            let b = f64s(b);
-            [cast(b[0]), cast(b[1]), cast(b[2]), cast(b[3])]
-        })
-        .collect()
+    map(v, |b| {
+        let b = f64s(b);
+        [cast(b[0]), cast(b[1]), cast(b[2]), cast(b[3])]
+    })
 }
 
 fn check_boxes<T: BoxCoord>(f: &Value, cast: fn(f64) -> T) -> (usize, usize) {
@@ -61,12 +36,7 @@ fn check_boxes<T: BoxCoord>(f: &Value, cast: fn(f64) -> T) -> (usize, usize) {
     for (ci, c) in cases.iter().enumerate() {
         let bx = boxes(&c["boxes"], cast);
         let sc: Vec<T> = f64s(&c["scores"]).into_iter().map(cast).collect();
-        let cls: Vec<i64> = c["classes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_i64().unwrap())
-            .collect();
+        let cls: Vec<i64> = map(&c["classes"], |v| v.as_i64().unwrap());
         let thr = c["thr"].as_f64().unwrap();
         let keep = nms(&bx, &sc, thr).unwrap();
         assert_eq!(keep, usizes(&c["keep"]), "nms case {ci}");
@@ -151,18 +121,8 @@ fn rotated_nms_matches_shapely_greedy() {
 fn rasterisation_matches_shapely_pixel_centres() {
     let f = fixture("rotated");
     for (ci, c) in f["raster"].as_array().unwrap().iter().enumerate() {
-        let (h, w) = (
-            c["h"].as_u64().unwrap() as usize,
-            c["w"].as_u64().unwrap() as usize,
-        );
-        let hex = c["mask"].as_str().unwrap();
-        let bytes: Vec<u8> = (0..hex.len() / 2)
-            .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
-            .collect();
-        let px: Vec<u8> = (0..h * w)
-            .map(|i| (bytes[i / 8] >> (7 - i % 8)) & 1)
-            .collect();
-        let want = BitMask::from_u8(w, h, &px).unwrap();
+        let (h, w) = (us(&c["h"]), us(&c["w"]));
+        let want = unhex(h, w, c["mask"].as_str().unwrap());
         let got = rect(&c["rect"]).rasterize(w, h).unwrap();
         assert_eq!(
             got,

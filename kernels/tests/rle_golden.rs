@@ -4,49 +4,12 @@
 // Test and bench helpers may unwrap and panic on bad fixtures.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use serde_json::Value;
+mod geom_common;
+
+use geom_common::{f64s, fixture, map, u32s, unhex, us};
 use tog_kernels::polygon::{polygon_to_rle, polygons_to_rle};
 use tog_kernels::rle::{iou_matrix, merge};
-use tog_kernels::{BitMask, Rle};
-
-fn fixture(name: &str) -> Value {
-    let p = format!(
-        "{}/../tests/fixtures/kernels/geom/{name}.json",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap()
-}
-
-fn us(v: &Value) -> usize {
-    v.as_u64().unwrap() as usize
-}
-
-/// Unpacks `numpy.packbits` hex (MSB first, row-major) into a mask.
-fn unhex(h: usize, w: usize, hex: &str) -> BitMask {
-    let bytes: Vec<u8> = (0..hex.len() / 2)
-        .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
-        .collect();
-    let px: Vec<u8> = (0..h * w)
-        .map(|i| (bytes[i / 8] >> (7 - i % 8)) & 1)
-        .collect();
-    BitMask::from_u8(w, h, &px).unwrap()
-}
-
-fn f64s(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
-
-fn u32s(v: &Value) -> Vec<u32> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_u64().unwrap() as u32)
-        .collect()
-}
+use tog_kernels::Rle;
 
 #[test]
 fn encode_decode_string_area_bbox_match_pycocotools() {
@@ -101,30 +64,12 @@ fn iou_and_merge_match_pycocotools() {
     let mut n_iou = 0;
     for grp in f["groups"].as_array().unwrap() {
         let (h, w) = (us(&grp["h"]), us(&grp["w"]));
-        let rles: Vec<Rle> = grp["strings"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|s| Rle::from_compressed(h, w, s.as_str().unwrap()).unwrap())
-            .collect();
-        let dt: Vec<Rle> = grp["dt"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|i| rles[us(i)].clone())
-            .collect();
-        let gt: Vec<Rle> = grp["gt"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|i| rles[us(i)].clone())
-            .collect();
-        let crowd: Vec<bool> = grp["iscrowd"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|b| b.as_bool().unwrap())
-            .collect();
+        let rles: Vec<Rle> = map(&grp["strings"], |s| {
+            Rle::from_compressed(h, w, s.as_str().unwrap()).unwrap()
+        });
+        let dt: Vec<Rle> = map(&grp["dt"], |i| rles[us(i)].clone());
+        let gt: Vec<Rle> = map(&grp["gt"], |i| rles[us(i)].clone());
+        let crowd: Vec<bool> = map(&grp["iscrowd"], |b| b.as_bool().unwrap());
         for (key, flags) in [("iou", crowd.clone()), ("iou_no_crowd", vec![])] {
             let got = iou_matrix(&dt, &gt, &flags).unwrap();
             let want: Vec<f64> = grp[key].as_array().unwrap().iter().flat_map(f64s).collect();
@@ -138,12 +83,7 @@ fn iou_and_merge_match_pycocotools() {
             }
         }
         for mg in grp["merges"].as_array().unwrap() {
-            let sel: Vec<Rle> = mg["members"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|i| rles[us(i)].clone())
-                .collect();
+            let sel: Vec<Rle> = map(&mg["members"], |i| rles[us(i)].clone());
             let u = merge(&sel, false).unwrap();
             let i = merge(&sel, true).unwrap();
             assert_eq!(

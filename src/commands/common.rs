@@ -9,6 +9,37 @@ use serde_json::Value;
 use tog_engine::kb::{KbSource, KnowledgeBase, Problem};
 use tog_engine::pose::{DepthMap, Intrinsics};
 
+/// `--kb DIR | --kb-os-tog FILE | --kb-td-tog JSON [--kb-images DIR]`: the
+/// knowledge-base flags of `tog predict` and `tog eval`.
+#[derive(Debug, clap::Args)]
+pub struct KbArgs {
+    /// Knowledge-base directory (with kb.json, as `tog kb add` writes it).
+    #[arg(long, value_name = "DIR")]
+    pub kb: Option<PathBuf>,
+    /// Knowledge base from an OS-TOG database JSON.
+    #[arg(long, value_name = "FILE")]
+    pub kb_os_tog: Option<PathBuf>,
+    /// Knowledge base from a TD-TOG reference-split annotation JSON.
+    #[arg(long, value_name = "JSON")]
+    pub kb_td_tog: Option<PathBuf>,
+    /// Image directory of `--kb-td-tog` (default: the JSON's directory).
+    #[arg(long, value_name = "DIR", requires = "kb_td_tog")]
+    pub kb_images: Option<PathBuf>,
+}
+
+impl KbArgs {
+    /// The source these flags name; `none_msg` is the error unless exactly one is given.
+    pub fn source(&self, none_msg: &str) -> anyhow::Result<KbSource> {
+        kb_source(
+            self.kb.as_deref(),
+            self.kb_os_tog.as_deref(),
+            self.kb_td_tog.as_deref(),
+            self.kb_images.as_deref(),
+            none_msg,
+        )
+    }
+}
+
 /// The knowledge-base source named by exactly one of a directory, an OS-TOG
 /// JSON or a TD-TOG JSON (whose images default to the JSON's directory);
 /// `none_msg` is the error when zero or several are given.

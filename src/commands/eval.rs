@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tog_engine::kb::{KbSource, KnowledgeBase};
+use tog_engine::kb::KnowledgeBase;
 use tog_engine::pipeline::baseline::AlignedTransfer;
 use tog_engine::pipeline::testing::{FixedSegmenter, MeanColourRecognizer};
 use tog_engine::proposer::AntipodalProposer;
@@ -13,7 +13,7 @@ use tog_eval::engine_pipeline::{EnginePipeline, SegmentSource};
 use tog_eval::pipeline::{OraclePipeline, Pipeline};
 use tog_eval::trials::enumerate_trials;
 
-use super::common::{self, write_json};
+use super::common::{write_json, KbArgs};
 use super::score::ScoringArgs;
 use crate::GlobalArgs;
 
@@ -44,35 +44,15 @@ pub struct EvalArgs {
     /// Output directory: predictions.jsonl (appended, resumable), report.json, report.md.
     #[arg(long)]
     pub out: PathBuf,
-    /// Knowledge base directory (with kb.json), for engine pipelines.
-    #[arg(long, value_name = "DIR")]
-    pub kb: Option<PathBuf>,
-    /// Knowledge base from an OS-TOG database JSON.
-    #[arg(long, value_name = "FILE")]
-    pub kb_os_tog: Option<PathBuf>,
-    /// Knowledge base from a TD-TOG reference-split annotation JSON.
-    #[arg(long, value_name = "JSON")]
-    pub kb_td_tog: Option<PathBuf>,
-    /// Image directory of `--kb-td-tog` (default: the JSON's directory).
-    #[arg(long, value_name = "DIR", requires = "kb_td_tog")]
-    pub kb_images: Option<PathBuf>,
+    /// Knowledge base, for engine pipelines.
+    #[command(flatten)]
+    pub kb: KbArgs,
     /// Stop after this many new trials (the run can be resumed later).
     #[arg(long)]
     pub limit: Option<usize>,
     /// Scoring options.
     #[command(flatten)]
     pub scoring: ScoringArgs,
-}
-
-/// The knowledge-base source named by the flags.
-fn kb_source(args: &EvalArgs) -> anyhow::Result<KbSource> {
-    common::kb_source(
-        args.kb.as_deref(),
-        args.kb_os_tog.as_deref(),
-        args.kb_td_tog.as_deref(),
-        args.kb_images.as_deref(),
-        "this pipeline needs a knowledge base: give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON",
-    )
 }
 
 /// The annotation file of a split directory.
@@ -121,7 +101,9 @@ pub fn run(args: EvalArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         PipelineArg::Oracle => Box::new(OraclePipeline::new(opts.tasks.clone())),
         PipelineArg::GtSegmentsBaseline => {
             let mut kb =
-                KnowledgeBase::open(&kb_source(&args)?).context("opening the knowledge base")?;
+                KnowledgeBase::open(&args.kb.source(
+                "this pipeline needs a knowledge base: give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON",
+            )?).context("opening the knowledge base")?;
             kb.set_tasks(opts.tasks.clone());
             let core = tog_engine::pipeline::Pipeline::new(
                 Box::new(FixedSegmenter::default()),

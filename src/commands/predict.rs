@@ -36,7 +36,9 @@ use tog_engine::stages::{ObjectRecognizer, Segmenter};
 use tog_engine::types::{Segment, Trace};
 use tog_weights::Resolver;
 
-use super::common::{self, print_json, read_depth, read_intrinsics, read_json, read_matrix};
+use super::common::{
+    self, print_json, read_depth, read_intrinsics, read_json, read_matrix, KbArgs,
+};
 use crate::GlobalArgs;
 
 mod segments;
@@ -75,18 +77,9 @@ pub struct PredictArgs {
     /// Scene RGB image.
     #[arg(long)]
     pub image: PathBuf,
-    /// Knowledge-base directory (with kb.json, as `tog kb add` writes it).
-    #[arg(long, value_name = "DIR")]
-    pub kb: Option<PathBuf>,
-    /// Knowledge base from an OS-TOG database JSON.
-    #[arg(long, value_name = "FILE")]
-    pub kb_os_tog: Option<PathBuf>,
-    /// Knowledge base from a TD-TOG reference-split annotation JSON.
-    #[arg(long, value_name = "JSON")]
-    pub kb_td_tog: Option<PathBuf>,
-    /// Image directory of the TD-TOG split (default: the JSON's directory).
-    #[arg(long, value_name = "DIR", requires = "kb_td_tog")]
-    pub kb_images: Option<PathBuf>,
+    /// Knowledge base (exactly one source).
+    #[command(flatten)]
+    pub kb: KbArgs,
     /// Task-table JSON overriding the built-in tasks by name.
     #[arg(long, value_name = "FILE")]
     pub tasks: Option<PathBuf>,
@@ -164,13 +157,9 @@ pub fn sam_weights_id(model: SamModelArg) -> &'static str {
 }
 
 fn load_kb(args: &PredictArgs) -> anyhow::Result<KnowledgeBase> {
-    let source = common::kb_source(
-        args.kb.as_deref(),
-        args.kb_os_tog.as_deref(),
-        args.kb_td_tog.as_deref(),
-        args.kb_images.as_deref(),
-        "give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON",
-    )?;
+    let source = args
+        .kb
+        .source("give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON")?;
     let (kb, problems) = common::load_kb(&source, args.tasks.as_deref())?;
     if !problems.is_empty() {
         eprintln!(

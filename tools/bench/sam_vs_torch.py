@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Reference side of tools/bench/sam_vs_torch.sh: segment-anything ViT-L with
 random weights (seeded), CPU, 2 threads. `python sam_vs_torch.py WEIGHTS MODE`,
-MODE in make-weights, encoder, decoder, amg16, amg32; prints one JSON line."""
+MODE in make-weights, encoder, decoder, amgN, amgallN (N points per side); prints one JSON line."""
 import json
 import sys
 import time
@@ -46,10 +46,23 @@ def main():
             pred.predict_torch(tp[:, None, :], torch.ones(64, 1, dtype=torch.int), multimask_output=True, return_logits=True)
             out = {"seconds": time.time() - t, "prompts": 64}
         else:
-            gen = SamAutomaticMaskGenerator(sam, points_per_side=int(mode[3:]))
+            if mode.startswith("amgall"):  # pred_iou_thresh 0: every mask is scored
+                gen = SamAutomaticMaskGenerator(sam, points_per_side=int(mode[6:]), pred_iou_thresh=0.0)
+            else:
+                gen = SamAutomaticMaskGenerator(sam, points_per_side=int(mode[3:]))
+            enc = [0.0]
+            set_image = gen.predictor.set_image
+
+            def timed_set_image(*a, **k):
+                t0 = time.time()
+                set_image(*a, **k)
+                enc[0] += time.time() - t0
+
+            gen.predictor.set_image = timed_set_image
             t = time.time()
             masks = gen.generate(img)
-            out = {"seconds": time.time() - t, "masks": len(masks)}
+            total = time.time() - t
+            out = {"seconds": total, "encoder_seconds": enc[0], "decode_seconds": total - enc[0], "masks": len(masks)}
     out["mode"] = mode
     print(json.dumps(out))
 

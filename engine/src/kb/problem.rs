@@ -109,12 +109,17 @@ impl Problems {
 
 /// Loads an RGB image, recording a missing or unreadable file.
 pub(crate) fn load_rgb(path: &Path, field: &str, problems: &mut Problems) -> Option<RgbImage> {
+    open_image(path, field, problems).map(|img| img.to_rgb8())
+}
+
+/// Opens an image, recording a missing or undecodable file.
+fn open_image(path: &Path, field: &str, problems: &mut Problems) -> Option<image::DynamicImage> {
     if !path.is_file() {
         problems.push(path, field, ProblemKind::MissingFile, "file does not exist");
         return None;
     }
     match image::open(path) {
-        Ok(img) => Some(img.to_rgb8()),
+        Ok(img) => Some(img),
         Err(e) => {
             problems.push(
                 path,
@@ -135,22 +140,7 @@ pub(crate) fn load_mask(
     size: Option<(usize, usize)>,
     problems: &mut Problems,
 ) -> Option<BitMask> {
-    if !path.is_file() {
-        problems.push(path, field, ProblemKind::MissingFile, "file does not exist");
-        return None;
-    }
-    let gray = match image::open(path) {
-        Ok(img) => img.to_luma8(),
-        Err(e) => {
-            problems.push(
-                path,
-                field,
-                ProblemKind::UnreadableImage,
-                format!("cannot decode: {e}"),
-            );
-            return None;
-        }
-    };
+    let gray = open_image(path, field, problems)?.to_luma8();
     let mask = BitMask::from_gray(&gray);
     check_mask(&mask, path, field, size, problems).then_some(mask)
 }

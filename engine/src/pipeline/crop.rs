@@ -188,7 +188,7 @@ impl CropGeometry {
         let mut padded = RgbImage::new(self.side, self.side);
         for y in self.bbox.y0..self.bbox.y1 {
             for x in self.bbox.x0..self.bbox.x1 {
-                if !mask.map_or(true, |m| m.get(x as usize, y as usize)) {
+                if !mask.is_none_or(|m| m.get(x as usize, y as usize)) {
                     continue;
                 }
                 if let Some((u, v)) = self.src_to_side(x, y) {

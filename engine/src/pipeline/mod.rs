@@ -371,7 +371,7 @@ impl Pipeline {
                         self.recognizer.name()
                     ),
                 ));
-            } else if chosen.map_or(true, |c| *s > scores[c]) {
+            } else if chosen.is_none_or(|c| *s > scores[c]) {
                 chosen = Some(i);
             }
         }

@@ -41,7 +41,7 @@ pub fn best(candidates: &[Grasp], indices: &[usize]) -> Option<usize> {
         if s.is_nan() {
             continue;
         }
-        if out.map_or(true, |b| s > candidates[b].score) {
+        if out.is_none_or(|b| s > candidates[b].score) {
             out = Some(i);
         }
     }

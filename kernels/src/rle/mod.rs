@@ -271,15 +271,7 @@ impl Rle {
 
     /// Fails unless `other` has the same size.
     pub fn check_same_size(&self, other: &Rle) -> Result<()> {
-        if (self.height, self.width) != (other.height, other.width) {
-            return Err(KernelError::SizeMismatch {
-                expected_w: self.width,
-                expected_h: self.height,
-                got_w: other.width,
-                got_h: other.height,
-            });
-        }
-        Ok(())
+        crate::bitmask::check_dims((self.width, self.height), (other.width, other.height))
     }
 }
 

@@ -70,7 +70,7 @@ fn main() -> candle_core::Result<()> {
         .unwrap_or(10);
     // BENCH_CASE=image_b1 (etc.) runs one case only (for profiling).
     let only = std::env::var("BENCH_CASE").ok();
-    let wanted = |c: &str| only.as_deref().map_or(true, |o| o == c);
+    let wanted = |c: &str| only.as_deref().is_none_or(|o| o == c);
     for batch in [1usize, 32] {
         if !wanted(&format!("image_b{batch}")) {
             continue;

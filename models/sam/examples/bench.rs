@@ -1,8 +1,8 @@
 //! Benchmark driver for tools/bench/sam_vs_torch.sh (not a test).
 //!
 //! `cargo run --release -p tog-sam --example bench -- WEIGHTS.safetensors MODE`
-//! with MODE one of `encoder`, `decoder`, `amg16`, `amg32`; prints one JSON line.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! with MODE one of `encoder`, `decoder`, `amgN`, `amgallN` (N points per side); prints one JSON line.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -65,20 +65,25 @@ fn main() {
             );
         }
         m if m.starts_with("amg") => {
-            let n: usize = m[3..].parse().unwrap();
-            let gen = SamAutomaticMaskGenerator::new(
-                &sam,
-                AmgConfig {
-                    points_per_side: Some(n),
-                    ..AmgConfig::default()
-                },
-            )
-            .unwrap();
-            let t = Instant::now();
-            let masks = gen.generate(&img).unwrap();
+            // `amgN`: defaults; `amgallN`: pred_iou_thresh 0 (no prompt can skip the upscaling).
+            let (all, n) = match m.strip_prefix("amgall") {
+                Some(n) => (true, n.parse::<usize>().unwrap()),
+                None => (false, m[3..].parse::<usize>().unwrap()),
+            };
+            let mut cfg = AmgConfig {
+                points_per_side: Some(n),
+                ..AmgConfig::default()
+            };
+            if all {
+                cfg.pred_iou_thresh = 0.0;
+            }
+            let gen = SamAutomaticMaskGenerator::new(&sam, cfg).unwrap();
+            let (masks, st) = gen.generate_with_stats(&img).unwrap();
             println!(
-                "{{\"mode\":\"{m}\",\"seconds\":{:.3},\"masks\":{}}}",
-                t.elapsed().as_secs_f64(),
+                "{{\"mode\":\"{m}\",\"seconds\":{:.3},\"encoder_seconds\":{:.3},\"decode_seconds\":{:.3},\"masks\":{}}}",
+                st.total_seconds,
+                st.encoder_seconds,
+                st.total_seconds - st.encoder_seconds,
                 masks.len()
             );
         }

@@ -26,7 +26,9 @@ pub mod sam;
 mod transformer;
 pub mod weights_map;
 
-pub use amg::{AmgConfig, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation};
+pub use amg::{
+    AmgConfig, GenerateStats, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation,
+};
 pub use config::{EncoderConfig, SamConfig};
 pub use error::{Result, SamError};
 pub use predictor::{ImageEmbedding, Prediction, Prompt, SamPredictor};

@@ -5,6 +5,7 @@ use crate::processor::{apply_box, apply_coords, prepare, RgbImage, Upsampler};
 use crate::prompt_encoder::PointLabel;
 use crate::sam::Sam;
 use candle_core::{Device, Tensor};
+use rayon::prelude::*;
 
 /// A cached image embedding with everything needed to decode prompts on it.
 #[derive(Debug, Clone)]
@@ -152,7 +153,7 @@ impl Sam {
             let lr = low.get(b)?;
             let planes = lr.flatten_from(1)?.to_vec2::<f32>()?;
             out.push(Prediction {
-                logits: planes.iter().map(|p| up.apply(p)).collect(),
+                logits: planes.par_iter().map(|p| up.apply(p)).collect(),
                 iou: outputs.iter().map(|&i| iou[i]).collect(),
                 low_res: lr,
                 size: emb.original_size,

@@ -45,7 +45,7 @@ impl LayerNorm {
     /// As [`Self::forward`], writing into `out` (resized, allocation reused).
     pub fn forward_into(&self, x: &[f32], out: &mut Vec<f32>) -> Result<()> {
         let dim = self.weight.len();
-        if dim == 0 || x.len() % dim != 0 {
+        if dim == 0 || !x.len().is_multiple_of(dim) {
             bail!("layer norm: {} values are not rows of {dim}", x.len());
         }
         out.clear();

@@ -112,6 +112,17 @@ pub struct MaskRecord {
     pub crop_box: [f64; 4],
 }
 
+/// Where [`SamAutomaticMaskGenerator::generate_with_stats`] spent its time.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct GenerateStats {
+    /// Crops processed (1 without crop layers).
+    pub crops: usize,
+    /// Seconds in the image encoder (all crops).
+    pub encoder_seconds: f64,
+    /// Seconds in total.
+    pub total_seconds: f64,
+}
+
 /// A candidate mask during generation.
 #[derive(Clone, Debug)]
 struct Cand {
@@ -181,11 +192,18 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
 
     /// Generates masks for an image (`generate`).
     pub fn generate(&self, img: &RgbImage) -> Result<Vec<MaskRecord>> {
+        Ok(self.generate_with_stats(img)?.0)
+    }
+
+    /// [`Self::generate`], also returning where the time went.
+    pub fn generate_with_stats(&self, img: &RgbImage) -> Result<(Vec<MaskRecord>, GenerateStats)> {
+        let start = std::time::Instant::now();
+        let mut stats = GenerateStats::default();
         let (h, w) = (img.height, img.width);
         let crops = generate_crop_boxes(h, w, self.cfg.crop_n_layers, self.cfg.crop_overlap_ratio);
         let mut data = Vec::new();
         for crop in &crops {
-            data.extend(self.process_crop(img, crop)?);
+            data.extend(self.process_crop(img, crop, &mut stats)?);
         }
         if crops.len() > 1 && !data.is_empty() {
             let boxes: Vec<[f32; 4]> = data.iter().map(|c| c.bbox).collect();
@@ -204,7 +222,12 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         if self.cfg.min_mask_region_area > 0 {
             data = self.postprocess_small_regions(data)?;
         }
-        data.into_iter().map(|c| self.record(c)).collect()
+        let out = data
+            .into_iter()
+            .map(|c| self.record(c))
+            .collect::<Result<Vec<_>>>()?;
+        stats.total_seconds = start.elapsed().as_secs_f64();
+        Ok((out, stats))
     }
 
     /// A segmenter-style entry point (for the engine's `Segmenter`): the
@@ -289,14 +312,22 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         Ok(keep.into_iter().map(|i| data[i].clone()).collect())
     }
 
-    fn process_crop(&self, img: &RgbImage, crop: &CropBox) -> Result<Vec<Cand>> {
+    fn process_crop(
+        &self,
+        img: &RgbImage,
+        crop: &CropBox,
+        stats: &mut GenerateStats,
+    ) -> Result<Vec<Cand>> {
         let [x0, y0, x1, y1] = crop.xyxy;
         let cropped = if crop.xyxy == [0, 0, img.width, img.height] {
             img.clone()
         } else {
             img.crop(x0, y0, x1, y1)?
         };
+        let t = std::time::Instant::now();
         let emb = self.model.embed_image(&cropped)?;
+        stats.encoder_seconds += t.elapsed().as_secs_f64();
+        stats.crops += 1;
         let (ch, cw) = (cropped.height, cropped.width);
         let grid = self
             .grids

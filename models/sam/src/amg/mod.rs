@@ -13,4 +13,6 @@
 mod generator;
 pub mod grid;
 
-pub use generator::{AmgConfig, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation};
+pub use generator::{
+    AmgConfig, GenerateStats, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation,
+};
