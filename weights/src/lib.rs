@@ -17,6 +17,7 @@ pub mod error;
 pub mod load;
 pub mod manifest;
 pub mod resolve;
+pub mod sam_rename;
 
 pub use error::{Result, WeightsError};
 pub use load::{load_safetensors, LoadReport, Mismatch};

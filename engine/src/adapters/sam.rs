@@ -65,7 +65,7 @@ impl SamSegmenter {
                 let vb = match naming {
                     SamNaming::Meta => vb,
                     SamNaming::Transformers => {
-                        vb.rename_f(tog_sam::weights_map::meta_to_transformers)
+                        vb.rename_f(tog_weights::sam_rename::meta_to_transformers)
                     }
                 };
                 Sam::new(config, vb).map_err(|e| candle_core::Error::Msg(e.to_string()))
@@ -105,7 +105,7 @@ pub enum SamNaming {
     /// segment-anything's names (`image_encoder.…`), what [`Sam::new`] asks for.
     Meta,
     /// The hub's transformers `SamModel` names (`vision_encoder.…`), mapped by
-    /// [`tog_sam::weights_map::meta_to_transformers`].
+    /// [`tog_weights::sam_rename::meta_to_transformers`].
     Transformers,
 }
 

@@ -7,7 +7,6 @@
 //!   coordinate maps and logit upsampling;
 //! - [`predictor::SamPredictor`]: caches the image embedding, decodes point/box prompts;
 //! - [`amg`]: `SamAutomaticMaskGenerator` with all its parameters;
-//! - [`weights_map`]: the rename map from the hub's transformers naming to Meta's.
 //!
 //! All tensors are f32 on the CPU.
 
@@ -24,7 +23,6 @@ pub mod processor;
 pub mod prompt_encoder;
 pub mod sam;
 mod transformer;
-pub mod weights_map;
 
 pub use amg::{
     AmgConfig, GenerateStats, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation,

@@ -24,7 +24,7 @@ pub struct Sam {
 impl Sam {
     /// Builds SAM from a var builder over a Meta-format state dict (for the
     /// hub's transformers naming, wrap the builder with
-    /// `VarBuilder::rename_f(weights_map::meta_to_transformers)`, see [`crate::weights_map`]). A missing or mis-shaped
+    /// `VarBuilder::rename_f(tog_weights::sam_rename::meta_to_transformers)`). A missing or mis-shaped
     /// tensor is an error naming it.
     pub fn new(cfg: &SamConfig, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;

@@ -213,7 +213,7 @@ fn transformers_checkpoint_loads_through_rename_map() {
     let f = fixture("net.safetensors");
     let w = fixture("tiny_sam_hf.safetensors");
     let vb = VarBuilder::from_tensors(w, DType::F32, &Device::Cpu)
-        .rename_f(tog_sam::weights_map::meta_to_transformers);
+        .rename_f(tog_weights::sam_rename::meta_to_transformers);
     let sam = tog_sam::Sam::new(&common::tiny_config(), vb).unwrap();
     let emb = sam.embed_image(&image(&f["image"])).unwrap();
     assert_close(

@@ -1,12 +1,11 @@
-//! Rename map from Meta's checkpoint names (what [`crate::Sam`] asks for) to
+//! Rename map from Meta's checkpoint names (what `tog_sam::Sam` asks for) to
 //! the names of the hub's transformers-format SAM (`facebook/sam-vit-large`,
 //! `SamModel` state dicts).
 //!
 //! The map mirrors transformers' conversion script: ordered substring
-//! replacements, then the hypernetwork MLP layer renames. It belongs in
-//! `tog-weights` (DESIGN.md: renaming happens only in `weights/`); it lives
-//! here until the lead moves it. Use it with
-//! `VarBuilder::rename_f(tog_sam::weights_map::meta_to_transformers)`.
+//! replacements, then the hypernetwork MLP layer renames. Renaming lives only
+//! here in `tog-weights` (DESIGN.md); model crates ask for upstream names. Use
+//! it with `VarBuilder::rename_f(tog_weights::sam_rename::meta_to_transformers)`.
 
 /// Ordered substring replacements, Meta → transformers.
 pub const REPLACEMENTS: [(&str, &str); 21] = [
