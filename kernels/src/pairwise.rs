@@ -3,6 +3,8 @@
 //!
 //! Every pair is first pruned by bounding boxes: only the rows and words
 //! where both boxes overlap are counted, and disjoint boxes cost nothing.
+//! The matrices copy each mask's box words column-major once, so a pair's
+//! overlap is counted as a few long contiguous runs.
 //! Rows of a matrix are computed in parallel with rayon. Matrices are
 //! row-major `Vec`s (`m[i * n + j]`).
 
@@ -83,18 +85,96 @@ fn iou_of(i: u64, a: u64, b: u64) -> f64 {
     }
 }
 
+/// The words of a mask's bounding box stored column-major (one word column
+/// after another, its rows contiguous), so that the overlap of two boxes is
+/// a few long contiguous runs instead of many 1–3-word row pieces: SAM-like
+/// masks are narrow in words (a 100-px-wide blob spans 2–3 words per row).
+struct ColumnWords {
+    /// First word column of the box.
+    w0: usize,
+    /// First row of the box.
+    y0: usize,
+    /// Rows of the box.
+    rows: usize,
+    /// `data[c * rows + r]` is word `(y0 + r, w0 + c)`.
+    data: Vec<u64>,
+}
+
+impl ColumnWords {
+    fn new(m: &BitMask) -> Option<Self> {
+        let b = m.bbox()?;
+        let (y0, y1) = (b.y0 as usize, b.y1 as usize);
+        let (w0, w1) = ((b.x0 / 64) as usize, (b.x1 as usize).div_ceil(64));
+        let rows = y1 - y0;
+        let mut data = Vec::with_capacity(rows * (w1 - w0));
+        for c in w0..w1 {
+            data.extend((y0..y1).map(|y| m.row(y).get(c).copied().unwrap_or(0)));
+        }
+        Some(ColumnWords { w0, y0, rows, data })
+    }
+
+    /// Rows `y0..y1` (inside the box) of word column `c` (inside the box).
+    fn run(&self, c: usize, y0: usize, y1: usize) -> &[u64] {
+        let s = (c - self.w0) * self.rows;
+        self.data
+            .get(s + y0 - self.y0..s + y1 - self.y0)
+            .unwrap_or(&[])
+    }
+}
+
+/// `|a ∧ b|` from the column-major box words, the boxes already known to
+/// overlap.
+fn intersection_columns(
+    k: &Kernels,
+    a: &BitMask,
+    ca: &ColumnWords,
+    b: &BitMask,
+    cb: &ColumnWords,
+) -> u64 {
+    let (Some(ba), Some(bb)) = (a.bbox(), b.bbox()) else {
+        return 0;
+    };
+    if !ba.overlaps(&bb) {
+        return 0;
+    }
+    let y0 = ba.y0.max(bb.y0) as usize;
+    let y1 = ba.y1.min(bb.y1) as usize;
+    let w0 = (ba.x0.max(bb.x0) / 64) as usize;
+    let w1 = (ba.x1.min(bb.x1) as usize).div_ceil(64);
+    (w0..w1)
+        .map(|c| (k.and_popcount)(ca.run(c, y0, y1), cb.run(c, y0, y1)))
+        .sum()
+}
+
 /// Non-zero intersections `(j, |a_i ∧ b_j|)` of every `a_i`, rows in
 /// parallel; with `upper`, only `j > i` (and `b` is `a`).
 fn sparse_rows(a: &[BitMask], b: &[BitMask], upper: bool) -> Vec<Vec<(usize, u64)>> {
+    let k = popcount::best();
+    let cols = |ms: &[BitMask]| -> Vec<Option<ColumnWords>> {
+        ms.par_iter().map(ColumnWords::new).collect()
+    };
+    let ca = cols(a);
+    let cb_owned;
+    let cb = if upper {
+        &ca
+    } else {
+        cb_owned = cols(b);
+        &cb_owned
+    };
     a.par_iter()
+        .zip(ca.par_iter())
         .enumerate()
-        .map(|(i, x)| {
+        .map(|(i, (x, cx))| {
+            let Some(cx) = cx else {
+                return Vec::new();
+            };
             let from = if upper { i + 1 } else { 0 };
             b.iter()
+                .zip(cb.iter())
                 .enumerate()
                 .skip(from)
-                .filter_map(|(j, y)| {
-                    let c = intersection_unchecked(x, y);
+                .filter_map(|(j, (y, cy))| {
+                    let c = intersection_columns(k, x, cx, y, cy.as_ref()?);
                     (c != 0).then_some((j, c))
                 })
                 .collect()
