@@ -1,16 +1,49 @@
-//! Bicubic resizing of 8-bit images, bit-exact with Pillow's `Image.resize(…, BICUBIC)`.
+//! Resizing of 8-bit images, bit-exact with Pillow's `Image.resize(…,
+//! BICUBIC | BILINEAR)`.
 //!
 //! Pillow resamples in two separable passes (horizontal, then vertical), each
-//! a convolution with the cubic kernel (a = −0.5) whose support is stretched
-//! by the downscale factor (antialiasing), with weights normalised per output
-//! pixel, converted to 22-bit fixed point, and the result rounded and clamped
-//! to `0..=255` between the passes. CLIP's OpenAI preprocessing goes through
-//! exactly this path (torchvision's `Resize` on a PIL image calls it).
+//! a convolution with the filter (cubic with a = −0.5, support 2; or the
+//! triangle, support 1) whose support is stretched by the downscale factor
+//! (antialiasing), with weights normalised per output pixel, converted to
+//! 22-bit fixed point, and the result rounded and clamped to `0..=255`
+//! between the passes. CLIP's OpenAI preprocessing (bicubic) and SAM's
+//! `ResizeLongestSide` (bilinear) both go through exactly this path.
 
 use candle_core::{bail, Result};
 
 const PRECISION_BITS: u32 = 32 - 8 - 2;
-const SUPPORT: f64 = 2.0;
+
+/// Pillow's resampling filter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Filter {
+    /// `Image.BILINEAR`: the triangle filter, support 1.
+    Bilinear,
+    /// `Image.BICUBIC`: the cubic filter with a = −0.5, support 2.
+    Bicubic,
+}
+
+impl Filter {
+    fn support(self) -> f64 {
+        match self {
+            Filter::Bilinear => 1.0,
+            Filter::Bicubic => 2.0,
+        }
+    }
+
+    fn weight(self, x: f64) -> f64 {
+        match self {
+            Filter::Bilinear => {
+                let x = x.abs();
+                if x < 1.0 {
+                    1.0 - x
+                } else {
+                    0.0
+                }
+            }
+            Filter::Bicubic => cubic(x),
+        }
+    }
+}
 
 fn cubic(x: f64) -> f64 {
     let a = -0.5;
@@ -31,10 +64,10 @@ struct Coeffs {
     weights: Vec<i32>,
 }
 
-fn coeffs(in_size: usize, out_size: usize) -> Coeffs {
+fn coeffs(filter: Filter, in_size: usize, out_size: usize) -> Coeffs {
     let scale = in_size as f64 / out_size as f64;
     let filterscale = scale.max(1.0);
-    let support = SUPPORT * filterscale;
+    let support = filter.support() * filterscale;
     let taps = support.ceil() as usize * 2 + 1;
     let ss = 1.0 / filterscale;
     let mut starts = Vec::with_capacity(out_size);
@@ -49,7 +82,7 @@ fn coeffs(in_size: usize, out_size: usize) -> Coeffs {
             .min(taps);
         let mut ww = 0.0;
         for (x, kx) in k.iter_mut().enumerate().take(xmax) {
-            let w = cubic((x as f64 + xmin as f64 - center + 0.5) * ss);
+            let w = filter.weight((x as f64 + xmin as f64 - center + 0.5) * ss);
             *kx = w;
             ww += w;
         }
@@ -95,6 +128,29 @@ pub fn resize_bicubic_u8(
     out_width: usize,
     out_height: usize,
 ) -> Result<Vec<u8>> {
+    resize_u8(
+        src,
+        width,
+        height,
+        channels,
+        out_width,
+        out_height,
+        Filter::Bicubic,
+    )
+}
+
+/// Resizes an interleaved 8-bit image (`channels` values per pixel, row-major)
+/// from `width × height` to `out_width × out_height` as Pillow's `resize` with
+/// `filter` does.
+pub fn resize_u8(
+    src: &[u8],
+    width: usize,
+    height: usize,
+    channels: usize,
+    out_width: usize,
+    out_height: usize,
+    filter: Filter,
+) -> Result<Vec<u8>> {
     if src.len() != width * height * channels || channels == 0 {
         bail!(
             "resize: buffer of {} bytes is not {width}x{height}x{channels}",
@@ -106,7 +162,7 @@ pub fn resize_bicubic_u8(
     }
     let round = 1i64 << (PRECISION_BITS - 1);
     let horizontal = if out_width != width {
-        let c = coeffs(width, out_width);
+        let c = coeffs(filter, width, out_width);
         let mut out = vec![0u8; out_width * height * channels];
         for y in 0..height {
             let row = &src[y * width * channels..(y + 1) * width * channels];
@@ -131,7 +187,7 @@ pub fn resize_bicubic_u8(
     if out_height == height {
         return Ok(horizontal);
     }
-    let c = coeffs(height, out_height);
+    let c = coeffs(filter, height, out_height);
     let stride = out_width * channels;
     let mut out = vec![0u8; out_height * stride];
     for yy in 0..out_height {
@@ -172,7 +228,7 @@ mod tests {
     #[test]
     fn weights_sum_to_one_in_fixed_point() {
         for (i, o) in [(300, 224), (224, 300), (1000, 7), (3, 224)] {
-            let c = coeffs(i, o);
+            let c = coeffs(Filter::Bicubic, i, o);
             for w in c.weights.chunks(c.taps) {
                 let s: i64 = w.iter().map(|&v| i64::from(v)).sum();
                 assert!(

@@ -30,64 +30,9 @@ pub fn apply_box(b: [f64; 4], orig: (usize, usize), target: usize) -> [f64; 4] {
     [a[0], a[1], c[0], c[1]]
 }
 
-const PRECISION_BITS: u32 = 32 - 8 - 2;
-
-/// Pillow's resampling coefficients for the bilinear (triangle) filter:
-/// support 1 stretched by the downscale factor, weights normalised per output
-/// pixel and converted to 22-bit fixed point.
-fn bilinear_coeffs(in_size: usize, out_size: usize) -> (Vec<usize>, usize, Vec<i32>) {
-    let scale = in_size as f64 / out_size as f64;
-    let filterscale = scale.max(1.0);
-    let support = filterscale;
-    let taps = support.ceil() as usize * 2 + 1;
-    let ss = 1.0 / filterscale;
-    let mut starts = Vec::with_capacity(out_size);
-    let mut weights = vec![0i32; out_size * taps];
-    let mut k = vec![0.0f64; taps];
-    for xx in 0..out_size {
-        let center = (xx as f64 + 0.5) * scale;
-        let xmin = (center - support + 0.5).max(0.0) as usize;
-        let xmax = ((center + support + 0.5) as usize)
-            .min(in_size)
-            .saturating_sub(xmin)
-            .min(taps);
-        let mut ww = 0.0;
-        for (x, kx) in k.iter_mut().enumerate().take(xmax) {
-            let t = ((x + xmin) as f64 - center + 0.5) * ss;
-            let w = if t.abs() < 1.0 { 1.0 - t.abs() } else { 0.0 };
-            *kx = w;
-            ww += w;
-        }
-        let row = &mut weights[xx * taps..(xx + 1) * taps];
-        for (x, slot) in row.iter_mut().enumerate() {
-            let w = if x < xmax {
-                if ww != 0.0 {
-                    k[x] / ww
-                } else {
-                    k[x]
-                }
-            } else {
-                0.0
-            };
-            let fixed = w * f64::from(1u32 << PRECISION_BITS);
-            *slot = if fixed < 0.0 {
-                (fixed - 0.5) as i32
-            } else {
-                (fixed + 0.5) as i32
-            };
-        }
-        starts.push(xmin);
-    }
-    (starts, taps, weights)
-}
-
-#[inline]
-fn clip8(acc: i64) -> u8 {
-    (acc >> PRECISION_BITS).clamp(0, 255) as u8
-}
-
-/// Resizes interleaved RGB8 (`w × h × 3`) as Pillow's `Image.resize(…, BILINEAR)`:
-/// horizontal pass, rounding to 8 bits, vertical pass.
+/// Resizes interleaved RGB8 (`w × h × 3`) as Pillow's `Image.resize(…, BILINEAR)`
+/// (tog-nn's Pillow-exact separable resampler): horizontal pass, rounding to
+/// 8 bits, vertical pass.
 pub fn resize_bilinear_rgb8(
     src: &[u8],
     w: usize,
@@ -101,49 +46,8 @@ pub fn resize_bilinear_rgb8(
             src.len()
         )));
     }
-    let round = 1i64 << (PRECISION_BITS - 1);
-    let horiz = if ow != w {
-        let (starts, taps, wt) = bilinear_coeffs(w, ow);
-        let mut out = vec![0u8; ow * h * 3];
-        for y in 0..h {
-            let row = &src[y * w * 3..(y + 1) * w * 3];
-            for xx in 0..ow {
-                let k = &wt[xx * taps..(xx + 1) * taps];
-                for ch in 0..3 {
-                    let mut acc = round;
-                    for (t, &kt) in k.iter().enumerate() {
-                        if let Some(&p) = row.get((starts[xx] + t) * 3 + ch) {
-                            acc += i64::from(p) * i64::from(kt);
-                        }
-                    }
-                    out[(y * ow + xx) * 3 + ch] = clip8(acc);
-                }
-            }
-        }
-        out
-    } else {
-        src.to_vec()
-    };
-    if oh == h {
-        return Ok(horiz);
-    }
-    let (starts, taps, wt) = bilinear_coeffs(h, oh);
-    let stride = ow * 3;
-    let mut out = vec![0u8; oh * stride];
-    for yy in 0..oh {
-        let k = &wt[yy * taps..(yy + 1) * taps];
-        for (i, d) in out[yy * stride..(yy + 1) * stride].iter_mut().enumerate() {
-            let mut acc = round;
-            for (t, &kt) in k.iter().enumerate() {
-                let y = starts[yy] + t;
-                if y < h && kt != 0 {
-                    acc += i64::from(horiz[y * stride + i]) * i64::from(kt);
-                }
-            }
-            *d = clip8(acc);
-        }
-    }
-    Ok(out)
+    tog_nn::resize::resize_u8(src, w, h, 3, ow, oh, tog_nn::resize::Filter::Bilinear)
+        .map_err(|e| input(e.to_string()))
 }
 
 /// An 8-bit RGB image, row-major interleaved.
