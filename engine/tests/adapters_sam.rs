@@ -17,38 +17,16 @@ use tog_engine::proposer::AntipodalProposer;
 use tog_engine::stages::Segmenter;
 use tog_engine::tasks::TaskTable;
 use tog_kernels::BitMask;
-use tog_sam::{AmgConfig, EncoderConfig, SamAutomaticMaskGenerator, SamConfig, Segmentation};
+use tog_sam::{AmgConfig, SamAutomaticMaskGenerator, Segmentation};
+
+#[path = "../../models/sam/tests/common/tiny.rs"]
+mod tiny_sam;
+use tiny_sam::tiny_config;
 
 fn fixture(rel: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../tests/fixtures/sam")
         .join(rel)
-}
-
-/// The tiny SAM's hyper-parameters, as tools/parity/sam.py builds it (and as
-/// tog-sam's own parity tests declare it): ViT width 64, 2 blocks, input 256.
-fn tiny_config() -> SamConfig {
-    let mut cfg = SamConfig::vit_b();
-    cfg.encoder = EncoderConfig {
-        img_size: 256,
-        patch_size: 16,
-        in_chans: 3,
-        embed_dim: 64,
-        depth: 2,
-        num_heads: 4,
-        mlp_ratio: 4,
-        out_chans: 64,
-        qkv_bias: true,
-        use_rel_pos: true,
-        use_abs_pos: true,
-        window_size: 5,
-        global_attn_indexes: vec![1],
-    };
-    cfg.prompt_embed_dim = 64;
-    cfg.iou_head_hidden_dim = 64;
-    cfg.decoder_heads = 4;
-    cfg.decoder_mlp_dim = 256;
-    cfg
 }
 
 /// Relaxed thresholds so that the tiny model yields masks on any scene;
