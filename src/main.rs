@@ -55,6 +55,9 @@ pub enum Command {
 }
 
 fn main() -> ExitCode {
+    // Large tensors freed by one operation are reused by the next instead of
+    // being unmapped and faulted in again (see tog_nn::alloc).
+    tog_nn::alloc::reuse_freed_memory();
     let cli = Cli::parse();
     if let Some(n) = cli.global.threads {
         if let Err(err) = rayon::ThreadPoolBuilder::new()

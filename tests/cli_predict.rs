@@ -352,13 +352,17 @@ fn missing_weights_name_the_file_and_the_pull_command() {
     let mut sam = base.clone();
     sam.extend(["--segmenter", "sam", "--recognizer", "mean-colour"]);
     let out = tog(&sam);
-    fails_with(&out, &["sam-vit-l"]);
+    fails_with(&out, &["model.safetensors", "tog weights pull sam-vit-l"]);
 
     // A checkpoint that is not ViT-L: the error names a tensor and the file.
     let tiny = fixture_path("sam/tiny_sam.safetensors");
     sam.extend(["--sam-checkpoint", p(&tiny)]);
     let out = tog(&sam);
     fails_with(&out, &["tiny_sam.safetensors", "image_encoder."]);
+}
+
+fn v_models(out: &Output) -> Vec<Value> {
+    ok_json(out)["models"].as_array().unwrap().clone()
 }
 
 #[test]
@@ -400,6 +404,35 @@ fn weights_list_and_verify() {
     let v = ok_json(&out);
     assert_eq!(v["ok"], true);
     assert!(v["models"][0]["load"]["tensors_used"].as_u64().unwrap() > 0);
+
+    // SAM entries carry the hub's SHA-256: a file with other content fails.
+    let sam = v_models(&tog(&["weights", "list"]))
+        .into_iter()
+        .find(|m| m["id"] == "sam-vit-b")
+        .unwrap();
+    assert_eq!(sam["repo"], "facebook/sam-vit-base");
+    let other = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        fixture_path("sam/tiny_sam_hf.safetensors"),
+        other.path().join("model.safetensors"),
+    )
+    .unwrap();
+    let out = tog(&[
+        "weights",
+        "verify",
+        "sam-vit-b",
+        "--weights-dir",
+        p(other.path()),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let v = stdout_json(&out);
+    assert_eq!(v["ok"], false);
+    let file = &v["models"][0]["files"][0];
+    assert_eq!(
+        file["expected_sha256"],
+        "892c410e496344e527255ccdcb2cb7244a609acb5389c7c4fdba1288f861c579"
+    );
+    assert_eq!(file["ok"], false);
 
     let out = tog(&["weights", "verify", "nope"]);
     fails_with(&out, &["unknown model id"]);

@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Reference side of tools/bench/sam_vs_torch.sh: segment-anything ViT-L with
 random weights (seeded), CPU, 2 threads. `python sam_vs_torch.py WEIGHTS MODE`,
-MODE in make-weights, encoder, decoder, amgN, amgallN (N points per side); prints one JSON line."""
+MODE in make-weights, encoder, decoder, amgN, amgallN (N points per side), embed
+(`... WEIGHTS embed EMB`: save the test image's embedding) and decN, decallN (the
+generator on that embedding, `... WEIGHTS decN EMB`); prints one JSON line."""
 import json
 import sys
 import time
@@ -45,6 +47,29 @@ def main():
             t = time.time()
             pred.predict_torch(tp[:, None, :], torch.ones(64, 1, dtype=torch.int), multimask_output=True, return_logits=True)
             out = {"seconds": time.time() - t, "prompts": 64}
+        elif mode == "embed":  # save the test image's embedding for the decN modes
+            pred = SamPredictor(sam)
+            pred.set_image(img)
+            save_file({"embedding": pred.get_image_embedding().contiguous()}, sys.argv[3])
+            out = {"saved": sys.argv[3]}
+        elif mode.startswith("dec"):  # the generator on the saved embedding: decoding only
+            n = int(mode[6:]) if mode.startswith("decall") else int(mode[3:])
+            kw = {"pred_iou_thresh": 0.0} if mode.startswith("decall") else {}
+            gen = SamAutomaticMaskGenerator(sam, points_per_side=n, **kw)
+            feats = load_file(sys.argv[3])["embedding"]
+            p = gen.predictor
+
+            def cached_set_image(image, image_format="RGB"):
+                p.reset_image()
+                p.original_size = image.shape[:2]
+                p.input_size = tuple(p.transform.apply_image(image).shape[:2])
+                p.features = feats
+                p.is_image_set = True
+
+            p.set_image = cached_set_image
+            t = time.time()
+            masks = gen.generate(img)
+            out = {"decode_seconds": time.time() - t, "masks": len(masks)}
         else:
             if mode.startswith("amgall"):  # pred_iou_thresh 0: every mask is scored
                 gen = SamAutomaticMaskGenerator(sam, points_per_side=int(mode[6:]), pred_iou_thresh=0.0)

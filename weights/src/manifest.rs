@@ -36,17 +36,55 @@ impl ModelEntry {
 }
 
 /// Everything tog can load.
-// The revision is the branch: its commit could not be verified offline when
-// this entry was written; `tog weights verify` should pin it with the sha256.
-pub const MANIFEST: &[ModelEntry] = &[ModelEntry {
-    id: "clip-vit-b32",
-    repo: "openai/clip-vit-base-patch32",
-    revision: "main",
-    weights: &["model.safetensors"],
-    extra: &["tokenizer.json", "config.json"],
-    sha256: &[None],
-    format: WeightFormat::SafetensorsTransformers,
-}];
+// Revisions are the branch: commits could not be verified offline when these
+// entries were written. The SAM checkpoints' SHA-256 are the hub's Git LFS
+// object ids of `model.safetensors` on `main` (the safetensors conversions of
+// Meta's checkpoints, transformers key names; tog-weights' `sam_rename` maps
+// them to segment-anything's), so `tog weights verify` pins their content.
+pub const MANIFEST: &[ModelEntry] = &[
+    ModelEntry {
+        id: "clip-vit-b32",
+        repo: "openai/clip-vit-base-patch32",
+        revision: "main",
+        weights: &["model.safetensors"],
+        extra: &["tokenizer.json", "config.json"],
+        sha256: &[None],
+        format: WeightFormat::SafetensorsTransformers,
+    },
+    ModelEntry {
+        id: "sam-vit-b",
+        repo: "facebook/sam-vit-base",
+        revision: "main",
+        weights: &["model.safetensors"],
+        extra: &[],
+        sha256: &[Some(
+            "892c410e496344e527255ccdcb2cb7244a609acb5389c7c4fdba1288f861c579",
+        )],
+        format: WeightFormat::SafetensorsTransformers,
+    },
+    ModelEntry {
+        id: "sam-vit-l",
+        repo: "facebook/sam-vit-large",
+        revision: "main",
+        weights: &["model.safetensors"],
+        extra: &[],
+        sha256: &[Some(
+            "a57e1b13cd1545938dfcbc9fb26df7f60de6650237a9383382a874a623564b81",
+        )],
+        format: WeightFormat::SafetensorsTransformers,
+    },
+    ModelEntry {
+        id: "sam-vit-h",
+        repo: "facebook/sam-vit-huge",
+        revision: "main",
+        weights: &["model.safetensors"],
+        extra: &[],
+        sha256: &[Some(
+            "edfb0462392541fca9af44ff039bfb32dbd0c939997f3abb77a26e23af7afd7c",
+        )],
+        format: WeightFormat::SafetensorsTransformers,
+    },
+];
 
 /// The manifest entry of `id`.
 pub fn entry(id: &str) -> Result<&'static ModelEntry> {

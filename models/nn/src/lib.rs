@@ -3,6 +3,8 @@
 //! candle gives us tensors, safetensors loading and `VarBuilder`; this crate
 //! adds what it lacks or does slowly on CPU:
 //!
+//! - [`alloc`]: malloc settings for programs that run the models (freed
+//!   buffers are reused instead of going back to the kernel);
 //! - [`gemm`]: a bounds-checked, strided f32 matrix product on the `gemm` crate
 //!   (runtime AVX2/AVX-512 dispatch), with optional accumulation so a bias can
 //!   be fused into the product;
@@ -15,6 +17,7 @@
 
 #![warn(missing_docs)]
 
+pub mod alloc;
 pub mod dense;
 pub mod gemm;
 pub mod resize;

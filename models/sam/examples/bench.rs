@@ -1,7 +1,8 @@
 //! Benchmark driver for tools/bench/sam_vs_torch.sh (not a test).
 //!
 //! `cargo run --release -p tog-sam --example bench -- WEIGHTS.safetensors MODE`
-//! with MODE one of `encoder`, `decoder`, `amgN`, `amgallN` (N points per side); prints one JSON line.
+//! with MODE one of `encoder`, `decoder`, `amgN`, `amgallN` (N points per side), or
+//! `decN`, `decallN` (the generator on a saved embedding: `... WEIGHTS MODE EMB.safetensors`); prints one JSON line.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use candle_core::{DType, Device, Tensor};
@@ -27,6 +28,10 @@ fn test_image() -> RgbImage {
 }
 
 fn main() {
+    // As the `tog` binary does; TOG_BENCH_DEFAULT_MALLOC=1 keeps glibc's defaults.
+    if std::env::var_os("TOG_BENCH_DEFAULT_MALLOC").is_none() {
+        tog_nn::alloc::reuse_freed_memory();
+    }
     let args: Vec<String> = std::env::args().collect();
     let (path, mode) = (&args[1], args[2].as_str());
     let vb =
@@ -62,6 +67,33 @@ fn main() {
                 "{{\"mode\":\"decoder\",\"seconds\":{:.3},\"prompts\":{}}}",
                 t.elapsed().as_secs_f64(),
                 out.len()
+            );
+        }
+        m if m.starts_with("dec") => {
+            // `decN` / `decallN`: the generator on the embedding saved by the
+            // reference side's `embed` mode (path in argument 3): decoding only.
+            let (all, n) = match m.strip_prefix("decall") {
+                Some(n) => (true, n.parse::<usize>().unwrap()),
+                None => (false, m[3..].parse::<usize>().unwrap()),
+            };
+            let t = candle_core::safetensors::load(&args[3], &Device::Cpu).unwrap();
+            let emb = sam
+                .embedding_from_tensor(t["embedding"].clone(), (480, 640), (768, 1024))
+                .unwrap();
+            let mut cfg = AmgConfig {
+                points_per_side: Some(n),
+                ..AmgConfig::default()
+            };
+            if all {
+                cfg.pred_iou_thresh = 0.0;
+            }
+            let gen = SamAutomaticMaskGenerator::new(&sam, cfg).unwrap();
+            let t = Instant::now();
+            let masks = gen.generate_from_embedding(&emb).unwrap();
+            println!(
+                "{{\"mode\":\"{m}\",\"decode_seconds\":{:.3},\"masks\":{}}}",
+                t.elapsed().as_secs_f64(),
+                masks.len()
             );
         }
         m if m.starts_with("amg") => {

@@ -1,5 +1,6 @@
 //! Small layers shared by the SAM networks, on candle tensors.
 
+use crate::fastmath;
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
 
@@ -28,6 +29,11 @@ impl Lin {
         })
     }
 
+    /// The weight, transposed: `in × out`.
+    pub(crate) fn weight_t(&self) -> &Tensor {
+        &self.wt
+    }
+
     /// `(…, in) → (…, out)`.
     pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let dims = x.dims().to_vec();
@@ -52,22 +58,52 @@ pub(crate) struct Norm {
     weight: Tensor,
     bias: Tensor,
     eps: f32,
+    /// `weight` and `bias` as plain vectors, for [`Norm::normalize_rows`].
+    w: Vec<f32>,
+    b: Vec<f32>,
 }
 
 impl Norm {
     /// Loads `weight` and `bias` of length `dim`.
     pub(crate) fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        let weight = vb.get(dim, "weight")?;
+        let bias = vb.get(dim, "bias")?;
         Ok(Norm {
-            weight: vb.get(dim, "weight")?,
-            bias: vb.get(dim, "bias")?,
+            w: weight.to_vec1::<f32>()?,
+            b: bias.to_vec1::<f32>()?,
+            weight,
+            bias,
             eps: eps as f32,
         })
+    }
+
+    /// Normalises each row of `x` (rows of the norm's width) in place, in
+    /// PyTorch's two-pass form: mean, mean of squared deviations.
+    pub(crate) fn normalize_rows(&self, x: &mut [f32]) {
+        fastmath::normalize_rows(x, &self.w, &self.b, self.eps)
     }
 
     /// Normalises the last dimension.
     pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let x = x.contiguous()?;
         candle_nn::ops::layer_norm(&x, &self.weight, &self.bias, self.eps)
+    }
+}
+
+/// Runs `f` on the f32 elements of a CPU tensor, in row-major order,
+/// without copying when the tensor is contiguous.
+pub(crate) fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        candle_core::Storage::Cpu(cpu) => {
+            let s = cpu.as_slice::<f32>()?;
+            let (o1, o2) = layout
+                .contiguous_offsets()
+                .ok_or_else(|| candle_core::Error::Msg("tensor is not contiguous".into()))?;
+            f(&s[o1..o2])
+        }
+        _ => candle_core::bail!("tog-sam runs on CPU tensors only"),
     }
 }
 
@@ -148,44 +184,38 @@ impl PatchConv {
     }
 }
 
-/// Exact (erf) GELU, as `nn.GELU()`.
+/// Softmax over the last dimension of an f32 tensor, rows split over rayon.
+pub(crate) fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+    use rayon::prelude::*;
+    let row = x.dim(D::Minus1)?;
+    let mut v = x.flatten_all()?.to_vec1::<f32>()?;
+    if let Some(rows_per_task) = (1usize << 14).checked_div(row) {
+        let rows_per_task = rows_per_task.max(1);
+        v.par_chunks_mut(rows_per_task * row)
+            .for_each(|c| fastmath::softmax_rows(c, row));
+    }
+    Tensor::from_vec(v, x.shape(), x.device())
+}
+
+/// Softmax over dimension 1 of an f32 tensor `(G, T, N)`, blocks split over rayon.
+pub(crate) fn softmax_dim1(x: &Tensor) -> Result<Tensor> {
+    use rayon::prelude::*;
+    let (_, t, n) = x.dims3()?;
+    let mut v = x.flatten_all()?.to_vec1::<f32>()?;
+    if t * n > 0 {
+        v.par_chunks_mut(t * n)
+            .for_each(|c| fastmath::softmax_cols(c, t, n));
+    }
+    Tensor::from_vec(v, x.shape(), x.device())
+}
+
+/// Exact (erf) GELU, as `nn.GELU()` (see [`fastmath::gelu_erf_in_place`]), over rayon.
 pub(crate) fn gelu(x: &Tensor) -> Result<Tensor> {
-    x.gelu_erf()
-}
-
-/// A 2×2, stride-2 transposed convolution on channels-last input:
-/// `(B, H, W, C) → (B, 2H, 2W, O)`; there is no overlap, so it is one GEMM.
-#[derive(Debug, Clone)]
-pub(crate) struct Up2 {
-    wt: Tensor,
-    bias: Tensor,
-    out_ch: usize,
-}
-
-impl Up2 {
-    /// Loads `weight` (`C × O × 2 × 2`, PyTorch's transposed layout) and `bias` (`O`).
-    pub(crate) fn new(in_ch: usize, out_ch: usize, vb: VarBuilder) -> Result<Self> {
-        let w = vb.get((in_ch, out_ch, 2, 2), "weight")?;
-        // (C, O, dy, dx) → (C, dy, dx, O)
-        let wt = w
-            .permute((0, 2, 3, 1))?
-            .contiguous()?
-            .reshape((in_ch, 4 * out_ch))?;
-        let bias = vb.get(out_ch, "bias")?;
-        Ok(Up2 { wt, bias, out_ch })
-    }
-
-    /// `(B, H, W, C) → (B, 2H, 2W, O)`.
-    pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, h, w, c) = x.dims4()?;
-        let y = x.reshape((b * h * w, c))?.matmul(&self.wt)?;
-        let y = y
-            .reshape((b, h, w, 2, 2, self.out_ch))?
-            .broadcast_add(&self.bias)?;
-        y.permute((0, 1, 3, 2, 4, 5))?
-            .contiguous()?
-            .reshape((b, 2 * h, 2 * w, self.out_ch))
-    }
+    use rayon::prelude::*;
+    let mut v = x.flatten_all()?.to_vec1::<f32>()?;
+    v.par_chunks_mut(1 << 14)
+        .for_each(fastmath::gelu_erf_in_place);
+    Tensor::from_vec(v, x.shape(), x.device())
 }
 
 impl Lin {

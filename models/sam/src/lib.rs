@@ -14,7 +14,9 @@
 
 pub mod amg;
 pub mod config;
+mod cross_attention;
 pub mod error;
+mod fastmath;
 pub mod image_encoder;
 mod layers;
 pub mod mask_decoder;
@@ -23,6 +25,7 @@ pub mod processor;
 pub mod prompt_encoder;
 pub mod sam;
 mod transformer;
+mod upscale;
 
 pub use amg::{
     AmgConfig, GenerateStats, MaskRecord, OutputMode, SamAutomaticMaskGenerator, Segmentation,

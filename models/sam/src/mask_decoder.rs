@@ -9,10 +9,12 @@
 //! step (the automatic mask generator does this).
 
 use crate::config::SamConfig;
-use crate::layers::{gelu, Lin, Norm2d, Up2};
+use crate::layers::{with_f32, Lin};
 use crate::transformer::TwoWayTransformer;
+use crate::upscale::Upscaler;
 use candle_core::{IndexOp, Result, Tensor};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
 
 #[derive(Debug)]
 struct Mlp {
@@ -60,9 +62,7 @@ pub struct MaskDecoder {
     transformer: TwoWayTransformer,
     output_tokens: Tensor,
     iou_head: Mlp,
-    up1: Up2,
-    up_norm: Norm2d,
-    up2: Up2,
+    upscaler: Upscaler,
     hyper: Vec<Mlp>,
     dim: usize,
     grid: usize,
@@ -94,9 +94,7 @@ impl MaskDecoder {
                 cfg.iou_head_depth,
                 vb.pp("iou_prediction_head"),
             )?,
-            up1: Up2::new(c, c / 4, vb.pp("output_upscaling.0"))?,
-            up_norm: Norm2d::new(c / 4, 1e-6, vb.pp("output_upscaling.1"))?,
-            up2: Up2::new(c / 4, c / 8, vb.pp("output_upscaling.3"))?,
+            upscaler: load_upscaler(c, &vb.pp("output_upscaling"))?,
             hyper,
             dim: c,
             grid: cfg.embedding_size(),
@@ -111,7 +109,8 @@ impl MaskDecoder {
     /// Runs the transformer and IoU head.
     ///
     /// `src (1, g·g, C)` is the image embedding plus the dense (no-mask)
-    /// embedding, channels-last; `pe (1, g·g, C)` the dense positional
+    /// embedding, channels-last (or `(B, g·g, C)`, one per prompt, when
+    /// prompts carry mask inputs); `pe (1, g·g, C)` the dense positional
     /// encoding; `sparse (B, T, C)` the prompt tokens.
     pub fn decode_tokens(
         &self,
@@ -147,11 +146,8 @@ impl MaskDecoder {
     ) -> Result<Tensor> {
         let b = keys.dim(0)?;
         let g = self.grid;
-        let x = keys.reshape((b, g, g, self.dim))?;
-        let x = gelu(&self.up_norm.forward_channels_last(&self.up1.forward(&x)?)?)?;
-        let x = gelu(&self.up2.forward(&x)?)?; // (B, 4g, 4g, C/8)
-        let x = x.reshape((b, 16 * g * g, self.dim / 8))?;
-        let mut hyper = Vec::with_capacity(outputs.len());
+        let k = outputs.len();
+        let mut hyper = Vec::with_capacity(k);
         for &i in outputs {
             let mlp = self
                 .hyper
@@ -159,9 +155,41 @@ impl MaskDecoder {
                 .ok_or_else(|| candle_core::Error::Msg(format!("no mask output {i}")))?;
             hyper.push(mlp.forward(&mask_tokens.i((.., i))?.contiguous()?)?);
         }
-        let hyper = Tensor::stack(&hyper, 1)?; // (B, k, C/8)
-        hyper
-            .matmul(&x.t()?)?
-            .reshape((b, outputs.len(), 4 * g, 4 * g))
+        let o2 = self.upscaler.out_channels();
+        let hyper = Tensor::stack(&hyper, 1)?.flatten_all()?.to_vec1::<f32>()?; // (B, k, C/8)
+        let plane = 16 * g * g;
+        let mut out = vec![0f32; b * k * plane];
+        let (kc, hc) = (g * g * self.dim, k * o2);
+        // keys: (B, g·g, C), read in place.
+        with_f32(keys, |keys| {
+            out.par_chunks_mut((k * plane).max(1))
+                .enumerate()
+                .try_for_each(|(p, dst)| {
+                    self.upscaler.run(
+                        &keys[p * kc..(p + 1) * kc],
+                        g,
+                        &hyper[p * hc..(p + 1) * hc],
+                        dst,
+                    )
+                })
+        })?;
+        Tensor::from_vec(out, (b, k, 4 * g, 4 * g), &candle_core::Device::Cpu)
     }
+}
+
+/// The upscaling path's weights (`output_upscaling.{0,1,3}`) as plain matrices.
+fn load_upscaler(c: usize, vb: &VarBuilder) -> Result<Upscaler> {
+    let (o1, o2) = (c / 4, c / 8);
+    let vec = |t: Tensor| t.flatten_all()?.to_vec1::<f32>();
+    // ConvTranspose2d weight (C_in, O, dy, dx) → (C_in, dy, dx, O).
+    let conv = |name: &str, cin: usize, o: usize| -> Result<(Vec<f32>, Vec<f32>)> {
+        let w = vb.pp(name).get((cin, o, 2, 2), "weight")?;
+        let w = w.permute((0, 2, 3, 1))?.contiguous()?;
+        Ok((vec(w)?, vec(vb.pp(name).get(o, "bias")?)?))
+    };
+    let (w1, b1) = conv("0", c, o1)?;
+    let (w2, b2) = conv("3", o1, o2)?;
+    let norm_w = vec(vb.pp("1").get(o1, "weight")?)?;
+    let norm_b = vec(vb.pp("1").get(o1, "bias")?)?;
+    Upscaler::new(c, w1, b1, norm_w, norm_b, 1e-6, w2, b2)
 }

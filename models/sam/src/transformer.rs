@@ -1,27 +1,32 @@
-//! SAM's two-way transformer (`TwoWayTransformer`), with the image side of
-//! the first block computed once for a whole batch of prompts.
+//! SAM's two-way transformer (`TwoWayTransformer`), arranged for batches of
+//! prompts on a CPU.
 //!
-//! For prompts without a mask input every prompt sees the same image
-//! embedding and positional encoding, so in the first block the key/value
-//! projections of the token→image attention and the query projection of the
-//! image→token attention are identical across prompts. They are computed once
-//! (batch 1) and the attention products are arranged so that the shared
-//! operand is one GEMM operand for all prompts. The arithmetic per prompt is
-//! the reference's.
+//! - For prompts without a mask input every prompt sees the same image
+//!   embedding, so the first block works on one `(1, N, C)` image operand
+//!   shared by the batch (one GEMM operand for all prompts).
+//! - The cross-attentions fold the image-side projections into the token side
+//!   (see [`CrossAttention`]): image tokens meet only small per-prompt
+//!   matrices of `H·T` columns, which removes most of the decoder's FLOPs and
+//!   every head split of an image-sized tensor.
+//!
+//! The results are the reference's up to f32 rounding order (the parity tests
+//! hold them to 1e-4).
 
-use crate::layers::{Lin, Norm};
-use candle_core::{Result, Tensor};
+use crate::cross_attention::{residual_attention_norm, CrossAttention, ImageSide};
+use crate::layers::{softmax_last_dim, Lin, Norm};
+use candle_core::{Result, Tensor, TensorId};
 use candle_nn::VarBuilder;
+use std::sync::{Arc, Mutex};
 
 /// One attention layer with optional downsampled internal width.
 #[derive(Debug)]
 pub(crate) struct Attention {
-    q: Lin,
-    k: Lin,
-    v: Lin,
-    out: Lin,
-    heads: usize,
-    internal: usize,
+    pub(crate) q: Lin,
+    pub(crate) k: Lin,
+    pub(crate) v: Lin,
+    pub(crate) out: Lin,
+    pub(crate) heads: usize,
+    pub(crate) internal: usize,
 }
 
 /// `(B, N, h·d) → (B, h, N, d)`.
@@ -39,7 +44,7 @@ fn merge(x: &Tensor) -> Result<Tensor> {
 }
 
 impl Attention {
-    fn new(dim: usize, heads: usize, downsample: usize, vb: VarBuilder) -> Result<Self> {
+    pub(crate) fn new(dim: usize, heads: usize, downsample: usize, vb: VarBuilder) -> Result<Self> {
         let internal = dim / downsample;
         Ok(Attention {
             q: Lin::new(dim, internal, true, vb.pp("q_proj"))?,
@@ -51,7 +56,7 @@ impl Attention {
         })
     }
 
-    fn scale(&self) -> f64 {
+    pub(crate) fn scale(&self) -> f64 {
         ((self.internal / self.heads) as f64).sqrt()
     }
 
@@ -61,48 +66,8 @@ impl Attention {
         let k = split(&self.k.forward(k)?, self.heads)?;
         let v = split(&self.v.forward(v)?, self.heads)?;
         let a = (q.matmul(&k.t()?)? / self.scale())?;
-        let a = candle_nn::ops::softmax_last_dim(&a)?;
+        let a = softmax_last_dim(&a)?;
         self.out.forward(&merge(&a.matmul(&v)?)?)
-    }
-
-    /// Per-prompt queries `(B, T, C)` against keys/values shared by all prompts `(1, N, C)`.
-    fn forward_shared_kv(&self, q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
-        let (b, t, _) = q.dims3()?;
-        let (h, d) = (self.heads, self.internal / self.heads);
-        // (B, T, h, d) → (h, B·T, d)
-        let qh = self
-            .q
-            .forward(q)?
-            .reshape((b * t, h, d))?
-            .transpose(0, 1)?
-            .contiguous()?;
-        let kh = split(&self.k.forward(k)?, h)?.squeeze(0)?; // (h, N, d)
-        let vh = split(&self.v.forward(v)?, h)?.squeeze(0)?;
-        let a = (qh.matmul(&kh.t()?)? / self.scale())?;
-        let a = candle_nn::ops::softmax_last_dim(&a)?;
-        let o = a.matmul(&vh)?; // (h, B·T, d)
-        let o = o.transpose(0, 1)?.contiguous()?.reshape((b, t, h * d))?;
-        self.out.forward(&o)
-    }
-
-    /// Queries shared by all prompts `(1, N, C)` against per-prompt keys/values `(B, T, C)`.
-    fn forward_shared_q(&self, q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
-        let (b, t, _) = k.dims3()?;
-        let n = q.dim(1)?;
-        let (h, d) = (self.heads, self.internal / self.heads);
-        let qh = split(&self.q.forward(q)?, h)?.squeeze(0)?; // (h, N, d)
-                                                             // (B, T, h, d) → (h, d, B·T)
-        let kh = self
-            .k
-            .forward(k)?
-            .reshape((b * t, h, d))?
-            .permute((1, 2, 0))?
-            .contiguous()?;
-        let vh = split(&self.v.forward(v)?, h)?; // (B, h, T, d)
-        let a = (qh.matmul(&kh)? / self.scale())?.reshape((h, n, b, t))?;
-        let a = candle_nn::ops::softmax_last_dim(&a)?;
-        let a = a.permute((2, 0, 1, 3))?.contiguous()?; // (B, h, N, T)
-        self.out.forward(&merge(&a.matmul(&vh)?)?)
     }
 }
 
@@ -122,19 +87,13 @@ impl Mlp {
 struct TwoWayBlock {
     self_attn: Attention,
     norm1: Norm,
-    t2i: Attention,
+    t2i: CrossAttention,
     norm2: Norm,
     mlp: Mlp,
     norm3: Norm,
-    i2t: Attention,
+    i2t: CrossAttention,
     norm4: Norm,
     skip_first_layer_pe: bool,
-}
-
-/// The image-side state: shared by all prompts (batch 1) or per prompt.
-enum Keys {
-    Shared(Tensor),
-    PerPrompt(Tensor),
 }
 
 impl TwoWayBlock {
@@ -142,25 +101,29 @@ impl TwoWayBlock {
         Ok(TwoWayBlock {
             self_attn: Attention::new(dim, heads, 1, vb.pp("self_attn"))?,
             norm1: Norm::new(dim, 1e-5, vb.pp("norm1"))?,
-            t2i: Attention::new(dim, heads, 2, vb.pp("cross_attn_token_to_image"))?,
+            t2i: CrossAttention::new(dim, heads, 2, vb.pp("cross_attn_token_to_image"))?,
             norm2: Norm::new(dim, 1e-5, vb.pp("norm2"))?,
             mlp: Mlp {
                 lin1: Lin::new(dim, mlp_dim, true, vb.pp("mlp.lin1"))?,
                 lin2: Lin::new(mlp_dim, dim, true, vb.pp("mlp.lin2"))?,
             },
             norm3: Norm::new(dim, 1e-5, vb.pp("norm3"))?,
-            i2t: Attention::new(dim, heads, 2, vb.pp("cross_attn_image_to_token"))?,
+            i2t: CrossAttention::new(dim, heads, 2, vb.pp("cross_attn_image_to_token"))?,
             norm4: Norm::new(dim, 1e-5, vb.pp("norm4"))?,
             skip_first_layer_pe: skip,
         })
     }
 
+    /// `queries (B, T, C)`, `keys (1, N, C)` shared by all prompts or
+    /// `(B, N, C)`, with what the two cross-attentions know of them →
+    /// `(queries (B, T, C), keys (B, N, C))`.
     fn forward(
         &self,
         queries: &Tensor,
-        keys: Keys,
+        keys: &Tensor,
         query_pe: &Tensor,
-        key_pe: &Tensor,
+        t2i_side: ImageSide,
+        i2t_side: ImageSide,
     ) -> Result<(Tensor, Tensor)> {
         let queries = if self.skip_first_layer_pe {
             self.self_attn.forward(queries, queries, queries)?
@@ -170,37 +133,41 @@ impl TwoWayBlock {
         };
         let queries = self.norm1.forward(&queries)?;
         let q = (&queries + query_pe)?;
-        let (keys, shared) = match keys {
-            Keys::Shared(k) => (k, true),
-            Keys::PerPrompt(k) => (k, false),
-        };
-        let k = keys.broadcast_add(key_pe)?;
-        let attn = if shared {
-            self.t2i.forward_shared_kv(&q, &k, &keys)?
-        } else {
-            self.t2i.forward(&q, &k, &keys)?
-        };
+        let attn = self.t2i.tokens_to_image(&q, t2i_side)?;
         let queries = self.norm2.forward(&(queries + attn)?)?;
         let queries = self
             .norm3
             .forward(&(&queries + self.mlp.forward(&queries)?)?)?;
         let q = (&queries + query_pe)?;
-        let attn = if shared {
-            self.i2t.forward_shared_q(&k, &q, &queries)?
-        } else {
-            self.i2t.forward(&k, &q, &queries)?
-        };
-        let keys = self.norm4.forward(&keys.broadcast_add(&attn)?)?;
+        let (a, vo) = self.i2t.image_to_tokens(i2t_side, &q, &queries)?;
+        let keys = residual_attention_norm(keys, &a, &vo, &self.norm4)?;
         Ok((queries, keys))
     }
+}
+
+/// Image-side tensors that do not depend on the prompts, for one image
+/// embedding and positional encoding.
+#[derive(Debug)]
+struct ImageCache {
+    /// `(image id, pe id)` they were computed from.
+    key: (TensorId, TensorId),
+    /// First block with a batch-1 image: token→image keys and values, image→token queries.
+    first: Option<(Tensor, Tensor, Tensor)>,
+    /// Per block: token→image `pe W_kᵀ` and image→token `pe W_qᵀ + b_q`, per head.
+    pe: Vec<(Tensor, Tensor)>,
+    /// The final attention's `pe W_kᵀ`, per head.
+    final_pe: Tensor,
 }
 
 /// The two-way transformer; names follow Meta's checkpoint below `mask_decoder.transformer.`.
 #[derive(Debug)]
 pub(crate) struct TwoWayTransformer {
     layers: Vec<TwoWayBlock>,
-    final_attn: Attention,
+    final_attn: CrossAttention,
     norm_final: Norm,
+    /// The image side of the last image decoded (the automatic mask
+    /// generator decodes many batches of prompts on one embedding).
+    cache: Mutex<Option<Arc<ImageCache>>>,
 }
 
 impl TwoWayTransformer {
@@ -216,12 +183,47 @@ impl TwoWayTransformer {
             .collect::<Result<Vec<_>>>()?;
         Ok(TwoWayTransformer {
             layers,
-            final_attn: Attention::new(dim, heads, 2, vb.pp("final_attn_token_to_image"))?,
+            final_attn: CrossAttention::new(dim, heads, 2, vb.pp("final_attn_token_to_image"))?,
             norm_final: Norm::new(dim, 1e-5, vb.pp("norm_final_attn"))?,
+            cache: Mutex::new(None),
         })
     }
 
-    /// `image (1, N, C)` shared by all prompts, `pe (1, N, C)`, `tokens (B, T, C)`
+    /// The prompt-independent image side of `image` and `pe`, from the
+    /// cache when the same tensors were seen last.
+    fn image_cache(&self, image: &Tensor, pe: &Tensor) -> Result<Arc<ImageCache>> {
+        let key = (image.id(), pe.id());
+        let mut slot = self
+            .cache
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("decoder cache lock poisoned".into()))?;
+        if let Some(c) = slot.as_ref().filter(|c| c.key == key) {
+            return Ok(Arc::clone(c));
+        }
+        let first = match (self.layers.first(), image.dim(0)? == 1) {
+            (Some(l), true) => {
+                let (k, v) = l.t2i.shared_kv(image, pe)?;
+                Some((k, v, l.i2t.shared_q(image, pe)?))
+            }
+            _ => None,
+        };
+        let pe_proj = self
+            .layers
+            .iter()
+            .map(|l| Ok((l.t2i.pe_keys(pe)?, l.i2t.pe_queries(pe)?)))
+            .collect::<Result<Vec<_>>>()?;
+        let c = Arc::new(ImageCache {
+            key,
+            first,
+            pe: pe_proj,
+            final_pe: self.final_attn.pe_keys(pe)?,
+        });
+        *slot = Some(Arc::clone(&c));
+        Ok(c)
+    }
+
+    /// `image (1, N, C)` shared by all prompts (or `(B, N, C)`, one per prompt,
+    /// as with mask inputs), `pe (1, N, C)`, `tokens (B, T, C)`
     /// → `(queries (B, T, C), keys (B, N, C))`.
     pub(crate) fn forward(
         &self,
@@ -230,22 +232,64 @@ impl TwoWayTransformer {
         tokens: &Tensor,
     ) -> Result<(Tensor, Tensor)> {
         let b = tokens.dim(0)?;
-        let mut queries = tokens.clone();
-        let mut keys = Keys::Shared(image.clone());
-        for layer in &self.layers {
-            let (q, k) = layer.forward(&queries, keys, tokens, pe)?;
-            queries = q;
-            keys = Keys::PerPrompt(k);
+        if image.dim(0)? != 1 && image.dim(0)? != b {
+            candle_core::bail!(
+                "two-way transformer: image batch {} for {b} prompts",
+                image.dim(0)?
+            )
         }
-        let keys = match keys {
-            Keys::PerPrompt(k) if k.dim(0)? == b => k,
-            Keys::PerPrompt(k) | Keys::Shared(k) => {
-                k.broadcast_as((b, k.dim(1)?, k.dim(2)?))?.contiguous()?
-            }
-        };
+        let cache = self.image_cache(image, pe)?;
+        let mut queries = tokens.clone();
+        let mut keys = image.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            let (q, k) = match (&cache.first, i, keys.dim(0)?) {
+                (Some((k, v, q)), 0, 1) => layer.forward(
+                    &queries,
+                    &keys,
+                    tokens,
+                    ImageSide::SharedKv { k, v },
+                    ImageSide::SharedQ { q },
+                )?,
+                _ => {
+                    let (pk, pq) = cache.pe.get(i).ok_or_else(|| {
+                        candle_core::Error::Msg("decoder cache: missing block".into())
+                    })?;
+                    if keys.dim(0)? != b {
+                        keys = keys
+                            .broadcast_as((b, keys.dim(1)?, keys.dim(2)?))?
+                            .contiguous()?;
+                    }
+                    layer.forward(
+                        &queries,
+                        &keys,
+                        tokens,
+                        ImageSide::PerPrompt {
+                            image: &keys,
+                            pe_proj: pk,
+                        },
+                        ImageSide::PerPrompt {
+                            image: &keys,
+                            pe_proj: pq,
+                        },
+                    )?
+                }
+            };
+            queries = q;
+            keys = k;
+        }
+        if keys.dim(0)? != b {
+            keys = keys
+                .broadcast_as((b, keys.dim(1)?, keys.dim(2)?))?
+                .contiguous()?;
+        }
         let q = (&queries + tokens)?;
-        let k = keys.broadcast_add(pe)?;
-        let attn = self.final_attn.forward(&q, &k, &keys)?;
+        let attn = self.final_attn.tokens_to_image(
+            &q,
+            ImageSide::PerPrompt {
+                image: &keys,
+                pe_proj: &cache.final_pe,
+            },
+        )?;
         let queries = self.norm_final.forward(&(queries + attn)?)?;
         Ok((queries, keys))
     }

@@ -328,7 +328,41 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         let emb = self.model.embed_image(&cropped)?;
         stats.encoder_seconds += t.elapsed().as_secs_f64();
         stats.crops += 1;
-        let (ch, cw) = (cropped.height, cropped.width);
+        self.decode_crop(&emb, crop, (img.height, img.width))
+    }
+
+    /// Generates masks from an image embedding computed earlier (for example
+    /// with [`Sam::embed_image`], or cached on disk): the whole generator
+    /// without the encoder. Only without crop layers, since every crop needs
+    /// its own embedding; the image size is the embedding's `original_size`.
+    pub fn generate_from_embedding(&self, emb: &ImageEmbedding) -> Result<Vec<MaskRecord>> {
+        if self.cfg.crop_n_layers > 0 {
+            return Err(input(
+                "generate_from_embedding works without crop layers only (crop_n_layers = 0): \
+                 each crop needs its own embedding",
+            ));
+        }
+        let (h, w) = emb.original_size;
+        let crop = generate_crop_boxes(h, w, 0, self.cfg.crop_overlap_ratio)
+            .into_iter()
+            .next()
+            .ok_or_else(|| input("no crop box for the image"))?;
+        let mut data = self.decode_crop(emb, &crop, (h, w))?;
+        if self.cfg.min_mask_region_area > 0 {
+            data = self.postprocess_small_regions(data)?;
+        }
+        data.into_iter().map(|c| self.record(c)).collect()
+    }
+
+    /// Decodes the point grid of one crop on its embedding, with the per-crop NMS.
+    fn decode_crop(
+        &self,
+        emb: &ImageEmbedding,
+        crop: &CropBox,
+        orig: (usize, usize),
+    ) -> Result<Vec<Cand>> {
+        let [x0, y0, _, _] = crop.xyxy;
+        let (ch, cw) = emb.original_size;
         let grid = self
             .grids
             .get(crop.layer)
@@ -339,7 +373,7 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
             .collect();
         let mut data = Vec::new();
         for batch in points.chunks(self.cfg.points_per_batch) {
-            data.extend(self.process_batch(&emb, batch, crop, (img.height, img.width))?);
+            data.extend(self.process_batch(emb, batch, crop, orig)?);
         }
         // Per-crop NMS on crop-frame boxes, scored by predicted IoU.
         let boxes: Vec<[f32; 4]> = data.iter().map(|c: &Cand| c.bbox).collect();

@@ -1,0 +1,309 @@
+//! Branch-free f32 kernels for the mask decoder (exp, GELU, softmax, layer
+//! norm) written so the compiler vectorises them, compiled for AVX-512F and
+//! AVX2 and picked at run time. No fused multiply-adds are formed, so every
+//! instruction set gives the same bits.
+
+/// Defines `pub(crate) fn $name(args)` running `$imp` compiled for
+/// AVX-512F or AVX2 when the CPU has them, else the baseline build.
+macro_rules! dispatch {
+    ($(#[$doc:meta])* $name:ident => $imp:ident ($($arg:ident : $ty:ty),*)) => {
+        $(#[$doc])*
+        pub(crate) fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                /// # Safety
+                /// The CPU must support AVX-512F.
+                #[target_feature(enable = "avx512f")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                /// # Safety
+                /// The CPU must support AVX2.
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the feature was detected at run time.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the feature was detected at run time.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $imp($($arg),*)
+        }
+    };
+}
+
+/// `e^x` for f32 without branches or float→int casts (so loops over slices
+/// vectorise): Cody–Waite range reduction by `ln 2` and a degree-6
+/// polynomial (Cephes' `expf` coefficients), about 1 ulp; inputs are clamped
+/// to `[-87.3, 88.7]`.
+#[inline(always)]
+fn exp_f32(x: f32) -> f32 {
+    const SHIFTER: f32 = 12_582_912.0; // 1.5·2^23
+    let x = x.clamp(-87.3, 88.7);
+    // x / ln 2 rounded to the nearest integer k: the low mantissa bits of
+    // `kb` hold k in two's complement.
+    let kb = x * std::f32::consts::LOG2_E + SHIFTER;
+    let k = kb - SHIFTER;
+    let ki = (kb.to_bits() as i32).wrapping_sub(0x4B40_0000);
+    let r = x - k * 0.693_359_4 + k * 2.121_944_4e-4;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let e = p * r * r + r + 1.0;
+    e * f32::from_bits((ki.wrapping_add(127) as u32) << 23)
+}
+
+/// One GELU value (see [`gelu_erf_in_place`]).
+#[inline(always)]
+fn gelu_one(v: f32) -> f32 {
+    const P: f32 = 0.327_591_1;
+    const A: [f32; 5] = [
+        0.254_829_6,
+        -0.284_496_74,
+        1.421_413_7,
+        -1.453_152_1,
+        1.061_405_4,
+    ];
+    let z = v * std::f32::consts::FRAC_1_SQRT_2;
+    let a = z.abs();
+    let t = 1.0 / (P * a + 1.0);
+    let r = (((A[4] * t + A[3]) * t + A[2]) * t + A[1]) * t + A[0];
+    let erf_abs = 1.0 - r * t * exp_f32(-(z * z));
+    let erf = f32::from_bits(erf_abs.to_bits() | (z.to_bits() & 0x8000_0000));
+    v * 0.5 * (1.0 + erf)
+}
+
+#[inline(always)]
+fn gelu_impl(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = gelu_one(*v);
+    }
+}
+
+dispatch! {
+    /// Exact (erf) GELU, `x · ½ · (1 + erf(x / √2))`, in place, with erf
+    /// evaluated as PyTorch's vectorised CPU kernel does for `nn.GELU()` on f32
+    /// (Abramowitz–Stegun 7.1.26: `1 − t·P(t)·e^{−z²}`, `t = 1 / (1 + 0.3275911·|z|)`,
+    /// absolute error below 1.5e-7), so results track the reference closely.
+    /// No fused multiply-adds are formed, so every instruction set gives the
+    /// same bits.
+    gelu_erf_in_place => gelu_impl(x: &mut [f32])
+}
+
+#[inline(always)]
+fn softmax_rows_impl(x: &mut [f32], row: usize) {
+    for r in x.chunks_exact_mut(row) {
+        let m = r.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v));
+        for v in r.iter_mut() {
+            *v = exp_f32(*v - m);
+        }
+        let sum: f32 = r.iter().sum();
+        let inv = 1.0 / sum;
+        for v in r.iter_mut() {
+            *v *= inv;
+        }
+    }
+}
+
+dispatch! {
+    /// Softmax of each row of `x` (rows of `row` elements), in place, with the
+    /// vectorisable [`exp_f32`]: `e^(v − max) / Σ`.
+    softmax_rows => softmax_rows_impl(x: &mut [f32], row: usize)
+}
+
+#[inline(always)]
+fn softmax_cols_impl(x: &mut [f32], t: usize, n: usize) {
+    let mut m = vec![0f32; n];
+    let mut sum = vec![0f32; n];
+    for block in x.chunks_exact_mut(t * n) {
+        m.fill(f32::NEG_INFINITY);
+        for r in block.chunks_exact(n) {
+            for (a, &v) in m.iter_mut().zip(r) {
+                *a = a.max(v);
+            }
+        }
+        sum.fill(0.0);
+        for r in block.chunks_exact_mut(n) {
+            for ((v, &a), s) in r.iter_mut().zip(&m).zip(sum.iter_mut()) {
+                *v = exp_f32(*v - a);
+                *s += *v;
+            }
+        }
+        for s in sum.iter_mut() {
+            *s = 1.0 / *s;
+        }
+        for r in block.chunks_exact_mut(n) {
+            for (v, &s) in r.iter_mut().zip(&sum) {
+                *v *= s;
+            }
+        }
+    }
+}
+
+dispatch! {
+    /// Softmax across the `t` rows (each `n` long) of every `t × n` block of
+    /// `x`, in place: for each column, `e^(v − max) / Σ` over the block's rows.
+    /// Vectorises along the columns where a softmax over few elements would not.
+    softmax_cols => softmax_cols_impl(x: &mut [f32], t: usize, n: usize)
+}
+
+/// Sum with 16 independent partial sums (so it vectorises).
+#[inline(always)]
+fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0f32; 16];
+    let mut chunks = x.chunks_exact(16);
+    for ch in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(ch) {
+            *a += f(v);
+        }
+    }
+    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    acc.iter().sum::<f32>() + tail
+}
+
+#[inline(always)]
+fn normalize_rows_impl(x: &mut [f32], w: &[f32], b: &[f32], eps: f32) {
+    let c = w.len();
+    let inv = 1.0 / c as f32;
+    for row in x.chunks_exact_mut(c) {
+        let u = lane_sum(row, |v| v) * inv;
+        let var = lane_sum(row, |v| (v - u) * (v - u)) * inv;
+        let r = 1.0 / (var + eps).sqrt();
+        for ((v, w), b) in row.iter_mut().zip(w).zip(b) {
+            *v = (*v - u) * r * w + b;
+        }
+    }
+}
+
+dispatch! {
+    /// `LayerNorm` of each row of `x` (rows of `w.len()` channels) in place,
+    /// in PyTorch's two-pass form: mean, mean of squared deviations,
+    /// normalise, scale by `w` and shift by `b`.
+    normalize_rows => normalize_rows_impl(x: &mut [f32], w: &[f32], b: &[f32], eps: f32)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// erf by its Taylor series in f64: cancellation costs about z²/ln 10
+    /// digits, so it is good to ~1e-11 for |z| ≤ 3.6 (|x| ≤ 5 in GELU).
+    fn erf64(x: f64) -> f64 {
+        assert!(x.abs() <= 3.6);
+        let (mut term, mut sum) = (x, x);
+        for n in 1..200 {
+            term *= -x * x / n as f64;
+            let t = term / (2 * n + 1) as f64;
+            sum += t;
+            if t.abs() < 1e-17 * sum.abs() {
+                break;
+            }
+        }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
+    }
+
+    fn grid() -> Vec<f32> {
+        (-4000..=4000).map(|i| i as f32 * 0.0025).collect()
+    }
+
+    #[test]
+    fn exp_is_within_two_ulp_of_f64() {
+        for x in grid().into_iter().map(|v| v * 8.0) {
+            let want = f64::from(x).exp();
+            let got = f64::from(exp_f32(x));
+            assert!(
+                ((got - want) / want).abs() < 2.5e-7,
+                "exp({x}) = {got}, f64 {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn gelu_matches_exact_erf_gelu() {
+        let xs: Vec<f32> = (-2000..=2000).map(|i| i as f32 * 0.0025).collect();
+        let mut got = xs.clone();
+        gelu_erf_in_place(&mut got);
+        let mut scalar = xs.clone();
+        gelu_impl(&mut scalar);
+        assert_eq!(got, scalar, "SIMD and scalar paths give the same bits");
+        for (&x, &g) in xs.iter().zip(&got) {
+            let x = f64::from(x);
+            let want = x * 0.5 * (1.0 + erf64(x / std::f64::consts::SQRT_2));
+            // A&S 7.1.26 bounds |Δ erf| by 1.5e-7, so |Δ gelu| ≤ 0.75e-7·|x|,
+            // plus f32 rounding of the steps (a few ulp of values up to |x|).
+            let tol = 0.75e-7 * x.abs() + 3.0 * f64::from(f32::EPSILON) * x.abs().max(0.1);
+            assert!(
+                (f64::from(g) - want).abs() <= tol,
+                "gelu({x}) = {g}, exact {want}"
+            );
+        }
+        // Beyond |x| = 5, erfc(|x|/√2) < 6e-7: GELU is max(x, 0) to 3e-6·|x|.
+        let far: Vec<f32> = (1..=400)
+            .flat_map(|i| [5.0 + i as f32 * 0.1, -5.0 - i as f32 * 0.1])
+            .collect();
+        let mut got = far.clone();
+        gelu_erf_in_place(&mut got);
+        for (&x, &g) in far.iter().zip(&got) {
+            assert!((g - x.max(0.0)).abs() <= 3e-6 * x.abs(), "gelu({x}) = {g}");
+            assert!(g.is_finite());
+        }
+    }
+
+    #[test]
+    fn softmaxes_match_f64_and_each_other() {
+        let (t, n) = (7usize, 37usize);
+        let data: Vec<f32> = (0..t * n)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.3)
+            .collect();
+        // Rows of n (softmax_rows) against f64.
+        let mut rows = data.clone();
+        softmax_rows(&mut rows, n);
+        for (r, got) in data.chunks(n).zip(rows.chunks(n)) {
+            let m = r
+                .iter()
+                .fold(f64::NEG_INFINITY, |a, &v| a.max(f64::from(v)));
+            let z: f64 = r.iter().map(|&v| (f64::from(v) - m).exp()).sum();
+            for (&v, &g) in r.iter().zip(got) {
+                let want = (f64::from(v) - m).exp() / z;
+                assert!((f64::from(g) - want).abs() < 1e-6, "{g} vs {want}");
+            }
+        }
+        // Columns of a t × n block (softmax_cols) equal rows of its transpose.
+        let mut cols = data.clone();
+        softmax_cols(&mut cols, t, n);
+        let mut tr: Vec<f32> = (0..n * t).map(|i| data[(i % t) * n + i / t]).collect();
+        softmax_rows(&mut tr, t);
+        for (i, v) in tr.iter().enumerate() {
+            let (c, r) = (i / t, i % t);
+            assert!((v - cols[r * n + c]).abs() < 1e-7);
+        }
+    }
+
+    #[test]
+    fn normalize_rows_matches_f64_layer_norm() {
+        let c = 70usize;
+        let w: Vec<f32> = (0..c).map(|i| 1.0 + i as f32 * 0.01).collect();
+        let b: Vec<f32> = (0..c).map(|i| i as f32 * -0.02).collect();
+        let x: Vec<f32> = (0..3 * c)
+            .map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.7 + 3.0)
+            .collect();
+        let mut got = x.clone();
+        normalize_rows(&mut got, &w, &b, 1e-5);
+        for (r, g) in x.chunks(c).zip(got.chunks(c)) {
+            let u = r.iter().map(|&v| f64::from(v)).sum::<f64>() / c as f64;
+            let var = r.iter().map(|&v| (f64::from(v) - u).powi(2)).sum::<f64>() / c as f64;
+            for i in 0..c {
+                let want =
+                    (f64::from(r[i]) - u) / (var + 1e-5).sqrt() * f64::from(w[i]) + f64::from(b[i]);
+                assert!((f64::from(g[i]) - want).abs() < 2e-6, "{} vs {want}", g[i]);
+            }
+        }
+    }
+}

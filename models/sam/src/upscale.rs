@@ -1,0 +1,183 @@
+//! The mask decoder's upscaling path, fused per prompt.
+//!
+//! Upstream runs `ConvTranspose2d(C, C/4, 2, 2) → LayerNorm2d → GELU →
+//! ConvTranspose2d(C/4, C/8, 2, 2) → GELU` on the whole batch and then takes
+//! the dot product of every pixel with the hypernetwork outputs. On a CPU the
+//! batch-sized intermediates (268 MB per 16 prompts for real SAM after the first
+//! convolution) cost more in memory traffic and page faults than in
+//! arithmetic. Here each prompt runs the whole path on per-thread scratch
+//! buffers, prompts in parallel:
+//!
+//! - a stride-2, 2×2 transposed convolution is one GEMM per pixel row, and
+//!   its output rows, read as `(pixels·4, channels)`, are already the
+//!   sub-pixels of the next level (in "patch-major" order), so the two
+//!   convolutions, the norm and the activations never reorder memory;
+//! - only the final `k` mask planes are scattered to image order.
+//!
+//! The arithmetic is upstream's, operation by operation (GEMM, bias, the
+//! two-pass mean/variance norm, GELU), up to f32 rounding order.
+
+use crate::fastmath::gelu_erf_in_place;
+use candle_core::{bail, Result};
+use std::cell::RefCell;
+use tog_nn::gemm::{matmul, MatRef, Threads};
+
+/// Weights of the upscaling path as plain row-major matrices.
+#[derive(Debug, Clone)]
+pub(crate) struct Upscaler {
+    /// Model width `C`.
+    c: usize,
+    /// Channels after the first and second transposed convolution (`C/4`, `C/8`).
+    o1: usize,
+    o2: usize,
+    /// `(C, 4·o1)`: column `(dy·2 + dx)·o1 + o`.
+    w1: Vec<f32>,
+    b1: Vec<f32>,
+    norm_w: Vec<f32>,
+    norm_b: Vec<f32>,
+    eps: f32,
+    /// `(o1, 4·o2)`.
+    w2: Vec<f32>,
+    b2: Vec<f32>,
+}
+
+thread_local! {
+    /// Per-thread scratch: first level, second level, mask rows.
+    static SCRATCH: RefCell<(Vec<f32>, Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
+}
+
+/// `x ← (x + bias)` per row of `bias.len()` channels.
+fn add_rows(x: &mut [f32], bias: &[f32]) {
+    for row in x.chunks_exact_mut(bias.len()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+}
+
+impl Upscaler {
+    /// From the transposed-convolution weights (`C × o × 2 × 2` as
+    /// `(C, 4·o)` with column `(dy·2 + dx)·o + o'`), biases and the norm.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        c: usize,
+        w1: Vec<f32>,
+        b1: Vec<f32>,
+        norm_w: Vec<f32>,
+        norm_b: Vec<f32>,
+        eps: f32,
+        w2: Vec<f32>,
+        b2: Vec<f32>,
+    ) -> Result<Self> {
+        let (o1, o2) = (b1.len(), b2.len());
+        if w1.len() != c * 4 * o1
+            || w2.len() != o1 * 4 * o2
+            || norm_w.len() != o1
+            || norm_b.len() != o1
+        {
+            bail!("upscaler: inconsistent weight shapes for width {c}");
+        }
+        Ok(Upscaler {
+            c,
+            o1,
+            o2,
+            w1,
+            b1,
+            norm_w,
+            norm_b,
+            eps,
+            w2,
+            b2,
+        })
+    }
+
+    /// Channels of the last level (`C/8`), the hypernetwork output width.
+    pub(crate) fn out_channels(&self) -> usize {
+        self.o2
+    }
+
+    /// `LayerNorm2d` over each row of `o1` channels, in upstream's order:
+    /// mean, mean of squared deviations, normalise, scale and shift.
+    fn norm_rows(&self, x: &mut [f32]) {
+        let inv = 1.0 / self.o1 as f32;
+        for row in x.chunks_exact_mut(self.o1) {
+            let u = row.iter().sum::<f32>() * inv;
+            let s = row.iter().map(|v| (v - u) * (v - u)).sum::<f32>() * inv;
+            let d = (s + self.eps).sqrt();
+            for ((v, w), b) in row.iter_mut().zip(&self.norm_w).zip(&self.norm_b) {
+                *v = (*v - u) / d * w + b;
+            }
+        }
+    }
+
+    /// One prompt: `keys (g·g, C)` row-major and `hyper (k, C/8)` → `out (k, 4g, 4g)`.
+    pub(crate) fn run(&self, keys: &[f32], g: usize, hyper: &[f32], out: &mut [f32]) -> Result<()> {
+        let (c, o1, o2) = (self.c, self.o1, self.o2);
+        let n = g * g;
+        let k = hyper.len() / o2.max(1);
+        if keys.len() != n * c || hyper.len() != k * o2 || out.len() != k * 16 * n {
+            bail!(
+                "upscaler: keys {} / hyper {} / out {} do not fit a {g}×{g} grid of width {c}",
+                keys.len(),
+                hyper.len(),
+                out.len()
+            );
+        }
+        SCRATCH.with(|s| -> Result<()> {
+            let mut s = s.borrow_mut();
+            let (y1, y2, m) = &mut *s;
+            y1.resize(4 * n * o1, 0.0);
+            y2.resize(16 * n * o2, 0.0);
+            m.resize(16 * n * k, 0.0);
+            // Level 1: (n, C)·(C, 4·o1) = (4n, o1) sub-pixel rows.
+            matmul(
+                y1,
+                4 * o1,
+                false,
+                MatRef::row_major(keys, n, c),
+                MatRef::row_major(&self.w1, c, 4 * o1),
+                Threads::Single,
+            )?;
+            add_rows(y1, &self.b1);
+            self.norm_rows(y1);
+            gelu_erf_in_place(y1);
+            // Level 2: (4n, o1)·(o1, 4·o2) = (16n, o2).
+            matmul(
+                y2,
+                4 * o2,
+                false,
+                MatRef::row_major(y1, 4 * n, o1),
+                MatRef::row_major(&self.w2, o1, 4 * o2),
+                Threads::Single,
+            )?;
+            add_rows(y2, &self.b2);
+            gelu_erf_in_place(y2);
+            // Masks: (16n, o2)·(o2, k).
+            matmul(
+                m,
+                k,
+                false,
+                MatRef::row_major(y2, 16 * n, o2),
+                MatRef::row_major(hyper, k, o2).t(),
+                Threads::Single,
+            )?;
+            // Row ((p·4 + s1)·4 + s2) of pixel p = (i, j) is output pixel
+            // (4i + 2·dy1 + dy2, 4j + 2·dx1 + dx2) with s = dy·2 + dx.
+            let side = 4 * g;
+            for p in 0..n {
+                let (i, j) = (p / g, p % g);
+                for s1 in 0..4 {
+                    for s2 in 0..4 {
+                        let r = (p * 4 + s1) * 4 + s2;
+                        let y = 4 * i + 2 * (s1 / 2) + s2 / 2;
+                        let x = 4 * j + 2 * (s1 % 2) + s2 % 2;
+                        for (kk, &v) in m[r * k..(r + 1) * k].iter().enumerate() {
+                            out[kk * 16 * n + y * side + x] = v;
+                        }
+                    }
+                }
+            }
+            Ok(())
+        })
+    }
+}
