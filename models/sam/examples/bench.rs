@@ -58,6 +58,7 @@ fn main() {
                     Prompt {
                         points: vec![(apply_coords(p, (480, 640), 1024), PointLabel::Foreground)],
                         bbox: None,
+                        ..Default::default()
                     }
                 })
                 .collect();

@@ -5,7 +5,8 @@
 //! - [`sam::Sam`]: the networks ([`image_encoder`], [`prompt_encoder`], [`mask_decoder`]);
 //! - [`processor`]: `ResizeLongestSide` (Pillow-exact bilinear), normalisation, padding,
 //!   coordinate maps and logit upsampling;
-//! - [`predictor::SamPredictor`]: caches the image embedding, decodes point/box prompts;
+//! - [`predictor::SamPredictor`]: caches the image embedding, decodes point, box and
+//!   low-res mask prompts;
 //! - [`amg`]: `SamAutomaticMaskGenerator` with all its parameters;
 //!
 //! All tensors are f32 on the CPU.

@@ -22,13 +22,20 @@ pub struct ImageEmbedding {
     pub input_size: (usize, usize),
 }
 
-/// One prompt: points (image pixel coordinates) with labels, and/or a box `[x0, y0, x1, y1]`.
+/// One prompt: points (image pixel coordinates) with labels, and/or a box
+/// `[x0, y0, x1, y1]`, optionally with a low-resolution mask input.
 #[derive(Debug, Clone, Default)]
 pub struct Prompt {
     /// Points and their labels.
     pub points: Vec<([f64; 2], PointLabel)>,
     /// Optional box.
     pub bbox: Option<[f64; 4]>,
+    /// Optional mask input (upstream's `mask_input`): low-resolution logits
+    /// `(4g, 4g)` or `(1, 4g, 4g)` (256 × 256 for the released models) in the
+    /// padded network-input frame, typically one plane of an earlier
+    /// [`Prediction::low_res`] (iterative refinement). `None`: the no-mask
+    /// embedding. Not transformed by [`SamPredictor::predict`].
+    pub mask_input: Option<Tensor>,
 }
 
 /// Masks predicted for one prompt.
@@ -120,8 +127,46 @@ impl Sam {
         Ok(Tensor::from_vec(data, (prompts.len(), t, c), &Device::Cpu)?)
     }
 
+    /// The decoder's `src`: `(1, g·g, C)` shared when no prompt has a mask
+    /// input, else `(B, g·g, C)`, embedding plus each prompt's dense
+    /// embedding (its mask's, or the no-mask embedding).
+    pub(crate) fn dense_src(&self, emb: &ImageEmbedding, prompts: &[Prompt]) -> Result<Tensor> {
+        let s = self.prompt_encoder.mask_input_size();
+        let mut masks = Vec::new();
+        for m in prompts.iter().filter_map(|p| p.mask_input.as_ref()) {
+            let ok = m.dims() == [s, s] || m.dims() == [1, s, s];
+            if !ok {
+                return Err(input(format!(
+                    "mask input {:?} is not ({s}, {s}) or (1, {s}, {s})",
+                    m.dims()
+                )));
+            }
+            masks.push(m.to_dtype(candle_core::DType::F32)?.reshape((1, 1, s, s))?);
+        }
+        if masks.is_empty() {
+            return Ok(emb.src.clone());
+        }
+        let dense = self.prompt_encoder.embed_masks(&Tensor::cat(&masks, 0)?)?;
+        let image = emb.embedding.flatten_from(2)?.transpose(1, 2)?;
+        let with_mask = dense.broadcast_add(&image)?;
+        let mut next = 0;
+        let rows = prompts
+            .iter()
+            .map(|p| {
+                if p.mask_input.is_some() {
+                    next += 1;
+                    with_mask.narrow(0, next - 1, 1)
+                } else {
+                    Ok(emb.src.clone())
+                }
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(Tensor::cat(&rows, 0)?.contiguous()?)
+    }
+
     /// Decodes prompts given in the resized-input frame. `multimask` selects
-    /// the 3 multimask outputs, otherwise the single-mask output.
+    /// the 3 multimask outputs, otherwise the single-mask output. Prompts
+    /// with and without mask inputs may be mixed in one batch.
     pub fn predict_transformed(
         &self,
         emb: &ImageEmbedding,
@@ -129,9 +174,8 @@ impl Sam {
         multimask: bool,
     ) -> Result<Vec<Prediction>> {
         let sparse = self.sparse_tokens(prompts)?;
-        let dec = self
-            .mask_decoder
-            .decode_tokens(&emb.src, &emb.pe, &sparse)?;
+        let src = self.dense_src(emb, prompts)?;
+        let dec = self.mask_decoder.decode_tokens(&src, &emb.pe, &sparse)?;
         let nm = self.mask_decoder.num_mask_tokens();
         let outputs: Vec<usize> = if multimask {
             (1..nm).collect()
@@ -217,6 +261,7 @@ impl<'a> SamPredictor<'a> {
                         })
                         .collect(),
                     bbox: p.bbox.map(|b| apply_box(b, (h, w), s).map(f32r)),
+                    mask_input: p.mask_input.clone(),
                 })
             })
             .collect::<Result<_>>()?;

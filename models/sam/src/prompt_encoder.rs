@@ -1,12 +1,14 @@
 //! SAM's prompt encoder (`PromptEncoder`): random-Fourier positional
 //! encodings of points and box corners, the dense positional encoding of the
-//! embedding grid, and the "no mask" dense embedding.
+//! embedding grid, the "no mask" dense embedding, and the dense embedding of
+//! a low-resolution mask input (`mask_downscaling`).
 //!
 //! Sparse embeddings are computed on plain `f32` rows: coordinates are
 //! normalised in `f64` and rounded to `f32` before the Fourier features, as
 //! upstream does (`coords.to(torch.float)` after dividing by the input size).
 
 use crate::config::SamConfig;
+use crate::layers::{gelu, Norm2d, PatchConv};
 use candle_core::{Device, Result, Tensor};
 use candle_nn::VarBuilder;
 
@@ -30,6 +32,7 @@ pub struct PromptEncoder {
     point_embeddings: Vec<Vec<f32>>,
     not_a_point: Vec<f32>,
     no_mask: Tensor,
+    mask_downscaling: MaskDownscaling,
     dense_pe: Tensor,
     embed_dim: usize,
     grid: usize,
@@ -41,9 +44,8 @@ fn row(vb: &VarBuilder, name: &str, dim: usize) -> Result<Vec<f32>> {
 }
 
 impl PromptEncoder {
-    /// Builds the encoder from `vb` (the `prompt_encoder` prefix). Only the
-    /// tensors used for point and box prompts are read; `mask_downscaling.*`
-    /// (dense mask prompts) is not supported.
+    /// Builds the encoder from `vb` (the `prompt_encoder` prefix), including
+    /// `mask_downscaling.*` for mask inputs.
     pub fn new(cfg: &SamConfig, vb: VarBuilder) -> Result<Self> {
         let c = cfg.prompt_embed_dim;
         let g = vb.get((2, c / 2), "pe_layer.positional_encoding_gaussian_matrix")?;
@@ -58,6 +60,7 @@ impl PromptEncoder {
             point_embeddings,
             not_a_point,
             no_mask,
+            mask_downscaling: MaskDownscaling::new(cfg, vb.pp("mask_downscaling"))?,
             dense_pe: Tensor::zeros(1, candle_core::DType::F32, &Device::Cpu)?,
             embed_dim: c,
             grid: cfg.embedding_size(),
@@ -104,6 +107,24 @@ impl PromptEncoder {
     /// The no-mask dense embedding as a `C` vector (`no_mask_embed.weight`).
     pub fn no_mask_embed(&self) -> &Tensor {
         &self.no_mask
+    }
+
+    /// Side of a mask input, `4g` (256 for the released models): the
+    /// resolution of the decoder's low-resolution logits.
+    pub fn mask_input_size(&self) -> usize {
+        4 * self.grid
+    }
+
+    /// Dense embeddings of mask inputs (`_embed_masks`): `(B, 1, 4g, 4g)`
+    /// logits → `(B, g·g, C)`, channels-last like the decoder's `src`.
+    pub fn embed_masks(&self, masks: &Tensor) -> Result<Tensor> {
+        let s = self.mask_input_size();
+        let (b, c, h, w) = masks.dims4()?;
+        if (c, h, w) != (1, s, s) {
+            candle_core::bail!("mask input {:?} is not (B, 1, {s}, {s})", masks.dims());
+        }
+        let x = self.mask_downscaling.forward(masks)?;
+        x.reshape((b, self.grid * self.grid, self.embed_dim))
     }
 
     /// Token width.
@@ -158,5 +179,41 @@ impl PromptEncoder {
             }
         }
         out
+    }
+}
+
+/// `mask_downscaling`: Conv2d(1, m/4, 2, s2) → LayerNorm2d → GELU →
+/// Conv2d(m/4, m, 2, s2) → LayerNorm2d → GELU → Conv2d(m, C, 1), with
+/// `m = mask_in_chans`; indices 0, 1, 3, 4, 6 of upstream's `nn.Sequential`.
+#[derive(Debug)]
+struct MaskDownscaling {
+    conv1: PatchConv,
+    norm1: Norm2d,
+    conv2: PatchConv,
+    norm2: Norm2d,
+    conv3: PatchConv,
+}
+
+impl MaskDownscaling {
+    fn new(cfg: &SamConfig, vb: VarBuilder) -> Result<Self> {
+        let (m, c) = (cfg.mask_in_chans, cfg.prompt_embed_dim);
+        Ok(MaskDownscaling {
+            conv1: PatchConv::new(1, m / 4, 2, vb.pp("0"))?,
+            norm1: Norm2d::new(m / 4, 1e-6, vb.pp("1"))?,
+            conv2: PatchConv::new(m / 4, m, 2, vb.pp("3"))?,
+            norm2: Norm2d::new(m, 1e-6, vb.pp("4"))?,
+            conv3: PatchConv::new(m, c, 1, vb.pp("6"))?,
+        })
+    }
+
+    /// `(B, 1, 4g, 4g) → (B, g, g, C)` (channels-last).
+    fn forward(&self, masks: &Tensor) -> Result<Tensor> {
+        // Each PatchConv returns channels-last; the next one reads channels-first.
+        let nchw = |t: Tensor| t.permute((0, 3, 1, 2))?.contiguous();
+        let x = self.conv1.forward(masks)?;
+        let x = gelu(&self.norm1.forward_channels_last(&x)?)?;
+        let x = self.conv2.forward(&nchw(x)?)?;
+        let x = gelu(&self.norm2.forward_channels_last(&x)?)?;
+        self.conv3.forward(&nchw(x)?)
     }
 }

@@ -44,19 +44,30 @@ fn generator_matches_reference() {
     let images = fixture("amg_images.safetensors");
     let sam = tiny_sam();
     let mut failures = Vec::new();
-    let mut pixel_flips = Vec::new();
     let mut total = 0;
+    let (mut worst_dp, mut worst_ds, mut worst_iou) = (0f64, 0f64, 1f64);
     for case in meta["cases"].as_array().unwrap() {
-        let name = format!(
-            "{}/{}",
-            case["image"].as_str().unwrap(),
-            case["config_name"].as_str().unwrap()
-        );
+        let cname = case["config_name"].as_str().unwrap();
+        let name = format!("{}/{cname}", case["image"].as_str().unwrap());
         let img = image(&images[case["image"].as_str().unwrap()]);
-        let gen = SamAutomaticMaskGenerator::new(&sam, config(&case["config"])).unwrap();
+        let cfg = config(&case["config"]);
+        let gen = SamAutomaticMaskGenerator::new(&sam, cfg.clone()).unwrap();
         let ours = gen.generate(&img).unwrap();
         let want = case["masks"].as_array().unwrap();
         total += want.len();
+        // The fixture must exercise what it claims: tens of masks per image at
+        // the default thresholds, and crop layers that yield masks.
+        if cname == "default" {
+            assert_eq!(cfg.pred_iou_thresh, AmgConfig::default().pred_iou_thresh);
+            assert_eq!(
+                cfg.stability_score_thresh,
+                AmgConfig::default().stability_score_thresh
+            );
+            assert!(want.len() >= 20, "{name}: only {} masks", want.len());
+        }
+        if cfg.crop_n_layers > 0 {
+            assert!(!want.is_empty(), "{name}: the crop case holds no mask");
+        }
         if ours.len() != want.len() {
             failures.push(format!(
                 "{name}: {} masks, reference {}",
@@ -95,19 +106,20 @@ fn generator_matches_reference() {
             let dp = (ours[j].predicted_iou as f64 - w["predicted_iou"].as_f64().unwrap()).abs();
             let ds =
                 (ours[j].stability_score as f64 - w["stability_score"].as_f64().unwrap()).abs();
-            // A stability score counts pixels beyond logit ±1; a logit within
-            // f32 noise (~1e-5) of a cut flips one pixel and moves the score by
-            // ~1/area. Allowed only for up to 2 pixels and 1% of the masks.
-            let area = w["area"].as_f64().unwrap().max(1.0);
-            if ds > 1e-4 && ds <= 2.0 / area {
-                pixel_flips.push(format!("{name} #{i}: |Δ stability| {ds:.2e} (area {area})"));
-            }
-            if iou < 0.99 || dp > 1e-4 || ds > 1e-4f64.max(2.0 / area) {
-                failures.push(format!("{name} #{i}: mask IoU {iou:.4}, |Δ predicted_iou| {dp:.2e}, |Δ stability| {ds:.2e}"));
+            worst_dp = worst_dp.max(dp);
+            worst_ds = worst_ds.max(ds);
+            worst_iou = worst_iou.min(iou);
+            if iou < 0.99 || dp > 1e-4 || ds > 1e-4 {
+                failures.push(format!(
+                    "{name} #{i}: mask IoU {iou:.4}, |Δ predicted_iou| {dp:.2e}, |Δ stability| {ds:.2e}"
+                ));
             }
         }
         eprintln!("{name}: {} masks matched", want.len());
     }
+    eprintln!(
+        "{total} masks: min mask IoU {worst_iou}, max |Δ predicted_iou| {worst_dp:.2e}, max |Δ stability| {worst_ds:.2e}"
+    );
     assert!(
         failures.is_empty(),
         "{} mismatches:\n{}",

@@ -5,28 +5,14 @@
 
 mod common;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use common::{fixture, image, tiny_sam};
+use std::collections::HashMap;
 use tog_nn::testing::{assert_close, Tolerance};
 use tog_sam::processor::{prepare, resize_bilinear_rgb8};
 use tog_sam::{PointLabel, Prompt, SamPredictor};
 
 const TOL: Tolerance = Tolerance::abs(1e-4);
-
-/// Mask logits of the trained fixture reach |500| (one f32 ulp there is 3e-5)
-/// and every logit is a dot product whose terms are that large and cancel, so
-/// the f32 error scales with the largest magnitude `M` of the reference:
-/// `1e-4 + 2e-6 · M` (observed: 3.4e-4 with M ≈ 600).
-fn logits_tol(reference: &Tensor) -> Tolerance {
-    let m = reference
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
-    Tolerance::abs(1e-4 + 2e-6 * f64::from(m))
-}
 
 #[test]
 fn pillow_bilinear_resize_is_exact() {
@@ -95,61 +81,171 @@ fn to_tensor(v: &[f32], shape: &[usize]) -> Tensor {
     Tensor::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap()
 }
 
-#[test]
-fn point_and_box_prompts_match() {
-    let f = fixture("net.safetensors");
-    let meta: serde_json::Value = serde_json::from_str(
+fn max_abs(t: &Tensor) -> f32 {
+    t.abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+fn net_meta() -> serde_json::Value {
+    serde_json::from_str::<serde_json::Value>(
         &std::fs::read_to_string(tog_nn::testing::fixture_path(
             env!("CARGO_MANIFEST_DIR"),
             "sam/amg.json",
         ))
         .unwrap(),
     )
-    .unwrap();
-    let sam = tiny_sam();
-    let mut pred = SamPredictor::new(&sam);
-    pred.set_image(&image(&f["image"])).unwrap();
-    for case in ["p0", "p1", "p2", "p3"] {
-        let m = &meta["net_prompts"][case];
-        let mut prompt = Prompt::default();
-        if let Some(pts) = m["point_coords"].as_array() {
-            let labels = m["point_labels"].as_array().unwrap();
-            for (p, l) in pts.iter().zip(labels) {
-                let p = p.as_array().unwrap();
-                prompt.points.push((
-                    [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()],
-                    label(l.as_f64().unwrap()),
-                ));
-            }
+    .unwrap()["net_prompts"]
+        .clone()
+}
+
+/// The prompt of fixture case `m`; a mask input named `"p0_low[1]"` is that
+/// plane of the fixture tensor.
+fn case_prompt(m: &serde_json::Value, f: &HashMap<String, Tensor>) -> Prompt {
+    let mut prompt = Prompt::default();
+    if let Some(pts) = m["point_coords"].as_array() {
+        let labels = m["point_labels"].as_array().unwrap();
+        for (p, l) in pts.iter().zip(labels) {
+            let p = p.as_array().unwrap();
+            prompt.points.push((
+                [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()],
+                label(l.as_f64().unwrap()),
+            ));
         }
-        if let Some(b) = m["box"].as_array() {
-            let b: Vec<f64> = b.iter().map(|v| v.as_f64().unwrap()).collect();
-            prompt.bbox = Some([b[0], b[1], b[2], b[3]]);
-        }
-        let multimask = m["multimask_output"].as_bool().unwrap();
-        let out = pred.predict(&[prompt], multimask).unwrap().remove(0);
-        let n = out.iou.len();
-        assert_close(
-            &format!("{case} iou"),
-            &to_tensor(&out.iou, &[n]),
-            &f[&format!("{case}_iou")],
-            TOL,
-        );
-        assert_close(
-            &format!("{case} low-res"),
-            &out.low_res,
-            &f[&format!("{case}_low")],
-            logits_tol(&f[&format!("{case}_low")]),
-        );
+    }
+    if let Some(b) = m["box"].as_array() {
+        let b: Vec<f64> = b.iter().map(|v| v.as_f64().unwrap()).collect();
+        prompt.bbox = Some([b[0], b[1], b[2], b[3]]);
+    }
+    if let Some(src) = m["mask_input"].as_str() {
+        let (name, idx) = src.trim_end_matches(']').split_once('[').unwrap();
+        prompt.mask_input = Some(f[name].get(idx.parse().unwrap()).unwrap());
+    }
+    prompt
+}
+
+const CASES: [&str; 6] = ["p0", "p1", "p2", "p3", "m0", "m1"];
+
+/// Cases whose full-resolution logits the fixture holds (the others: low-res only).
+const FULL: [&str; 3] = ["p1", "p3", "m0"];
+
+/// Checks one case's outputs against the fixture; returns the worst
+/// absolute errors (IoU, low-res logits, full logits).
+fn check_case(case: &str, out: &tog_sam::Prediction, f: &HashMap<String, Tensor>) -> [f64; 3] {
+    let n = out.iou.len();
+    let iou = assert_close(
+        &format!("{case} iou"),
+        &to_tensor(&out.iou, &[n]),
+        &f[&format!("{case}_iou")],
+        TOL,
+    );
+    let low = assert_close(
+        &format!("{case} low-res"),
+        &out.low_res,
+        &f[&format!("{case}_low")],
+        TOL,
+    );
+    let want = f.get(&format!("{case}_logits"));
+    assert_eq!(want.is_some(), FULL.contains(&case), "{case}: full logits");
+    let full = want.map_or(0.0, |want| {
         let (h, w) = out.size;
         let flat: Vec<f32> = out.logits.concat();
         assert_close(
             &format!("{case} logits"),
             &to_tensor(&flat, &[n, h, w]),
-            &f[&format!("{case}_logits")],
-            logits_tol(&f[&format!("{case}_logits")]),
+            want,
+            TOL,
+        )
+        .max_abs
+    });
+    [iou.max_abs, low.max_abs, full]
+}
+
+#[test]
+fn point_box_and_mask_prompts_match() {
+    let f = fixture("net.safetensors");
+    let meta = net_meta();
+    let sam = tiny_sam();
+    let mut pred = SamPredictor::new(&sam);
+    pred.set_image(&image(&f["image"])).unwrap();
+    let mut worst = [0f64; 3];
+    for case in CASES {
+        let m = &meta[case];
+        assert!(m.is_object(), "fixture lacks case {case}");
+        let multimask = m["multimask_output"].as_bool().unwrap();
+        let prompt = case_prompt(m, &f);
+        assert_eq!(prompt.mask_input.is_some(), case.starts_with('m'));
+        let out = pred.predict(&[prompt], multimask).unwrap().remove(0);
+        let e = check_case(case, &out, &f);
+        let full = if FULL.contains(&case) {
+            format!("{:.2e}", e[2])
+        } else {
+            "not stored".into()
+        };
+        eprintln!(
+            "{case}: max |Δ| iou {:.2e}, low-res {:.2e}, logits {full}, max |ref low-res| {:.1}",
+            e[0],
+            e[1],
+            max_abs(&f[&format!("{case}_low")])
         );
+        for (w, e) in worst.iter_mut().zip(e) {
+            *w = w.max(e);
+        }
     }
+    eprintln!(
+        "all cases: max |Δ| iou {:.2e}, low-res {:.2e}, logits {:.2e}",
+        worst[0], worst[1], worst[2]
+    );
+}
+
+#[test]
+fn mixed_mask_and_plain_prompts_in_one_batch() {
+    // A batch holding prompts with and without mask inputs gives each the
+    // outputs it has alone (m0 and p1 have two points each).
+    let f = fixture("net.safetensors");
+    let meta = net_meta();
+    let sam = tiny_sam();
+    let mut pred = SamPredictor::new(&sam);
+    pred.set_image(&image(&f["image"])).unwrap();
+    let prompts = [
+        case_prompt(&meta["p1"], &f),
+        case_prompt(&meta["m0"], &f),
+        case_prompt(&meta["p1"], &f),
+    ];
+    let out = pred.predict(&prompts, false).unwrap();
+    check_case("p1", &out[0], &f);
+    check_case("m0", &out[1], &f);
+    check_case("p1", &out[2], &f);
+    // The mask input matters: without it, m0's prompt gives other logits.
+    let plain = Prompt {
+        mask_input: None,
+        ..case_prompt(&meta["m0"], &f)
+    };
+    let out = pred.predict(&[plain], false).unwrap().remove(0);
+    let d = (&out.low_res - &f["m0_low"]).unwrap().abs().unwrap();
+    let d = d.max_all().unwrap().to_scalar::<f32>().unwrap();
+    assert!(d > 0.1, "m0 without its mask input differs by only {d}");
+    eprintln!("m0 without its mask input: max |Δ| {d:.2}");
+}
+
+#[test]
+fn mask_input_of_wrong_size_is_an_error() {
+    let f = fixture("net.safetensors");
+    let sam = tiny_sam();
+    let mut pred = SamPredictor::new(&sam);
+    pred.set_image(&image(&f["image"])).unwrap();
+    let s = sam.prompt_encoder.mask_input_size();
+    assert_eq!(s, 4 * sam.config.embedding_size());
+    let prompt = Prompt {
+        points: vec![([10.0, 10.0], PointLabel::Foreground)],
+        mask_input: Some(Tensor::zeros((s, s + 1), DType::F32, &Device::Cpu).unwrap()),
+        ..Default::default()
+    };
+    let err = pred.predict(&[prompt], false).unwrap_err().to_string();
+    assert!(err.contains("mask input"), "{err}");
 }
 
 #[test]
@@ -167,6 +263,7 @@ fn batched_points_match_generator_path() {
                 PointLabel::Foreground,
             )],
             bbox: None,
+            mask_input: None,
         })
         .collect();
     let out = sam.predict_transformed(&emb, &prompts, true).unwrap();
@@ -177,17 +274,17 @@ fn batched_points_match_generator_path() {
         &f["batch_iou"],
         TOL,
     );
+    // The fixture keeps one plane per prompt: output i % 3 of prompt i.
     let low = Tensor::stack(
-        &out.iter().map(|o| o.low_res.clone()).collect::<Vec<_>>(),
+        &out.iter()
+            .enumerate()
+            .map(|(i, o)| o.low_res.get(i % 3).unwrap())
+            .collect::<Vec<_>>(),
         0,
     )
     .unwrap();
-    assert_close(
-        "batch low-res",
-        &low,
-        &f["batch_low"],
-        logits_tol(&f["batch_low"]),
-    );
+    let r = assert_close("batch low-res", &low, &f["batch_low"], TOL);
+    eprintln!("{r}");
     let stab: Vec<f32> = out
         .iter()
         .flat_map(|o| {
@@ -198,17 +295,17 @@ fn batched_points_match_generator_path() {
             })
         })
         .collect();
-    assert_close(
+    let r = assert_close(
         "batch stability",
         &to_tensor(&stab, &[pts.len(), 3]),
         &f["batch_stability"],
         TOL,
     );
+    eprintln!("{r}");
 }
 
 #[test]
 fn transformers_checkpoint_loads_through_rename_map() {
-    use candle_core::DType;
     use candle_nn::VarBuilder;
     let f = fixture("net.safetensors");
     let w = fixture("tiny_sam_hf.safetensors");
@@ -216,35 +313,27 @@ fn transformers_checkpoint_loads_through_rename_map() {
         .rename_f(tog_weights::sam_rename::meta_to_transformers);
     let sam = tog_sam::Sam::new(&common::tiny_config(), vb).unwrap();
     let emb = sam.embed_image(&image(&f["image"])).unwrap();
-    assert_close(
-        "embedding vs transformers",
-        &emb.embedding,
-        &f["hf_embedding"],
-        TOL,
-    );
-    assert_close(
-        "embedding vs segment-anything",
-        &emb.embedding,
-        &f["embedding"],
-        TOL,
-    );
-    let prompt = Prompt {
-        points: vec![([60.0, 40.0], PointLabel::Foreground)],
-        bbox: None,
-    };
+    for (what, want) in [
+        ("embedding vs transformers", "hf_embedding"),
+        ("embedding vs segment-anything", "embedding"),
+    ] {
+        let r = assert_close(what, &emb.embedding, &f[want], TOL);
+        eprintln!("{r}");
+    }
     let mut pred = SamPredictor::new(&sam);
     pred.set_image(&image(&f["image"])).unwrap();
-    let out = pred.predict(&[prompt], true).unwrap().remove(0);
-    assert_close(
-        "p0 iou via transformers names",
-        &to_tensor(&out.iou, &[3]),
-        &f["p0_iou"],
-        TOL,
-    );
-    assert_close(
-        "p0 low-res via transformers names",
-        &out.low_res,
-        &f["p0_low"],
-        logits_tol(&f["p0_low"]),
-    );
+    let meta = net_meta();
+    for case in ["p0", "m0"] {
+        let m = &meta[case];
+        let multimask = m["multimask_output"].as_bool().unwrap();
+        let out = pred
+            .predict(&[case_prompt(m, &f)], multimask)
+            .unwrap()
+            .remove(0);
+        let e = check_case(case, &out, &f);
+        eprintln!(
+            "{case} via transformers names: max |Δ| iou {:.2e}, low-res {:.2e}, logits {:.2e}",
+            e[0], e[1], e[2]
+        );
+    }
 }

@@ -421,6 +421,7 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
                     PointLabel::Foreground,
                 )],
                 bbox: None,
+                mask_input: None,
             })
             .collect();
         let nm = model.mask_decoder.num_mask_tokens();
