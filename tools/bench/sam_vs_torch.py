@@ -3,7 +3,8 @@
 random weights (seeded), CPU, 2 threads. `python sam_vs_torch.py WEIGHTS MODE`,
 MODE in make-weights, encoder, decoder, amgN, amgallN (N points per side), embed
 (`... WEIGHTS embed EMB`: save the test image's embedding) and decN, decallN (the
-generator on that embedding, `... WEIGHTS decN EMB`); prints one JSON line."""
+generator on that embedding, `... WEIGHTS decN EMB`), decparity (`... WEIGHTS
+decparity EMB OUT`: 64 prompts' decoder outputs); prints one JSON line."""
 import json
 import sys
 import time
@@ -52,6 +53,15 @@ def main():
             pred.set_image(img)
             save_file({"embedding": pred.get_image_embedding().contiguous()}, sys.argv[3])
             out = {"saved": sys.argv[3]}
+        elif mode == "decparity":  # 64 prompts' decoder outputs on the saved embedding
+            pred = SamPredictor(sam)
+            pred.original_size, pred.input_size = img.shape[:2], (768, 1024)
+            pred.features, pred.is_image_set = load_file(sys.argv[3])["embedding"], True
+            pts = np.array([[(i % 8) * 80.0 + 40.0, (i // 8) * 60.0 + 30.0] for i in range(64)])
+            tp = torch.as_tensor(pred.transform.apply_coords(pts, pred.original_size))
+            _, iou, low = pred.predict_torch(tp[:, None, :], torch.ones(64, 1, dtype=torch.int), multimask_output=True, return_logits=True)
+            save_file({"iou": iou.contiguous(), "low": low.contiguous()}, sys.argv[4])
+            out = {"saved": sys.argv[4]}
         elif mode.startswith("dec"):  # the generator on the saved embedding: decoding only
             n = int(mode[6:]) if mode.startswith("decall") else int(mode[3:])
             kw = {"pred_iou_thresh": 0.0} if mode.startswith("decall") else {}

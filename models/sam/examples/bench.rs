@@ -2,7 +2,9 @@
 //!
 //! `cargo run --release -p tog-sam --example bench -- WEIGHTS.safetensors MODE`
 //! with MODE one of `encoder`, `decoder`, `amgN`, `amgallN` (N points per side), or
-//! `decN`, `decallN` (the generator on a saved embedding: `... WEIGHTS MODE EMB.safetensors`); prints one JSON line.
+//! `decN`, `decallN` (the generator on a saved embedding: `... WEIGHTS MODE EMB.safetensors`),
+//! or `decparity` (`... WEIGHTS decparity EMB OUT`: 64 prompts' outputs for
+//! tools/bench/sam_decoder_parity.sh); prints one JSON line.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use candle_core::{DType, Device, Tensor};
@@ -25,6 +27,34 @@ fn test_image() -> RgbImage {
         }
     }
     RgbImage::new(w, h, d).unwrap()
+}
+
+/// The 64 single-point prompts of the `decoder` modes (an 8 × 8 grid on 640 × 480).
+fn grid_prompts() -> Vec<Prompt> {
+    (0..64)
+        .map(|i| {
+            let p = [(i % 8) as f64 * 80.0 + 40.0, (i / 8) as f64 * 60.0 + 30.0];
+            Prompt {
+                points: vec![(apply_coords(p, (480, 640), 1024), PointLabel::Foreground)],
+                ..Default::default()
+            }
+        })
+        .collect()
+}
+
+/// `{prefix}N`: the generator's defaults at N points per side;
+/// `{prefix}allN`: also pred_iou_thresh 0 (no prompt can skip the upscaling).
+fn amg_config(mode: &str, prefix: &str) -> AmgConfig {
+    let rest = &mode[prefix.len()..];
+    let (all, n) = match rest.strip_prefix("all") {
+        Some(n) => (true, n),
+        None => (false, rest),
+    };
+    AmgConfig {
+        points_per_side: Some(n.parse().unwrap()),
+        pred_iou_thresh: if all { 0.0 } else { 0.88 },
+        ..AmgConfig::default()
+    }
 }
 
 fn main() {
@@ -50,18 +80,31 @@ fn main() {
                 e.dims()
             );
         }
+        "decparity" => {
+            // Full-size decoder parity: 64 point prompts on the saved
+            // embedding (argument 3), outputs written to argument 4.
+            let t = candle_core::safetensors::load(&args[3], &Device::Cpu).unwrap();
+            let emb = sam
+                .embedding_from_tensor(t["embedding"].clone(), (480, 640), (768, 1024))
+                .unwrap();
+            let out = sam
+                .predict_transformed(&emb, &grid_prompts(), true)
+                .unwrap();
+            let low: Vec<Tensor> = out.iter().map(|p| p.low_res.clone()).collect();
+            let iou: Vec<f32> = out.iter().flat_map(|p| p.iou.clone()).collect();
+            let map = std::collections::HashMap::from([
+                ("low".to_string(), Tensor::stack(&low, 0).unwrap()),
+                (
+                    "iou".to_string(),
+                    Tensor::from_vec(iou, (out.len(), 3), &Device::Cpu).unwrap(),
+                ),
+            ]);
+            candle_core::safetensors::save(&map, &args[4]).unwrap();
+            println!("{{\"mode\":\"decparity\",\"saved\":{:?}}}", args[4]);
+        }
         "decoder" => {
             let emb = sam.embed_image(&img).unwrap();
-            let prompts: Vec<Prompt> = (0..64)
-                .map(|i| {
-                    let p = [(i % 8) as f64 * 80.0 + 40.0, (i / 8) as f64 * 60.0 + 30.0];
-                    Prompt {
-                        points: vec![(apply_coords(p, (480, 640), 1024), PointLabel::Foreground)],
-                        bbox: None,
-                        ..Default::default()
-                    }
-                })
-                .collect();
+            let prompts = grid_prompts();
             let t = Instant::now();
             let out = sam.predict_transformed(&emb, &prompts, true).unwrap();
             println!(
@@ -73,21 +116,11 @@ fn main() {
         m if m.starts_with("dec") => {
             // `decN` / `decallN`: the generator on the embedding saved by the
             // reference side's `embed` mode (path in argument 3): decoding only.
-            let (all, n) = match m.strip_prefix("decall") {
-                Some(n) => (true, n.parse::<usize>().unwrap()),
-                None => (false, m[3..].parse::<usize>().unwrap()),
-            };
+            let cfg = amg_config(m, "dec");
             let t = candle_core::safetensors::load(&args[3], &Device::Cpu).unwrap();
             let emb = sam
                 .embedding_from_tensor(t["embedding"].clone(), (480, 640), (768, 1024))
                 .unwrap();
-            let mut cfg = AmgConfig {
-                points_per_side: Some(n),
-                ..AmgConfig::default()
-            };
-            if all {
-                cfg.pred_iou_thresh = 0.0;
-            }
             let gen = SamAutomaticMaskGenerator::new(&sam, cfg).unwrap();
             let t = Instant::now();
             let masks = gen.generate_from_embedding(&emb).unwrap();
@@ -98,18 +131,7 @@ fn main() {
             );
         }
         m if m.starts_with("amg") => {
-            // `amgN`: defaults; `amgallN`: pred_iou_thresh 0 (no prompt can skip the upscaling).
-            let (all, n) = match m.strip_prefix("amgall") {
-                Some(n) => (true, n.parse::<usize>().unwrap()),
-                None => (false, m[3..].parse::<usize>().unwrap()),
-            };
-            let mut cfg = AmgConfig {
-                points_per_side: Some(n),
-                ..AmgConfig::default()
-            };
-            if all {
-                cfg.pred_iou_thresh = 0.0;
-            }
+            let cfg = amg_config(m, "amg");
             let gen = SamAutomaticMaskGenerator::new(&sam, cfg).unwrap();
             let (masks, st) = gen.generate_with_stats(&img).unwrap();
             println!(

@@ -94,7 +94,7 @@ impl MaskDecoder {
                 cfg.iou_head_depth,
                 vb.pp("iou_prediction_head"),
             )?,
-            upscaler: load_upscaler(c, &vb.pp("output_upscaling"))?,
+            upscaler: Upscaler::load(c, &vb.pp("output_upscaling"))?,
             hyper,
             dim: c,
             grid: cfg.embedding_size(),
@@ -175,21 +175,4 @@ impl MaskDecoder {
         })?;
         Tensor::from_vec(out, (b, k, 4 * g, 4 * g), &candle_core::Device::Cpu)
     }
-}
-
-/// The upscaling path's weights (`output_upscaling.{0,1,3}`) as plain matrices.
-fn load_upscaler(c: usize, vb: &VarBuilder) -> Result<Upscaler> {
-    let (o1, o2) = (c / 4, c / 8);
-    let vec = |t: Tensor| t.flatten_all()?.to_vec1::<f32>();
-    // ConvTranspose2d weight (C_in, O, dy, dx) → (C_in, dy, dx, O).
-    let conv = |name: &str, cin: usize, o: usize| -> Result<(Vec<f32>, Vec<f32>)> {
-        let w = vb.pp(name).get((cin, o, 2, 2), "weight")?;
-        let w = w.permute((0, 2, 3, 1))?.contiguous()?;
-        Ok((vec(w)?, vec(vb.pp(name).get(o, "bias")?)?))
-    };
-    let (w1, b1) = conv("0", c, o1)?;
-    let (w2, b2) = conv("3", o1, o2)?;
-    let norm_w = vec(vb.pp("1").get(o1, "weight")?)?;
-    let norm_b = vec(vb.pp("1").get(o1, "bias")?)?;
-    Upscaler::new(c, w1, b1, norm_w, norm_b, 1e-6, w2, b2)
 }

@@ -221,49 +221,6 @@ impl Axis {
     }
 }
 
-/// One bilinear resize of a row-major `h × w` plane, only for the output rows
-/// and columns whose flags are set (others stay 0), in PyTorch's order:
-/// width first, then `row0 · w0 + row1 · w1`.
-fn bilinear_plane(
-    src: &[f32],
-    w: usize,
-    ax_y: &Axis,
-    ax_x: &Axis,
-    rows: Option<&[bool]>,
-    cols: Option<&[bool]>,
-) -> Vec<f32> {
-    let (ow, oh) = (ax_x.i0.len(), ax_y.i0.len());
-    let mut need_src = vec![false; src.len() / w.max(1)];
-    for y in 0..oh {
-        if rows.is_none_or(|r| r[y]) {
-            need_src[ax_y.i0[y]] = true;
-            need_src[ax_y.i1[y]] = true;
-        }
-    }
-    let mut tmp = vec![0f32; need_src.len() * ow];
-    for (r, _) in need_src.iter().enumerate().filter(|(_, n)| **n) {
-        let s = &src[r * w..(r + 1) * w];
-        let d = &mut tmp[r * ow..(r + 1) * ow];
-        for x in 0..ow {
-            if cols.is_none_or(|c| c[x]) {
-                d[x] = s[ax_x.i0[x]] * ax_x.w0[x] + s[ax_x.i1[x]] * ax_x.w1[x];
-            }
-        }
-    }
-    let mut out = vec![0f32; oh * ow];
-    for y in 0..oh {
-        if rows.is_some_and(|r| !r[y]) {
-            continue;
-        }
-        let (a, b) = (&tmp[ax_y.i0[y] * ow..][..ow], &tmp[ax_y.i1[y] * ow..][..ow]);
-        let (h0, h1) = (ax_y.w0[y], ax_y.w1[y]);
-        for (x, o) in out[y * ow..(y + 1) * ow].iter_mut().enumerate() {
-            *o = a[x] * h0 + b[x] * h1;
-        }
-    }
-    out
-}
-
 /// `Sam.postprocess_masks` for one low-res logit plane (`lh × lw`, 4g on a side):
 /// bilinear to `S × S`, crop to the resized input, bilinear to the original
 /// size. Only the intermediate pixels that the second resize reads are computed.
@@ -273,7 +230,6 @@ pub struct Upsampler {
     first_x: Axis,
     second_y: Axis,
     second_x: Axis,
-    need_rows: Vec<bool>,
     need_cols: Vec<bool>,
     s: usize,
     low: usize,
@@ -291,20 +247,18 @@ impl Upsampler {
     ) -> Self {
         let second_y = Axis::new(input_size.0, original_size.0);
         let second_x = Axis::new(input_size.1, original_size.1);
-        let mut need_rows = vec![false; s];
+        // The intermediate columns the second resize reads (its rows are
+        // made on demand, see `for_each_row`).
         let mut need_cols = vec![false; s];
-        for (a, need) in [(&second_y, &mut need_rows), (&second_x, &mut need_cols)] {
-            for (&i0, &i1) in a.i0.iter().zip(&a.i1) {
-                need[i0] = true;
-                need[i1] = true;
-            }
+        for (&i0, &i1) in second_x.i0.iter().zip(&second_x.i1) {
+            need_cols[i0] = true;
+            need_cols[i1] = true;
         }
         Upsampler {
             first_y: Axis::new(low, s),
             first_x: Axis::new(low, s),
             second_y,
             second_x,
-            need_rows,
             need_cols,
             s,
             low,
@@ -314,15 +268,80 @@ impl Upsampler {
 
     /// Full-resolution logits (`h × w`, row-major) of one low-res plane.
     pub fn apply(&self, low_res: &[f32]) -> Vec<f32> {
-        let big = bilinear_plane(
-            low_res,
-            self.low,
-            &self.first_y,
-            &self.first_x,
-            Some(&self.need_rows),
-            Some(&self.need_cols),
-        );
-        bilinear_plane(&big, self.s, &self.second_y, &self.second_x, None, None)
+        let (h, w) = self.original_size;
+        let mut out = Vec::with_capacity(h * w);
+        self.for_each_row(low_res, |_, row| out.extend_from_slice(row));
+        out
+    }
+
+    /// Calls `f(y, row)` for every full-resolution row of one low-res plane,
+    /// top to bottom, without materialising the plane: the `S × S`
+    /// intermediate is made one needed row at a time (and only at the
+    /// columns the second resize reads), and the last rows of the second
+    /// resize's width pass are kept for the next output rows. The arithmetic
+    /// is [`Upsampler::apply`]'s, in PyTorch's order.
+    pub fn for_each_row(&self, low_res: &[f32], mut f: impl FnMut(usize, &[f32])) {
+        let (oh, ow) = self.original_size;
+        let (s, lw) = (self.s, self.low);
+        let (fx, fy, sx, sy) = (&self.first_x, &self.first_y, &self.second_x, &self.second_y);
+        // First resize, width pass: every low-res row at the needed S columns.
+        let lh = low_res.len() / lw.max(1);
+        let mut wide = vec![0f32; lh * s];
+        for (src, dst) in low_res.chunks_exact(lw).zip(wide.chunks_exact_mut(s)) {
+            for (c, d) in dst.iter_mut().enumerate() {
+                if self.need_cols[c] {
+                    *d = src[fx.i0[c]] * fx.w0[c] + src[fx.i1[c]] * fx.w1[c];
+                }
+            }
+        }
+        // Intermediate row r (height pass of the first resize), then the
+        // second resize's width pass of it.
+        let mut big = vec![0f32; s];
+        let mut second_row = |r: usize, out: &mut Vec<f32>| {
+            let (a, b) = (&wide[fy.i0[r] * s..][..s], &wide[fy.i1[r] * s..][..s]);
+            let (w0, w1) = (fy.w0[r], fy.w1[r]);
+            // All columns (unneeded ones are 0 in `wide`): a branch-free,
+            // vectorised pass.
+            for ((d, &x0), &x1) in big.iter_mut().zip(a).zip(b) {
+                *d = x0 * w0 + x1 * w1;
+            }
+            out.clear();
+            out.extend((0..ow).map(|x| big[sx.i0[x]] * sx.w0[x] + big[sx.i1[x]] * sx.w1[x]));
+        };
+        // The second resize reads intermediate rows in non-decreasing order:
+        // keep the two latest.
+        let mut rows: [(usize, Vec<f32>); 2] = [(usize::MAX, Vec::new()), (usize::MAX, Vec::new())];
+        let mut out = vec![0f32; ow];
+        for y in 0..oh {
+            let (r0, r1) = (sy.i0[y], sy.i1[y]);
+            for r in [r0, r1] {
+                if rows[0].0 != r && rows[1].0 != r {
+                    // Evict the older (smaller) row.
+                    let slot = if rows[0].0 == usize::MAX
+                        || (rows[1].0 != usize::MAX && rows[0].0 < rows[1].0)
+                    {
+                        0
+                    } else {
+                        1
+                    };
+                    second_row(r, &mut rows[slot].1);
+                    rows[slot].0 = r;
+                }
+            }
+            let get = |r: usize| {
+                if rows[0].0 == r {
+                    &rows[0].1
+                } else {
+                    &rows[1].1
+                }
+            };
+            let (a, b) = (get(r0), get(r1));
+            let (h0, h1) = (sy.w0[y], sy.w1[y]);
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = a[x] * h0 + b[x] * h1;
+            }
+            f(y, &out);
+        }
     }
 }
 

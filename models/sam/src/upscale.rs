@@ -18,7 +18,8 @@
 //! two-pass mean/variance norm, GELU), up to f32 rounding order.
 
 use crate::fastmath::gelu_erf_in_place;
-use candle_core::{bail, Result};
+use candle_core::{bail, Result, Tensor};
+use candle_nn::VarBuilder;
 use std::cell::RefCell;
 use tog_nn::gemm::{matmul, MatRef, Threads};
 
@@ -56,36 +57,28 @@ fn add_rows(x: &mut [f32], bias: &[f32]) {
 }
 
 impl Upscaler {
-    /// From the transposed-convolution weights (`C × o × 2 × 2` as
-    /// `(C, 4·o)` with column `(dy·2 + dx)·o + o'`), biases and the norm.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn new(
-        c: usize,
-        w1: Vec<f32>,
-        b1: Vec<f32>,
-        norm_w: Vec<f32>,
-        norm_b: Vec<f32>,
-        eps: f32,
-        w2: Vec<f32>,
-        b2: Vec<f32>,
-    ) -> Result<Self> {
-        let (o1, o2) = (b1.len(), b2.len());
-        if w1.len() != c * 4 * o1
-            || w2.len() != o1 * 4 * o2
-            || norm_w.len() != o1
-            || norm_b.len() != o1
-        {
-            bail!("upscaler: inconsistent weight shapes for width {c}");
-        }
+    /// Loads `output_upscaling.{0,1,3}` (below `vb`) for model width `c`:
+    /// the transposed convolutions' weights `(C_in, O, dy, dx)` become
+    /// `(C_in, 4·O)` matrices with column `(dy·2 + dx)·O + o`.
+    pub(crate) fn load(c: usize, vb: &VarBuilder) -> Result<Self> {
+        let (o1, o2) = (c / 4, c / 8);
+        let vec = |t: Tensor| t.flatten_all()?.to_vec1::<f32>();
+        let conv = |name: &str, cin: usize, o: usize| -> Result<(Vec<f32>, Vec<f32>)> {
+            let w = vb.pp(name).get((cin, o, 2, 2), "weight")?;
+            let w = w.permute((0, 2, 3, 1))?.contiguous()?;
+            Ok((vec(w)?, vec(vb.pp(name).get(o, "bias")?)?))
+        };
+        let (w1, b1) = conv("0", c, o1)?;
+        let (w2, b2) = conv("3", o1, o2)?;
         Ok(Upscaler {
             c,
             o1,
             o2,
             w1,
             b1,
-            norm_w,
-            norm_b,
-            eps,
+            norm_w: vec(vb.pp("1").get(o1, "weight")?)?,
+            norm_b: vec(vb.pp("1").get(o1, "bias")?)?,
+            eps: 1e-6,
             w2,
             b2,
         })

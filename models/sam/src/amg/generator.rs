@@ -485,23 +485,33 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         crop: &CropBox,
         orig: (usize, usize),
     ) -> Result<Option<Cand>> {
-        let logits = up.apply(low_res);
+        // Full-resolution logits are streamed row by row: counted at the two
+        // stability cuts and thresholded into mask bits, never stored.
         let (h, w) = up.original_size;
         let t = self.model.config.mask_threshold;
         let off = self.cfg.stability_score_offset;
         let (hi, lo) = (t + off, t - off);
         let (mut inter, mut union) = (0u64, 0u64);
-        for &v in &logits {
-            inter += u64::from(v > hi);
-            union += u64::from(v > lo);
-        }
+        let wpr = BitMask::words_for_width(w);
+        let mut words = vec![0u64; h * wpr];
+        up.for_each_row(low_res, |y, row| {
+            inter += row.iter().filter(|&&v| v > hi).count() as u64;
+            union += row.iter().filter(|&&v| v > lo).count() as u64;
+            let dst = &mut words[y * wpr..(y + 1) * wpr];
+            for (word, px) in dst.iter_mut().zip(row.chunks(64)) {
+                *word = px
+                    .iter()
+                    .enumerate()
+                    .fold(0u64, |acc, (i, &v)| acc | (u64::from(v > t) << i));
+            }
+        });
         let stability = inter as f32 / union as f32;
         // NaN (empty at the low cut) fails, as upstream's `>=` does.
         let keep = stability >= self.cfg.stability_score_thresh;
         if self.cfg.stability_score_thresh > 0.0 && !keep {
             return Ok(None);
         }
-        let mask = BitMask::from_fn(w, h, |x, y| logits[y * w + x] > t);
+        let mask = BitMask::from_words(w, h, words)?;
         let bbox = inclusive_box(&mask);
         let (oh, ow) = orig;
         if is_box_near_crop_edge(bbox, crop.xyxy, [0, 0, ow, oh], 20.0) {
