@@ -32,3 +32,19 @@ pub fn reuse_freed_memory() -> bool {
         false
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn settings_apply_on_glibc() {
+        let applied = super::reuse_freed_memory();
+        assert_eq!(
+            applied,
+            cfg!(all(target_os = "linux", target_env = "gnu")),
+            "mallopt should accept both settings on glibc and nothing happens elsewhere"
+        );
+        // Allocating and freeing a large buffer still works afterwards.
+        let v = vec![1u8; 64 << 20];
+        assert_eq!(v.iter().map(|&b| u64::from(b)).sum::<u64>(), 64 << 20);
+    }
+}

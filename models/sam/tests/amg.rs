@@ -131,3 +131,36 @@ fn generator_matches_reference() {
         "fixture holds only {total} masks in all: regenerate with a better-trained model"
     );
 }
+
+/// `generate_from_embedding` on a cached embedding is `generate` without the
+/// encoder; with crop layers it is refused (each crop needs its own embedding).
+#[test]
+fn generating_from_a_cached_embedding_equals_generate() {
+    let images = fixture("amg_images.safetensors");
+    let sam = tiny_sam();
+    let img = image(&images["a"]);
+    let cfg = AmgConfig {
+        points_per_side: Some(6),
+        pred_iou_thresh: 0.6,
+        stability_score_thresh: 0.8,
+        min_mask_region_area: 40,
+        output_mode: OutputMode::CocoRle,
+        ..AmgConfig::default()
+    };
+    let gen = SamAutomaticMaskGenerator::new(&sam, cfg.clone()).unwrap();
+    let direct = gen.generate(&img).unwrap();
+    assert!(direct.len() > 5, "the case must produce masks");
+    let emb = sam.embed_image(&img).unwrap();
+    assert_eq!(gen.generate_from_embedding(&emb).unwrap(), direct);
+
+    let crops = AmgConfig {
+        crop_n_layers: 1,
+        ..cfg
+    };
+    let err = SamAutomaticMaskGenerator::new(&sam, crops)
+        .unwrap()
+        .generate_from_embedding(&emb)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("crop_n_layers"), "{err}");
+}
