@@ -287,7 +287,17 @@ impl Upsampler {
         // First resize, width pass: every low-res row at the needed S columns.
         let lh = low_res.len() / lw.max(1);
         let mut wide = vec![0f32; lh * s];
-        for (src, dst) in low_res.chunks_exact(lw).zip(wide.chunks_exact_mut(s)) {
+        // Only the low-res rows the intermediate rows inside the resized
+        // input read (3/4 of them for a 4:3 image).
+        let used = match sy.i1.last() {
+            Some(&r) => (fy.i1[r] + 1).min(lh),
+            None => 0,
+        };
+        for (src, dst) in low_res
+            .chunks_exact(lw)
+            .zip(wide.chunks_exact_mut(s))
+            .take(used)
+        {
             for (c, d) in dst.iter_mut().enumerate() {
                 if self.need_cols[c] {
                     *d = src[fx.i0[c]] * fx.w0[c] + src[fx.i1[c]] * fx.w1[c];

@@ -2,12 +2,14 @@
 //! prompts on a CPU.
 //!
 //! - For prompts without a mask input every prompt sees the same image
-//!   embedding, so the first block works on one `(1, N, C)` image operand
-//!   shared by the batch (one GEMM operand for all prompts).
-//! - The cross-attentions fold the image-side projections into the token side
-//!   (see [`CrossAttention`]): image tokens meet only small per-prompt
-//!   matrices of `H·T` columns, which removes most of the decoder's FLOPs and
-//!   every head split of an image-sized tensor.
+//!   embedding, so the first block's image-side projections (and, for every
+//!   later cross-attention, those of the positional encoding) are computed
+//!   once per image and cached across batches of prompts.
+//! - Where image tokens differ per prompt, the cross-attentions fold the
+//!   image-side projections into the token side (see [`CrossAttention`]):
+//!   image tokens meet only small per-prompt matrices of `H·T` columns, which
+//!   removes most of the decoder's FLOPs and every head split of an
+//!   image-sized tensor.
 //!
 //! The results are the reference's up to f32 rounding order (the parity tests
 //! hold them to 1e-4).

@@ -17,7 +17,7 @@
 //! The arithmetic is upstream's, operation by operation (GEMM, bias, the
 //! two-pass mean/variance norm, GELU), up to f32 rounding order.
 
-use crate::fastmath::gelu_erf_in_place;
+use crate::fastmath::{gelu_erf_in_place, normalize_rows};
 use candle_core::{bail, Result, Tensor};
 use candle_nn::VarBuilder;
 use std::cell::RefCell;
@@ -89,20 +89,6 @@ impl Upscaler {
         self.o2
     }
 
-    /// `LayerNorm2d` over each row of `o1` channels, in upstream's order:
-    /// mean, mean of squared deviations, normalise, scale and shift.
-    fn norm_rows(&self, x: &mut [f32]) {
-        let inv = 1.0 / self.o1 as f32;
-        for row in x.chunks_exact_mut(self.o1) {
-            let u = row.iter().sum::<f32>() * inv;
-            let s = row.iter().map(|v| (v - u) * (v - u)).sum::<f32>() * inv;
-            let d = (s + self.eps).sqrt();
-            for ((v, w), b) in row.iter_mut().zip(&self.norm_w).zip(&self.norm_b) {
-                *v = (*v - u) / d * w + b;
-            }
-        }
-    }
-
     /// One prompt: `keys (g·g, C)` row-major and `hyper (k, C/8)` → `out (k, 4g, 4g)`.
     pub(crate) fn run(&self, keys: &[f32], g: usize, hyper: &[f32], out: &mut [f32]) -> Result<()> {
         let (c, o1, o2) = (self.c, self.o1, self.o2);
@@ -132,7 +118,8 @@ impl Upscaler {
                 Threads::Single,
             )?;
             add_rows(y1, &self.b1);
-            self.norm_rows(y1);
+            // LayerNorm2d over each pixel's o1 channels.
+            normalize_rows(y1, &self.norm_w, &self.norm_b, self.eps);
             gelu_erf_in_place(y1);
             // Level 2: (4n, o1)·(o1, 4·o2) = (16n, o2).
             matmul(
