@@ -11,6 +11,7 @@
 //! - [`dense`]: transformer layers on plain row-major `f32` buffers
 //!   (linear with fused bias, fused QKV, layer norm, QuickGELU, residual add,
 //!   multi-head attention without materialised head transposes);
+//! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable loops;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`testing`] (feature `testing`): the parity-test comparison helper with
 //!   the tolerance tiers of DESIGN.md.
@@ -21,6 +22,7 @@ pub mod alloc;
 pub mod dense;
 pub mod gemm;
 pub mod resize;
+pub mod simd;
 #[cfg(feature = "testing")]
 pub mod testing;
 

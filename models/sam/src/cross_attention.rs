@@ -302,8 +302,7 @@ pub(crate) fn residual_attention_norm(
                     };
                     let v = MatRef::row_major(&vo[p * ht * c..(p + 1) * ht * c], ht, c);
                     matmul(dst, c, true, at, v, Threads::Single)?;
-                    norm.normalize_rows(dst);
-                    Ok(())
+                    norm.normalize_rows(dst)
                 })
         })
     })?;

@@ -1,41 +1,9 @@
-//! Branch-free f32 kernels for the mask decoder (exp, GELU, softmax, layer
-//! norm) written so the compiler vectorises them, compiled for AVX-512F and
-//! AVX2 and picked at run time. No fused multiply-adds are formed, so every
-//! instruction set gives the same bits.
+//! Branch-free f32 kernels for the mask decoder (exp, GELU, softmax) written
+//! so the compiler vectorises them, compiled for AVX-512F and AVX2 and picked
+//! at run time (`tog_nn::simd_dispatch!`). No fused multiply-adds are formed,
+//! so every instruction set gives the same bits.
 
-/// Defines `pub(crate) fn $name(args)` running `$imp` compiled for
-/// AVX-512F or AVX2 when the CPU has them, else the baseline build.
-macro_rules! dispatch {
-    ($(#[$doc:meta])* $name:ident => $imp:ident ($($arg:ident : $ty:ty),*)) => {
-        $(#[$doc])*
-        pub(crate) fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                /// # Safety
-                /// The CPU must support AVX-512F.
-                #[target_feature(enable = "avx512f")]
-                unsafe fn avx512($($arg: $ty),*) {
-                    $imp($($arg),*)
-                }
-                /// # Safety
-                /// The CPU must support AVX2.
-                #[target_feature(enable = "avx2")]
-                unsafe fn avx2($($arg: $ty),*) {
-                    $imp($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the feature was detected at run time.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the feature was detected at run time.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $imp($($arg),*)
-        }
-    };
-}
+use tog_nn::simd_dispatch;
 
 /// `e^x` for f32 without branches or float→int casts (so loops over slices
 /// vectorise): Cody–Waite range reduction by `ln 2` and a degree-6
@@ -86,14 +54,14 @@ fn gelu_impl(x: &mut [f32]) {
     }
 }
 
-dispatch! {
+simd_dispatch! {
     /// Exact (erf) GELU, `x · ½ · (1 + erf(x / √2))`, in place, with erf
     /// evaluated as PyTorch's vectorised CPU kernel does for `nn.GELU()` on f32
     /// (Abramowitz–Stegun 7.1.26: `1 − t·P(t)·e^{−z²}`, `t = 1 / (1 + 0.3275911·|z|)`,
     /// absolute error below 1.5e-7), so results track the reference closely.
     /// No fused multiply-adds are formed, so every instruction set gives the
     /// same bits.
-    gelu_erf_in_place => gelu_impl(x: &mut [f32])
+    pub(crate) fn gelu_erf_in_place => gelu_impl(x: &mut [f32])
 }
 
 #[inline(always)]
@@ -111,10 +79,10 @@ fn softmax_rows_impl(x: &mut [f32], row: usize) {
     }
 }
 
-dispatch! {
+simd_dispatch! {
     /// Softmax of each row of `x` (rows of `row` elements), in place, with the
     /// vectorisable [`exp_f32`]: `e^(v − max) / Σ`.
-    softmax_rows => softmax_rows_impl(x: &mut [f32], row: usize)
+    pub(crate) fn softmax_rows => softmax_rows_impl(x: &mut [f32], row: usize)
 }
 
 #[inline(always)]
@@ -146,46 +114,11 @@ fn softmax_cols_impl(x: &mut [f32], t: usize, n: usize) {
     }
 }
 
-dispatch! {
+simd_dispatch! {
     /// Softmax across the `t` rows (each `n` long) of every `t × n` block of
     /// `x`, in place: for each column, `e^(v − max) / Σ` over the block's rows.
     /// Vectorises along the columns where a softmax over few elements would not.
-    softmax_cols => softmax_cols_impl(x: &mut [f32], t: usize, n: usize)
-}
-
-/// Sum with 16 independent partial sums (so it vectorises).
-#[inline(always)]
-fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
-    let mut acc = [0f32; 16];
-    let mut chunks = x.chunks_exact(16);
-    for ch in &mut chunks {
-        for (a, &v) in acc.iter_mut().zip(ch) {
-            *a += f(v);
-        }
-    }
-    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
-    acc.iter().sum::<f32>() + tail
-}
-
-#[inline(always)]
-fn normalize_rows_impl(x: &mut [f32], w: &[f32], b: &[f32], eps: f32) {
-    let c = w.len();
-    let inv = 1.0 / c as f32;
-    for row in x.chunks_exact_mut(c) {
-        let u = lane_sum(row, |v| v) * inv;
-        let var = lane_sum(row, |v| (v - u) * (v - u)) * inv;
-        let r = 1.0 / (var + eps).sqrt();
-        for ((v, w), b) in row.iter_mut().zip(w).zip(b) {
-            *v = (*v - u) * r * w + b;
-        }
-    }
-}
-
-dispatch! {
-    /// `LayerNorm` of each row of `x` (rows of `w.len()` channels) in place,
-    /// in PyTorch's two-pass form: mean, mean of squared deviations,
-    /// normalise, scale by `w` and shift by `b`.
-    normalize_rows => normalize_rows_impl(x: &mut [f32], w: &[f32], b: &[f32], eps: f32)
+    pub(crate) fn softmax_cols => softmax_cols_impl(x: &mut [f32], t: usize, n: usize)
 }
 
 #[cfg(test)]
@@ -283,27 +216,6 @@ mod tests {
         for (i, v) in tr.iter().enumerate() {
             let (c, r) = (i / t, i % t);
             assert!((v - cols[r * n + c]).abs() < 1e-7);
-        }
-    }
-
-    #[test]
-    fn normalize_rows_matches_f64_layer_norm() {
-        let c = 70usize;
-        let w: Vec<f32> = (0..c).map(|i| 1.0 + i as f32 * 0.01).collect();
-        let b: Vec<f32> = (0..c).map(|i| i as f32 * -0.02).collect();
-        let x: Vec<f32> = (0..3 * c)
-            .map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.7 + 3.0)
-            .collect();
-        let mut got = x.clone();
-        normalize_rows(&mut got, &w, &b, 1e-5);
-        for (r, g) in x.chunks(c).zip(got.chunks(c)) {
-            let u = r.iter().map(|&v| f64::from(v)).sum::<f64>() / c as f64;
-            let var = r.iter().map(|&v| (f64::from(v) - u).powi(2)).sum::<f64>() / c as f64;
-            for i in 0..c {
-                let want =
-                    (f64::from(r[i]) - u) / (var + 1e-5).sqrt() * f64::from(w[i]) + f64::from(b[i]);
-                assert!((f64::from(g[i]) - want).abs() < 2e-6, "{} vs {want}", g[i]);
-            }
         }
     }
 }

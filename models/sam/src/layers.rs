@@ -3,6 +3,7 @@
 use crate::fastmath;
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
+use tog_nn::dense::LayerNorm;
 
 /// `nn.Linear` with the weight stored transposed (`in × out`, contiguous) so
 /// the product is one plain GEMM over all leading dimensions.
@@ -58,9 +59,8 @@ pub(crate) struct Norm {
     weight: Tensor,
     bias: Tensor,
     eps: f32,
-    /// `weight` and `bias` as plain vectors, for [`Norm::normalize_rows`].
-    w: Vec<f32>,
-    b: Vec<f32>,
+    /// The same parameters for in-place row normalisation of plain buffers.
+    rows: LayerNorm,
 }
 
 impl Norm {
@@ -69,18 +69,17 @@ impl Norm {
         let weight = vb.get(dim, "weight")?;
         let bias = vb.get(dim, "bias")?;
         Ok(Norm {
-            w: weight.to_vec1::<f32>()?,
-            b: bias.to_vec1::<f32>()?,
+            rows: LayerNorm::from_parts(weight.to_vec1()?, bias.to_vec1()?, eps as f32)?,
             weight,
             bias,
             eps: eps as f32,
         })
     }
 
-    /// Normalises each row of `x` (rows of the norm's width) in place, in
-    /// PyTorch's two-pass form: mean, mean of squared deviations.
-    pub(crate) fn normalize_rows(&self, x: &mut [f32]) {
-        fastmath::normalize_rows(x, &self.w, &self.b, self.eps)
+    /// Normalises each row of `x` (rows of the norm's width) in place, on the
+    /// calling thread.
+    pub(crate) fn normalize_rows(&self, x: &mut [f32]) -> Result<()> {
+        self.rows.forward_in_place(x)
     }
 
     /// Normalises the last dimension.

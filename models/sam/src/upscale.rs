@@ -17,10 +17,11 @@
 //! The arithmetic is upstream's, operation by operation (GEMM, bias, the
 //! two-pass mean/variance norm, GELU), up to f32 rounding order.
 
-use crate::fastmath::{gelu_erf_in_place, normalize_rows};
+use crate::fastmath::gelu_erf_in_place;
 use candle_core::{bail, Result, Tensor};
 use candle_nn::VarBuilder;
 use std::cell::RefCell;
+use tog_nn::dense::LayerNorm;
 use tog_nn::gemm::{matmul, MatRef, Threads};
 
 /// Weights of the upscaling path as plain row-major matrices.
@@ -34,9 +35,8 @@ pub(crate) struct Upscaler {
     /// `(C, 4·o1)`: column `(dy·2 + dx)·o1 + o`.
     w1: Vec<f32>,
     b1: Vec<f32>,
-    norm_w: Vec<f32>,
-    norm_b: Vec<f32>,
-    eps: f32,
+    /// `LayerNorm2d` over each pixel's `o1` channels.
+    norm: LayerNorm,
     /// `(o1, 4·o2)`.
     w2: Vec<f32>,
     b2: Vec<f32>,
@@ -76,9 +76,11 @@ impl Upscaler {
             o2,
             w1,
             b1,
-            norm_w: vec(vb.pp("1").get(o1, "weight")?)?,
-            norm_b: vec(vb.pp("1").get(o1, "bias")?)?,
-            eps: 1e-6,
+            norm: LayerNorm::from_parts(
+                vec(vb.pp("1").get(o1, "weight")?)?,
+                vec(vb.pp("1").get(o1, "bias")?)?,
+                1e-6,
+            )?,
             w2,
             b2,
         })
@@ -119,7 +121,7 @@ impl Upscaler {
             )?;
             add_rows(y1, &self.b1);
             // LayerNorm2d over each pixel's o1 channels.
-            normalize_rows(y1, &self.norm_w, &self.norm_b, self.eps);
+            self.norm.forward_in_place(y1)?;
             gelu_erf_in_place(y1);
             // Level 2: (4n, o1)·(o1, 4·o2) = (16n, o2).
             matmul(

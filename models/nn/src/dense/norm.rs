@@ -44,39 +44,70 @@ impl LayerNorm {
 
     /// As [`Self::forward`], writing into `out` (resized, allocation reused).
     pub fn forward_into(&self, x: &[f32], out: &mut Vec<f32>) -> Result<()> {
-        let dim = self.weight.len();
-        if dim == 0 || !x.len().is_multiple_of(dim) {
-            bail!("layer norm: {} values are not rows of {dim}", x.len());
-        }
         out.clear();
-        out.resize(x.len(), 0.0);
-        let row = |(o, r): (&mut [f32], &[f32])| self.row(r, o);
+        out.extend_from_slice(x);
+        self.check(x.len())?;
         if x.len() >= PAR_MIN {
-            out.par_chunks_mut(dim).zip(x.par_chunks(dim)).for_each(row);
+            let dim = self.weight.len();
+            out.par_chunks_mut(dim)
+                .for_each(|r| normalize_rows(r, &self.weight, &self.bias, self.eps));
         } else {
-            out.chunks_mut(dim).zip(x.chunks(dim)).for_each(row);
+            normalize_rows(out, &self.weight, &self.bias, self.eps);
         }
         Ok(())
     }
 
-    fn row(&self, x: &[f32], out: &mut [f32]) {
-        let n = x.len() as f32;
-        let mean = lane_sum(x.iter().copied()) / n;
-        let var = lane_sum(x.iter().map(|v| (v - mean) * (v - mean))) / n;
-        let inv = 1.0 / (var + self.eps).sqrt();
-        for (((o, v), w), b) in out.iter_mut().zip(x).zip(&self.weight).zip(&self.bias) {
-            *o = (v - mean) * inv * w + b;
+    /// Normalises each `dim`-wide row of `x` in place on the calling thread
+    /// (for use inside an outer parallel loop).
+    pub fn forward_in_place(&self, x: &mut [f32]) -> Result<()> {
+        self.check(x.len())?;
+        normalize_rows(x, &self.weight, &self.bias, self.eps);
+        Ok(())
+    }
+
+    fn check(&self, len: usize) -> Result<()> {
+        let dim = self.weight.len();
+        if dim == 0 || !len.is_multiple_of(dim) {
+            bail!("layer norm: {len} values are not rows of {dim}");
+        }
+        Ok(())
+    }
+}
+
+/// `Σ f(x_i)` with eight interleaved accumulators (element `i` into
+/// accumulator `i mod 8`): vectorises, and is more accurate than one running sum.
+#[inline(always)]
+fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let mut chunks = x.chunks_exact(8);
+    for ch in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(ch) {
+            *a += f(v);
+        }
+    }
+    for (a, &v) in acc.iter_mut().zip(chunks.remainder()) {
+        *a += f(v);
+    }
+    acc.iter().sum()
+}
+
+/// Two-pass layer norm of every `w.len()`-wide row, in place.
+#[inline(always)]
+fn normalize_rows_impl(x: &mut [f32], w: &[f32], b: &[f32], eps: f32) {
+    let n = w.len() as f32;
+    for row in x.chunks_exact_mut(w.len()) {
+        let mean = lane_sum(row, |v| v) / n;
+        let var = lane_sum(row, |v| (v - mean) * (v - mean)) / n;
+        let inv = 1.0 / (var + eps).sqrt();
+        for ((v, w), b) in row.iter_mut().zip(w).zip(b) {
+            *v = (*v - mean) * inv * w + b;
         }
     }
 }
 
-/// Sum with eight interleaved accumulators (vectorises, and is more accurate than one running sum).
-fn lane_sum(it: impl Iterator<Item = f32>) -> f32 {
-    let mut acc = [0.0f32; 8];
-    for (i, v) in it.enumerate() {
-        acc[i & 7] += v;
-    }
-    acc.iter().sum()
+crate::simd_dispatch! {
+    /// [`normalize_rows_impl`] for the CPU at hand.
+    fn normalize_rows => normalize_rows_impl(x: &mut [f32], w: &[f32], b: &[f32], eps: f32)
 }
 
 #[cfg(test)]
@@ -97,5 +128,32 @@ mod tests {
         }
         assert!((y[7] - 3.0f32.sqrt()).abs() < 1e-6);
         assert!(ln.forward(&[1.0; 5]).is_err());
+    }
+
+    #[test]
+    fn normalize_rows_matches_f64_layer_norm() {
+        let c = 70usize;
+        let w: Vec<f32> = (0..c).map(|i| 1.0 + i as f32 * 0.01).collect();
+        let b: Vec<f32> = (0..c).map(|i| i as f32 * -0.02).collect();
+        let x: Vec<f32> = (0..3 * c)
+            .map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.7 + 3.0)
+            .collect();
+        let ln = LayerNorm::from_parts(w.clone(), b.clone(), 1e-5).unwrap();
+        let mut got = x.clone();
+        ln.forward_in_place(&mut got).unwrap();
+        assert_eq!(
+            ln.forward(&x).unwrap(),
+            got,
+            "in place and into a buffer agree"
+        );
+        for (r, g) in x.chunks(c).zip(got.chunks(c)) {
+            let u = r.iter().map(|&v| f64::from(v)).sum::<f64>() / c as f64;
+            let var = r.iter().map(|&v| (f64::from(v) - u).powi(2)).sum::<f64>() / c as f64;
+            for i in 0..c {
+                let want =
+                    (f64::from(r[i]) - u) / (var + 1e-5).sqrt() * f64::from(w[i]) + f64::from(b[i]);
+                assert!((f64::from(g[i]) - want).abs() < 2e-6, "{} vs {want}", g[i]);
+            }
+        }
     }
 }
