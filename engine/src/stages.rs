@@ -67,6 +67,12 @@ pub trait ObjectRecognizer: Send + Sync {
         segments: &[Segment],
         crops: &[SegmentCrop],
     ) -> Result<SceneFeatures>;
+    /// Why this recogniser cannot look for `entry` at all (e.g. a closed-set
+    /// classifier that does not know its class), or `None` when it can. The
+    /// pipeline records the reason as a diagnostic instead of scoring.
+    fn not_applicable(&self, _entry: &KbEntry) -> Option<String> {
+        None
+    }
     /// One score per segment for the knowledge-base entry `entry` (higher =
     /// more likely; e.g. softmax probabilities, or negative distances).
     fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>>;

@@ -98,6 +98,8 @@ pub enum DiagnosticCode {
     NoSegments,
     /// A recogniser returned a non-finite score for some segment.
     BadScore,
+    /// The recogniser cannot look for this object (a closed-set classifier that does not know its class).
+    RecognizerNotApplicable,
     /// The task does not apply to the object (category scope, or a required affordance it lacks).
     TaskNotApplicable,
     /// The task's rule has no affordance, so affordance recognition was skipped (Q̂ = segment).

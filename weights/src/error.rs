@@ -34,6 +34,26 @@ pub enum WeightsError {
         /// What failed.
         message: String,
     },
+    /// A tensor-name map (`FROM=TO,…`) could not be parsed.
+    #[error("key map {spec:?}: {message}")]
+    KeyMap {
+        /// The map as given.
+        spec: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// Two checkpoint tensors end up under one name after renaming.
+    #[error("{files}: tensors {first:?} and {second:?} are both read as {name:?} after renaming; fix the key map")]
+    Collision {
+        /// The checkpoint files.
+        files: String,
+        /// The shared name.
+        name: String,
+        /// One original name.
+        first: String,
+        /// The other.
+        second: String,
+    },
     /// Tensors the model needs are missing or have the wrong shape.
     #[error("{files}: {details}")]
     Incompatible {

@@ -5,7 +5,9 @@
 //! - [`resolve`]: finds the files in an explicit directory, then in the
 //!   Hugging Face hub cache, and (feature `download`, on explicit request
 //!   only) downloads them;
-//! - [`load`]: builds a model from safetensors files through a recording
+//! - [`keymap`]: ordered prefix rewrites of tensor names (`module.`, os_tog's
+//!   `feature_extractor.model.N.`);
+//! - [`load`]: builds a model from safetensors or PyTorch `.pth` files through a recording
 //!   `VarBuilder` backend and returns a [`LoadReport`]; missing and mis-shaped
 //!   tensors are errors that name every tensor and the files searched.
 //!
@@ -14,12 +16,14 @@
 #![warn(missing_docs)]
 
 pub mod error;
+pub mod keymap;
 pub mod load;
 pub mod manifest;
 pub mod resolve;
 pub mod sam_rename;
 
 pub use error::{Result, WeightsError};
-pub use load::{load_safetensors, LoadReport, Mismatch};
+pub use keymap::KeyMap;
+pub use load::{load_checkpoint, load_safetensors, load_tensors, read_checkpoint, LoadReport, Mismatch};
 pub use manifest::{entry, ModelEntry, WeightFormat, MANIFEST};
 pub use resolve::{hub_cache_dir, ResolvedFiles, Resolver};

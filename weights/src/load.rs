@@ -1,4 +1,4 @@
-//! Building a model from safetensors files with a load report.
+//! Building a model from safetensors or PyTorch `.pth` files with a load report.
 //!
 //! The model's own constructor runs against a recording `VarBuilder` backend:
 //! every tensor it asks for is looked up by name and shape. A missing or
@@ -8,11 +8,12 @@
 //! asked for are listed as unused.
 
 use crate::error::{Result, WeightsError};
+use crate::keymap::KeyMap;
 use candle_core::{DType, Device, Shape, Tensor};
 use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{Init, VarBuilder};
 use std::collections::{BTreeSet, HashMap};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 /// A tensor whose stored shape differs from the model's.
@@ -128,17 +129,106 @@ pub fn load_safetensors<M>(
     device: &Device,
     build: impl FnOnce(VarBuilder) -> candle_core::Result<M>,
 ) -> Result<(M, LoadReport)> {
-    let mut tensors = HashMap::new();
-    for (i, f) in files.iter().enumerate() {
-        let loaded =
-            candle_core::safetensors::load(f, &Device::Cpu).map_err(|e| WeightsError::Read {
-                path: f.clone(),
-                message: e.to_string(),
-            })?;
-        for (name, t) in loaded {
-            tensors.insert(name, (i, t));
+    load_checkpoint(files, &KeyMap::identity(), dtype, device, build)
+}
+
+/// Whether `path` is a PyTorch pickle checkpoint (by extension: `.pth`, `.pt`,
+/// `.bin`, `.ckpt`, `.tar`); everything else is read as safetensors.
+fn is_pickle(path: &Path) -> bool {
+    matches!(
+        path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref(),
+        Some("pth" | "pt" | "bin" | "ckpt" | "tar")
+    )
+}
+
+/// The tensors of one checkpoint file, under their stored names.
+///
+/// safetensors files are read whole; PyTorch `.pth`/`.pt` zip checkpoints
+/// (`torch.save` of a state dict, or of a dict holding one under
+/// `state_dict` or `model`) through candle's pickle reader. Legacy
+/// (pre-1.6, non-zip) pickles are not read: re-save them with a current torch.
+pub fn read_checkpoint(path: &Path) -> Result<Vec<(String, Tensor)>> {
+    let err = |message: String| WeightsError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    if !is_pickle(path) {
+        return Ok(candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(|e| err(e.to_string()))?
+            .into_iter()
+            .collect());
+    }
+    for key in [None, Some("state_dict"), Some("model")] {
+        match candle_core::pickle::read_all_with_key(path, key) {
+            Ok(t) if !t.is_empty() => return Ok(t),
+            Ok(_) => {}
+            Err(e) if key.is_none() => {
+                return Err(err(format!(
+                    "not a PyTorch zip checkpoint ({e}); save it with torch.save(model.state_dict(), path) \
+                     or convert it to safetensors"
+                )))
+            }
+            Err(_) => {}
         }
     }
+    Err(err(
+        "no tensors found (looked at the top level and under `state_dict` and `model`)".into(),
+    ))
+}
+
+/// Reads `files` (safetensors or `.pth`, see [`read_checkpoint`]), renames
+/// every tensor with `keys`, builds a model with `build`, and reports what
+/// matched (under the renamed names). Errors as [`load_safetensors`], and
+/// when two tensors are renamed to one name.
+pub fn load_checkpoint<M>(
+    files: &[PathBuf],
+    keys: &KeyMap,
+    dtype: DType,
+    device: &Device,
+    build: impl FnOnce(VarBuilder) -> candle_core::Result<M>,
+) -> Result<(M, LoadReport)> {
+    let mut tensors = HashMap::new();
+    let mut original: HashMap<String, String> = HashMap::new();
+    for (i, f) in files.iter().enumerate() {
+        for (name, t) in read_checkpoint(f)? {
+            let mapped = keys.apply(&name);
+            if let Some(first) = original.insert(mapped.clone(), name.clone()) {
+                if tensors.get(&mapped).is_some_and(|(j, _)| *j == i) {
+                    return Err(WeightsError::Collision {
+                        files: join(files),
+                        name: mapped,
+                        first,
+                        second: name,
+                    });
+                }
+            }
+            tensors.insert(mapped, (i, t));
+        }
+    }
+    build_recorded(tensors, files, dtype, device, build)
+}
+
+/// Builds a model from tensors already in memory (e.g. zero tensors made from
+/// a shapes table), with the same checks and report as [`load_checkpoint`];
+/// `label` stands for the file in messages.
+pub fn load_tensors<M>(
+    tensors: HashMap<String, Tensor>,
+    label: &str,
+    dtype: DType,
+    device: &Device,
+    build: impl FnOnce(VarBuilder) -> candle_core::Result<M>,
+) -> Result<(M, LoadReport)> {
+    let tensors = tensors.into_iter().map(|(k, t)| (k, (0, t))).collect();
+    build_recorded(tensors, &[PathBuf::from(label)], dtype, device, build)
+}
+
+fn build_recorded<M>(
+    tensors: HashMap<String, (usize, Tensor)>,
+    files: &[PathBuf],
+    dtype: DType,
+    device: &Device,
+    build: impl FnOnce(VarBuilder) -> candle_core::Result<M>,
+) -> Result<(M, LoadReport)> {
     let names: BTreeSet<String> = tensors.keys().cloned().collect();
     let record = Arc::new(Mutex::new(Record::default()));
     let backend = Recording {

@@ -7,6 +7,8 @@ use crate::error::{Result, WeightsError};
 pub enum WeightFormat {
     /// safetensors with transformers' key names.
     SafetensorsTransformers,
+    /// safetensors with torchvision's module names (timm's ResNets use the same).
+    SafetensorsTorchvision,
 }
 
 /// One model's weights.
@@ -83,6 +85,29 @@ pub const MANIFEST: &[ModelEntry] = &[
             "edfb0462392541fca9af44ff039bfb32dbd0c939997f3abb77a26e23af7afd7c",
         )],
         format: WeightFormat::SafetensorsTransformers,
+    },
+    // torchvision's ImageNet ResNet-50 weights as timm publishes them
+    // (safetensors; timm's ResNet-50 has torchvision's module names). `tv2` is
+    // IMAGENET1K_V2, the initialisation os_tog's N-net was trained from and
+    // the recogniser used when no trained N-net checkpoint is given; `tv` is
+    // IMAGENET1K_V1 (the backbone torchvision's detectors start from).
+    ModelEntry {
+        id: "resnet50-tv2-in1k",
+        repo: "timm/resnet50.tv2_in1k",
+        revision: "main",
+        weights: &["model.safetensors"],
+        extra: &[],
+        sha256: &[None],
+        format: WeightFormat::SafetensorsTorchvision,
+    },
+    ModelEntry {
+        id: "resnet50-tv-in1k",
+        repo: "timm/resnet50.tv_in1k",
+        revision: "main",
+        weights: &["model.safetensors"],
+        extra: &[],
+        sha256: &[None],
+        format: WeightFormat::SafetensorsTorchvision,
     },
 ];
 

@@ -5,15 +5,23 @@
 //! - [`ClipRecognizer`]: tog-clip's zero-shot recogniser as a
 //!   [`crate::stages::ObjectRecognizer`] (defined in
 //!   [`crate::clip_recognizer`], re-exported here so every model adapter is
-//!   found in one place).
+//!   found in one place);
+//! - [`NNetRecognizer`] (OS-TOG's one-shot N-net) and [`ClassifierRecognizer`]
+//!   (Standard-TOG's ResNet-50 classifier): tog-resnet as
+//!   [`crate::stages::ObjectRecognizer`]s.
 //!
 //! Both load their weights through [`tog_weights::Resolver`], which never
 //! downloads: a missing file is an error that names it and the
 //! `tog weights pull <id>` command that fetches it.
 
+pub mod resnet;
 pub mod sam;
 
 pub use crate::clip_recognizer::ClipRecognizer;
+pub use resnet::{
+    ClassifierRecognizer, NNetRecognizer, CLASSIFIER_NAME, NNET_IMAGENET_ID, NNET_IMAGENET_NAME,
+    NNET_NAME,
+};
 pub use sam::{sam_image, sam_preset, SamSegmenter, SAM_SEGMENTER_NAME, SAM_WEIGHTS_IDS};
 
 use candle_core::{DType, Device};
@@ -43,6 +51,12 @@ pub fn load_check(files: &ResolvedFiles) -> Result<LoadReport> {
                 tog_clip::ClipModel::new(&cfg, vb)
             })
             .map_err(|e| err(&e))?;
+        return Ok(report);
+    }
+    if id.starts_with("resnet50-") {
+        let cfg = tog_resnet::ResNetConfig::resnet50();
+        let (_, report) =
+            resnet::load_resnet(&files.weights(), &tog_weights::KeyMap::identity(), &cfg)?;
         return Ok(report);
     }
     if let Some(cfg) = sam_preset(id) {

@@ -281,6 +281,10 @@ impl Pipeline {
             diag(&mut trace, DiagnosticCode::NoSegments, msg);
             return Ok(trace);
         }
+        if let Some(reason) = self.recognizer.not_applicable(entry) {
+            diag(&mut trace, DiagnosticCode::RecognizerNotApplicable, reason);
+            return Ok(trace);
+        }
         let chosen = self.recognise(scene, entry, &mut trace)?;
         let target = &scene.segments[chosen];
         trace.object_mask = Some(target.mask.clone());

@@ -11,6 +11,8 @@
 //! - [`dense`]: transformer layers on plain row-major `f32` buffers
 //!   (linear with fused bias, fused QKV, layer norm, QuickGELU, residual add,
 //!   multi-head attention without materialised head transposes);
+//! - [`conv`]: 2-D convolution (im2col-tiled GEMM, folded batch norm, fused
+//!   bias / residual / ReLU) and pooling on channels-last maps;
 //! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable loops;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`testing`] (feature `testing`): the parity-test comparison helper with
@@ -19,6 +21,7 @@
 #![warn(missing_docs)]
 
 pub mod alloc;
+pub mod conv;
 pub mod dense;
 pub mod gemm;
 pub mod resize;

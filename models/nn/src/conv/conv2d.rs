@@ -1,0 +1,407 @@
+//! 2-D convolution on channels-last maps: one matrix product per tile of output pixels.
+//!
+//! For output pixel `p` and weight `W` laid out `(kh·kw·Cin) × Cout`, the
+//! convolution is `out[p] = bias + patch(p) · W`, where `patch(p)` is the
+//! `kh·kw·Cin` input values under the kernel (zeros outside the image),
+//! ordered `(ky, kx, c)`. Channels-last storage makes each tap a contiguous
+//! run of `Cin` values, so the patch matrix of a tile of output pixels is a
+//! handful of `memcpy`s; 1×1 stride-1 convolutions use the input itself as
+//! the left operand. Bias, a residual input and the ReLU are applied to the
+//! tile while it is in cache: the output is initialised with `bias (+
+//! residual)` and the product accumulated into it (`gemm`'s `dst += lhs·rhs`).
+//!
+//! Batch normalisation in inference mode is affine per output channel, so it
+//! is folded into the weights and bias at load ([`Conv2d::fold_batch_norm`]):
+//! `W' = W · γ/√(σ²+ε)`, `b' = (b − μ) · γ/√(σ²+ε) + β`.
+
+use candle_core::{bail, Result};
+use candle_nn::VarBuilder;
+use rayon::prelude::*;
+
+use super::feature::FeatureMap;
+use crate::dense::to_vec;
+use crate::gemm::{matmul, MatRef, Threads};
+
+/// The shape of a convolution: channels, kernel, stride, padding, dilation (as PyTorch's `Conv2d`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvSpec {
+    /// Input channels.
+    pub in_channels: usize,
+    /// Output channels.
+    pub out_channels: usize,
+    /// Kernel `(height, width)`.
+    pub kernel: (usize, usize),
+    /// Stride `(y, x)`.
+    pub stride: (usize, usize),
+    /// Zero padding `(y, x)` on both sides.
+    pub padding: (usize, usize),
+    /// Dilation `(y, x)`.
+    pub dilation: (usize, usize),
+}
+
+impl ConvSpec {
+    /// A square `k×k` convolution, stride 1, no padding, no dilation.
+    pub fn new(in_channels: usize, out_channels: usize, k: usize) -> Self {
+        Self {
+            in_channels,
+            out_channels,
+            kernel: (k, k),
+            stride: (1, 1),
+            padding: (0, 0),
+            dilation: (1, 1),
+        }
+    }
+
+    /// With stride `s` in both directions.
+    pub fn stride(mut self, s: usize) -> Self {
+        self.stride = (s, s);
+        self
+    }
+
+    /// With padding `p` on every side.
+    pub fn padding(mut self, p: usize) -> Self {
+        self.padding = (p, p);
+        self
+    }
+
+    /// Rows of the weight matrix: `kh · kw · Cin`.
+    pub fn patch_len(&self) -> usize {
+        self.kernel.0 * self.kernel.1 * self.in_channels
+    }
+
+    /// Output `(height, width)` for an input of `(h, w)` (PyTorch's floor rule).
+    pub fn output_size(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        let dim = |n: usize, k: usize, s: usize, p: usize, d: usize| -> Option<usize> {
+            let span = d * (k - 1) + 1;
+            (n + 2 * p).checked_sub(span).map(|r| r / s + 1)
+        };
+        match (
+            dim(h, self.kernel.0, self.stride.0, self.padding.0, self.dilation.0),
+            dim(w, self.kernel.1, self.stride.1, self.padding.1, self.dilation.1),
+        ) {
+            (Some(oh), Some(ow)) => Ok((oh, ow)),
+            _ => bail!(
+                "convolution {:?}: input {h}x{w} is smaller than the kernel",
+                self.kernel
+            ),
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let (kh, kw) = self.kernel;
+        if self.in_channels == 0 || self.out_channels == 0 || kh == 0 || kw == 0 {
+            bail!("convolution {self:?}: channels and kernel must be positive");
+        }
+        if self.stride.0 == 0 || self.stride.1 == 0 || self.dilation.0 == 0 || self.dilation.1 == 0
+        {
+            bail!("convolution {self:?}: stride and dilation must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// What follows the convolution inside the same pass over the output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    /// Nothing.
+    Identity,
+    /// `max(0, x)`.
+    Relu,
+}
+
+/// A convolution with its bias (and any folded batch norm), ready to run.
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    spec: ConvSpec,
+    /// `(kh·kw·Cin) × Cout`, row-major, rows ordered `(ky, kx, c)`.
+    weight: Vec<f32>,
+    /// `Cout` (zeros when the layer has none).
+    bias: Vec<f32>,
+}
+
+/// Bytes of patch matrix a tile aims for (about an L2 cache's share).
+const TILE_PATCH_BYTES: usize = 1 << 20;
+
+impl Conv2d {
+    /// Builds a convolution from PyTorch's `(Cout, Cin, kh, kw)` row-major weight
+    /// and optional bias.
+    pub fn from_torch(spec: ConvSpec, weight: &[f32], bias: Option<&[f32]>) -> Result<Self> {
+        spec.validate()?;
+        let (kh, kw) = spec.kernel;
+        let (cin, cout) = (spec.in_channels, spec.out_channels);
+        if weight.len() != cout * cin * kh * kw {
+            bail!(
+                "convolution {spec:?}: weight has {} values, expected {cout}x{cin}x{kh}x{kw}",
+                weight.len()
+            );
+        }
+        if bias.is_some_and(|b| b.len() != cout) {
+            bail!("convolution {spec:?}: bias length is not {cout}");
+        }
+        let mut w = vec![0.0; weight.len()];
+        for o in 0..cout {
+            for c in 0..cin {
+                for ky in 0..kh {
+                    for kx in 0..kw {
+                        let src = ((o * cin + c) * kh + ky) * kw + kx;
+                        let row = (ky * kw + kx) * cin + c;
+                        w[row * cout + o] = weight[src];
+                    }
+                }
+            }
+        }
+        Ok(Self {
+            spec,
+            weight: w,
+            bias: bias.map_or_else(|| vec![0.0; cout], <[f32]>::to_vec),
+        })
+    }
+
+    /// Loads `weight` (and `bias` when `with_bias`) from `vb`, PyTorch layout.
+    pub fn load(spec: ConvSpec, with_bias: bool, vb: VarBuilder) -> Result<Self> {
+        let (kh, kw) = spec.kernel;
+        let w = to_vec(&vb.get(
+            (spec.out_channels, spec.in_channels, kh, kw),
+            "weight",
+        )?)?;
+        let b = if with_bias {
+            Some(to_vec(&vb.get(spec.out_channels, "bias")?)?)
+        } else {
+            None
+        };
+        Self::from_torch(spec, &w, b.as_deref())
+    }
+
+    /// Loads a bias-free convolution from `conv` and folds the inference-mode
+    /// batch norm under `bn` (`weight`, `bias`, `running_mean`, `running_var`) into it.
+    pub fn load_with_batch_norm(
+        spec: ConvSpec,
+        conv: VarBuilder,
+        bn: VarBuilder,
+        eps: f64,
+    ) -> Result<Self> {
+        let mut c = Self::load(spec, false, conv)?;
+        let n = spec.out_channels;
+        let get = |name: &str| -> Result<Vec<f32>> { to_vec(&bn.get(n, name)?) };
+        c.fold_batch_norm(
+            &get("weight")?,
+            &get("bias")?,
+            &get("running_mean")?,
+            &get("running_var")?,
+            eps,
+        )?;
+        Ok(c)
+    }
+
+    /// Folds `y = (x − mean) · gamma / √(var + eps) + beta` into the layer.
+    pub fn fold_batch_norm(
+        &mut self,
+        gamma: &[f32],
+        beta: &[f32],
+        mean: &[f32],
+        var: &[f32],
+        eps: f64,
+    ) -> Result<()> {
+        let n = self.spec.out_channels;
+        if [gamma.len(), beta.len(), mean.len(), var.len()] != [n; 4] {
+            bail!("batch norm: parameters are not of length {n}");
+        }
+        let scale: Vec<f64> = (0..n)
+            .map(|o| f64::from(gamma[o]) / (f64::from(var[o]) + eps).sqrt())
+            .collect();
+        for row in self.weight.chunks_exact_mut(n) {
+            for (v, s) in row.iter_mut().zip(&scale) {
+                *v = (f64::from(*v) * s) as f32;
+            }
+        }
+        for o in 0..n {
+            self.bias[o] = ((f64::from(self.bias[o]) - f64::from(mean[o])) * scale[o]
+                + f64::from(beta[o])) as f32;
+        }
+        Ok(())
+    }
+
+    /// The layer's shape.
+    pub fn spec(&self) -> &ConvSpec {
+        &self.spec
+    }
+
+    /// `act(conv(x) + bias + residual)`: `(N, H, W, Cin) → (N, H', W', Cout)`.
+    ///
+    /// `residual`, when given, must have the output's shape (a ResNet block's
+    /// identity or downsampled input).
+    pub fn forward(
+        &self,
+        x: &FeatureMap,
+        act: Activation,
+        residual: Option<&FeatureMap>,
+    ) -> Result<FeatureMap> {
+        let s = &self.spec;
+        if x.channels != s.in_channels {
+            bail!(
+                "convolution {:?}: input has {} channels, expected {}",
+                s.kernel,
+                x.channels,
+                s.in_channels
+            );
+        }
+        let (oh, ow) = s.output_size(x.height, x.width)?;
+        let n_out = s.out_channels;
+        if let Some(r) = residual {
+            if (r.batch, r.height, r.width, r.channels) != (x.batch, oh, ow, n_out) {
+                bail!(
+                    "convolution: residual is {}x{}x{}x{}, output is {}x{oh}x{ow}x{n_out}",
+                    r.batch,
+                    r.height,
+                    r.width,
+                    r.channels,
+                    x.batch
+                );
+            }
+        }
+        let m = x.batch * oh * ow;
+        let mut out = FeatureMap::zeros(x.batch, oh, ow, n_out);
+        if m == 0 {
+            return Ok(out);
+        }
+        let k = s.patch_len();
+        let direct = s.kernel == (1, 1) && s.stride == (1, 1) && s.padding == (0, 0);
+        let tile_rows = if direct {
+            256
+        } else {
+            (TILE_PATCH_BYTES / 4 / k).clamp(64, 512)
+        };
+        let tiles = m.div_ceil(tile_rows);
+        let threads = rayon::current_num_threads();
+        let rhs = MatRef::row_major(&self.weight, k, n_out);
+        let geometry = PatchGeometry::new(s, x, ow, oh);
+        let run_tile = |buf: &mut Vec<f32>, t: usize, dst: &mut [f32], gemm: Threads| -> Result<()> {
+            let row0 = t * tile_rows;
+            let rows = dst.len() / n_out;
+            for (r, d) in dst.chunks_exact_mut(n_out).enumerate() {
+                d.copy_from_slice(&self.bias);
+                if let Some(res) = residual {
+                    let o = (row0 + r) * n_out;
+                    for (v, a) in d.iter_mut().zip(&res.data[o..o + n_out]) {
+                        *v += a;
+                    }
+                }
+            }
+            let lhs = if direct {
+                MatRef::row_major(&x.data[row0 * k..(row0 + rows) * k], rows, k)
+            } else {
+                buf.resize(rows * k, 0.0);
+                geometry.fill(&x.data, row0, rows, &mut buf[..rows * k]);
+                MatRef::row_major(&buf[..rows * k], rows, k)
+            };
+            matmul(dst, n_out, true, lhs, rhs, gemm)?;
+            if act == Activation::Relu {
+                relu(dst);
+            }
+            Ok(())
+        };
+        if tiles >= 2 * threads && threads > 1 {
+            out.data
+                .par_chunks_mut(tile_rows * n_out)
+                .enumerate()
+                .try_for_each_init(Vec::new, |buf, (t, dst)| {
+                    run_tile(buf, t, dst, Threads::Single)
+                })?;
+        } else {
+            let mut buf = Vec::new();
+            for (t, dst) in out.data.chunks_mut(tile_rows * n_out).enumerate() {
+                run_tile(&mut buf, t, dst, Threads::Pool)?;
+            }
+        }
+        Ok(out)
+    }
+}
+
+crate::simd_dispatch!(
+    /// `x = max(0, x)` in place.
+    pub fn relu => relu_imp(x: &mut [f32])
+);
+
+#[inline(always)]
+fn relu_imp(x: &mut [f32]) {
+    for v in x {
+        *v = v.max(0.0);
+    }
+}
+
+/// Where each output pixel's patch comes from.
+struct PatchGeometry {
+    in_h: usize,
+    in_w: usize,
+    cin: usize,
+    out_h: usize,
+    out_w: usize,
+    kh: usize,
+    kw: usize,
+    stride: (usize, usize),
+    padding: (usize, usize),
+    dilation: (usize, usize),
+}
+
+impl PatchGeometry {
+    fn new(s: &ConvSpec, x: &FeatureMap, out_w: usize, out_h: usize) -> Self {
+        Self {
+            in_h: x.height,
+            in_w: x.width,
+            cin: x.channels,
+            out_h,
+            out_w,
+            kh: s.kernel.0,
+            kw: s.kernel.1,
+            stride: s.stride,
+            padding: s.padding,
+            dilation: s.dilation,
+        }
+    }
+
+    /// Writes the patches of output pixels `row0 .. row0 + rows` (batch-major) into `dst`.
+    fn fill(&self, src: &[f32], row0: usize, rows: usize, dst: &mut [f32]) {
+        let cin = self.cin;
+        let k = self.kh * self.kw * cin;
+        let plane = self.out_h * self.out_w;
+        for (r, patch) in dst.chunks_exact_mut(k).take(rows).enumerate() {
+            let p = row0 + r;
+            let (n, rem) = (p / plane, p % plane);
+            let (oy, ox) = (rem / self.out_w, rem % self.out_w);
+            let image = n * self.in_h * self.in_w * cin;
+            for ky in 0..self.kh {
+                let row = &mut patch[ky * self.kw * cin..(ky + 1) * self.kw * cin];
+                let iy = (oy * self.stride.0 + ky * self.dilation.0) as isize
+                    - self.padding.0 as isize;
+                if iy < 0 || iy >= self.in_h as isize {
+                    row.fill(0.0);
+                    continue;
+                }
+                let line = image + iy as usize * self.in_w * cin;
+                let ix0 = (ox * self.stride.1) as isize - self.padding.1 as isize;
+                if self.dilation.1 == 1 {
+                    // Taps kx in [lo, hi) are inside the image and contiguous in memory.
+                    let lo = (-ix0).clamp(0, self.kw as isize) as usize;
+                    let hi = (self.in_w as isize - ix0).clamp(0, self.kw as isize) as usize;
+                    row[..lo * cin].fill(0.0);
+                    if hi > lo {
+                        let a = line + (ix0 + lo as isize) as usize * cin;
+                        row[lo * cin..hi * cin].copy_from_slice(&src[a..a + (hi - lo) * cin]);
+                    }
+                    row[hi.max(lo) * cin..].fill(0.0);
+                } else {
+                    for kx in 0..self.kw {
+                        let ix = ix0 + (kx * self.dilation.1) as isize;
+                        let cell = &mut row[kx * cin..(kx + 1) * cin];
+                        if ix < 0 || ix >= self.in_w as isize {
+                            cell.fill(0.0);
+                        } else {
+                            let a = line + ix as usize * cin;
+                            cell.copy_from_slice(&src[a..a + cin]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

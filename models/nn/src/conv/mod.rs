@@ -1,0 +1,11 @@
+//! Convolutional layers on channels-last (NHWC) buffers: [`Conv2d`] with batch
+//! norm folded in and bias, residual add and ReLU fused into its output pass,
+//! [`max_pool2d`], [`global_avg_pool`], and the [`FeatureMap`] they exchange.
+
+mod conv2d;
+mod feature;
+mod pool;
+
+pub use conv2d::{relu, Activation, Conv2d, ConvSpec};
+pub use feature::FeatureMap;
+pub use pool::{global_avg_pool, max_pool2d};

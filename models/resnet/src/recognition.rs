@@ -1,0 +1,123 @@
+//! Recognition on ResNet features: OS-TOG's N-net embedder and a softmax classifier.
+//!
+//! Both take images that are already the network's input (the engine makes
+//! the masked, cropped, padded 256² crops); batches are split into chunks of
+//! [`BATCH`] images so memory stays bounded however many segments a scene has.
+
+use image::RgbImage;
+
+use crate::error::{ResNetError, Result};
+use crate::model::ResNet;
+use crate::processor::{l2_normalise, normalise_imagenet};
+
+/// Images per forward pass.
+pub const BATCH: usize = 16;
+
+fn chunked(
+    images: &[RgbImage],
+    mut f: impl FnMut(&tog_nn::conv::FeatureMap) -> Result<Vec<Vec<f32>>>,
+) -> Result<Vec<Vec<f32>>> {
+    let mut out = Vec::with_capacity(images.len());
+    // Images of one chunk must share a size; group consecutive equal sizes.
+    let mut start = 0;
+    while start < images.len() {
+        let dims = images[start].dimensions();
+        let mut end = start + 1;
+        while end < images.len() && end - start < BATCH && images[end].dimensions() == dims {
+            end += 1;
+        }
+        let refs: Vec<&RgbImage> = images[start..end].iter().collect();
+        out.extend(f(&normalise_imagenet(&refs)?)?);
+        start = end;
+    }
+    Ok(out)
+}
+
+/// OS-TOG's N-net: a ResNet with its head removed; embeddings are the
+/// L2-normalised pooled C5 (2048-d for ResNet-50), compared by Euclidean distance.
+#[derive(Clone, Debug)]
+pub struct NNet {
+    net: ResNet,
+}
+
+impl NNet {
+    /// Wraps a network (its `fc`, if any, is not used).
+    pub fn new(net: ResNet) -> Self {
+        Self { net }
+    }
+
+    /// The wrapped network.
+    pub fn network(&self) -> &ResNet {
+        &self.net
+    }
+
+    /// L2-normalised embeddings of RGB images (ImageNet-normalised inside).
+    pub fn embed(&self, images: &[RgbImage]) -> Result<Vec<Vec<f32>>> {
+        let mut e = chunked(images, |x| self.net.pooled(x))?;
+        for v in &mut e {
+            l2_normalise(v);
+        }
+        Ok(e)
+    }
+}
+
+/// Euclidean distance of two embeddings (f64 accumulation).
+pub fn euclidean(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let d = f64::from(*x) - f64::from(*y);
+            d * d
+        })
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// A ResNet classifier with a name for each output class.
+#[derive(Clone, Debug)]
+pub struct Classifier {
+    net: ResNet,
+    classes: Vec<String>,
+}
+
+impl Classifier {
+    /// Pairs a network with its class names; errors when their counts differ.
+    pub fn new(net: ResNet, classes: Vec<String>) -> Result<Self> {
+        let n = net.config().num_classes;
+        if n != Some(classes.len()) {
+            return Err(ResNetError::Config {
+                message: format!(
+                    "the classifier checkpoint has {} output classes but the class list names {}; \
+                     give the class list the checkpoint was trained with (one name per output, in index order)",
+                    n.map_or_else(|| "no".to_string(), |n| n.to_string()),
+                    classes.len()
+                ),
+            });
+        }
+        Ok(Self { net, classes })
+    }
+
+    /// Class names, in output order.
+    pub fn classes(&self) -> &[String] {
+        &self.classes
+    }
+
+    /// The wrapped network.
+    pub fn network(&self) -> &ResNet {
+        &self.net
+    }
+
+    /// Softmax probabilities over the classes for each image.
+    pub fn probabilities(&self, images: &[RgbImage]) -> Result<Vec<Vec<f32>>> {
+        let logits = chunked(images, |x| self.net.logits(x))?;
+        Ok(logits.iter().map(|l| softmax(l)).collect())
+    }
+}
+
+/// Numerically stable softmax (f64 inside, as a reference within 1 ulp of f32).
+pub fn softmax(logits: &[f32]) -> Vec<f32> {
+    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f64> = logits.iter().map(|v| (f64::from(*v) - f64::from(m)).exp()).collect();
+    let s: f64 = e.iter().sum();
+    e.iter().map(|v| (v / s) as f32).collect()
+}
