@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use tog_engine::kb::KnowledgeBase;
 use tog_engine::pipeline::baseline::AlignedTransfer;
-use tog_engine::pipeline::testing::{FixedSegmenter, MeanColourRecognizer};
+use tog_engine::pipeline::testing::FixedSegmenter;
 use tog_engine::proposer::AntipodalProposer;
 use tog_eval::annotations::Dataset;
 use tog_eval::engine_pipeline::{EnginePipeline, SegmentSource};
@@ -14,6 +14,7 @@ use tog_eval::pipeline::{OraclePipeline, Pipeline};
 use tog_eval::trials::enumerate_trials;
 
 use super::common::{write_json, KbArgs};
+use super::recognizer::{RecognizerArg, RecognizerArgs};
 use super::score::ScoringArgs;
 use crate::GlobalArgs;
 
@@ -22,10 +23,12 @@ use crate::GlobalArgs;
 pub enum PipelineArg {
     /// Answers from the ground truth (no weights): tests the evaluator end to end.
     Oracle,
-    /// The engine's pipeline with no network: ground-truth object masks as
-    /// segments, mean-colour recognition against the knowledge base, the
-    /// aligned reference task region, the antipodal grasp proposer. Needs a
-    /// knowledge base and the scene images.
+    /// The engine's pipeline on ground-truth object masks as segments:
+    /// recognition against the knowledge base by `--recognizer` (mean colour,
+    /// no network, by default; or clip / nnet / classifier), the aligned
+    /// reference task region, the antipodal grasp proposer. Needs a knowledge
+    /// base and the scene images. Recorded as `gt-segments-baseline` with mean
+    /// colour, else `gt-segments-<recogniser stage>`.
     GtSegmentsBaseline,
 }
 
@@ -47,6 +50,9 @@ pub struct EvalArgs {
     /// Knowledge base, for engine pipelines.
     #[command(flatten)]
     pub kb: KbArgs,
+    /// Recogniser of the engine pipelines, and its weights.
+    #[command(flatten)]
+    pub recognizer: RecognizerArgs,
     /// Stop after this many new trials (the run can be resumed later).
     #[arg(long)]
     pub limit: Option<usize>,
@@ -86,7 +92,7 @@ fn find_annotations(split: &Path) -> anyhow::Result<PathBuf> {
 }
 
 /// Runs `tog eval`.
-pub fn run(args: EvalArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
+pub fn run(args: EvalArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let opts = args.scoring.options()?;
     let ann_path = match &args.annotations {
         Some(p) => p.clone(),
@@ -105,14 +111,22 @@ pub fn run(args: EvalArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
                 "this pipeline needs a knowledge base: give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON",
             )?).context("opening the knowledge base")?;
             kb.set_tasks(opts.tasks.clone());
+            let resolver = tog_weights::Resolver::new(global.weights_dir.clone());
+            let rec = args
+                .recognizer
+                .build(RecognizerArg::MeanColour, &resolver, &mut Vec::new())?;
+            let name = match rec.name() {
+                "mean-colour" => "gt-segments-baseline".to_string(),
+                other => format!("gt-segments-{other}"),
+            };
             let core = tog_engine::pipeline::Pipeline::new(
                 Box::new(FixedSegmenter::default()),
-                Box::new(MeanColourRecognizer),
+                rec,
                 Box::new(AlignedTransfer::default()),
                 Box::new(AntipodalProposer::default()),
             );
             Box::new(EnginePipeline::new(
-                "gt-segments-baseline",
+                name,
                 core,
                 kb,
                 SegmentSource::GroundTruth,

@@ -9,6 +9,7 @@ pub mod eval;
 pub mod kb;
 pub mod pose;
 pub mod predict;
+pub mod recognizer;
 pub mod score;
 pub mod viz;
 pub mod weights;

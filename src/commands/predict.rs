@@ -2,8 +2,9 @@
 //!
 //! Stages: segments from `--segments` (PNG masks or COCO RLEs) or SAM's
 //! automatic mask generator (`--segmenter sam`); recognition by CLIP zero-shot
-//! (`--recognizer clip`) or by mean colour (`--recognizer mean-colour`, no
-//! network); the affordance stage is the `aligned-transfer` baseline (the
+//! (`--recognizer clip`, Binary-TOG), N-net embeddings (`nnet`, OS-TOG), a
+//! ResNet-50 classifier (`classifier`, Standard-TOG) or mean colour
+//! (`mean-colour`, no network); the affordance stage is the `aligned-transfer` baseline (the
 //! reference task region carried over by crop, pad and alignment rotation —
 //! no affordance network yet); grasps from the training-free `antipodal`
 //! proposer. The output names every stage that ran.
@@ -25,20 +26,21 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use image::RgbImage;
 use serde_json::{json, Value};
-use tog_engine::adapters::{sam_preset, AmgConfig, ClipRecognizer, SamSegmenter, CLIP_WEIGHTS_ID};
+use tog_engine::adapters::{sam_preset, AmgConfig, SamSegmenter};
 use tog_engine::kb::KnowledgeBase;
 use tog_engine::pipeline::baseline::AlignedTransfer;
-use tog_engine::pipeline::testing::{FixedSegmenter, MeanColourRecognizer};
+use tog_engine::pipeline::testing::FixedSegmenter;
 use tog_engine::pipeline::{Pipeline, PipelineConfig};
 use tog_engine::pose::grasp_pose;
 use tog_engine::proposer::AntipodalProposer;
-use tog_engine::stages::{ObjectRecognizer, Segmenter};
+use tog_engine::stages::Segmenter;
 use tog_engine::types::{Segment, Trace};
 use tog_weights::Resolver;
 
 use super::common::{
     self, print_json, read_depth, read_intrinsics, read_json, read_matrix, KbArgs,
 };
+use super::recognizer::{self, report_json, RecognizerArg, RecognizerArgs};
 use crate::GlobalArgs;
 
 mod segments;
@@ -48,15 +50,6 @@ mod segments;
 pub enum SegmenterArg {
     /// SAM's automatic mask generator (needs SAM weights).
     Sam,
-}
-
-/// Which object recogniser runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RecognizerArg {
-    /// CLIP ViT-B/32 zero-shot against the entry's description (needs `clip-vit-b32`).
-    Clip,
-    /// Mean-RGB distance to the entry's object (no network; a dry-run baseline).
-    MeanColour,
 }
 
 /// SAM presets.
@@ -118,9 +111,9 @@ pub struct PredictArgs {
     /// SAM automatic mode: remove islands and holes smaller than this many pixels (0 = off).
     #[arg(long, default_value_t = 0)]
     pub sam_min_mask_region_area: usize,
-    /// Object recogniser.
-    #[arg(long, value_enum, default_value = "clip")]
-    pub recognizer: RecognizerArg,
+    /// Object recogniser and its weights.
+    #[command(flatten)]
+    pub recognizer: RecognizerArgs,
     /// Aligned 16-bit depth PNG (0 = no measurement); with --intrinsics adds the robot pose.
     #[arg(long, value_name = "PNG", requires = "intrinsics")]
     pub depth: Option<PathBuf>,
@@ -222,31 +215,6 @@ fn segmenter(
     }
 }
 
-fn recognizer(
-    args: &PredictArgs,
-    resolver: &Resolver,
-    weights: &mut Vec<Value>,
-) -> anyhow::Result<Box<dyn ObjectRecognizer>> {
-    Ok(match args.recognizer {
-        RecognizerArg::MeanColour => Box::new(MeanColourRecognizer),
-        RecognizerArg::Clip => {
-            let (rec, report) = ClipRecognizer::load(resolver)
-                .with_context(|| format!("loading CLIP weights `{CLIP_WEIGHTS_ID}`"))?;
-            weights.push(report_json(CLIP_WEIGHTS_ID, &report));
-            Box::new(rec)
-        }
-    })
-}
-
-fn report_json(id: &str, r: &tog_weights::LoadReport) -> Value {
-    json!({
-        "id": id,
-        "files": r.files,
-        "tensors_used": r.used.len(),
-        "tensors_unused": r.unused,
-    })
-}
-
 /// `(pose, pose_error)` for the chosen grasp, when depth was given.
 fn pose_of(args: &PredictArgs, trace: &Trace, image: &RgbImage) -> anyhow::Result<(Value, Value)> {
     let (Some(depth_path), Some(k_path)) = (&args.depth, &args.intrinsics) else {
@@ -304,12 +272,7 @@ fn stage_notes(trace: &Trace) -> Vec<String> {
         trace.stages.affordance
     ),
     format!("grasp stage `{}` is the training-free antipodal proposer (no grasp network)", trace.stages.proposer)];
-    if trace.stages.recognizer == "mean-colour" {
-        notes.push(
-            "recogniser `mean-colour` compares mean RGB with the entry's object (no network)"
-                .to_string(),
-        );
-    }
+    notes.extend(recognizer::stage_note(&trace.stages.recognizer));
     if trace.stages.segmenter == segments::GIVEN_NAME {
         notes.push("segments were given (--segments); no segmenter ran".to_string());
     }
@@ -336,7 +299,9 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let resolver = Resolver::new(global.weights_dir.clone());
     let mut weights = Vec::new();
     let seg = segmenter(&args, &image, &resolver, &mut weights)?;
-    let rec = recognizer(&args, &resolver, &mut weights)?;
+    let rec = args
+        .recognizer
+        .build(RecognizerArg::Clip, &resolver, &mut weights)?;
     let pipeline = Pipeline::new(
         seg,
         rec,

@@ -405,3 +405,117 @@ impl PatchGeometry {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Direct NCHW-free reference: loops over every output and kernel tap.
+    fn naive(spec: &ConvSpec, w: &[f32], b: &[f32], x: &FeatureMap) -> FeatureMap {
+        let (oh, ow) = spec.output_size(x.height, x.width).unwrap();
+        let (kh, kw) = spec.kernel;
+        let (cin, cout) = (spec.in_channels, spec.out_channels);
+        let mut out = FeatureMap::zeros(x.batch, oh, ow, cout);
+        for n in 0..x.batch {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    for o in 0..cout {
+                        let mut acc = f64::from(b[o]);
+                        for c in 0..cin {
+                            for ky in 0..kh {
+                                for kx in 0..kw {
+                                    let iy = (oy * spec.stride.0 + ky * spec.dilation.0) as isize
+                                        - spec.padding.0 as isize;
+                                    let ix = (ox * spec.stride.1 + kx * spec.dilation.1) as isize
+                                        - spec.padding.1 as isize;
+                                    if iy < 0 || ix < 0 || iy >= x.height as isize || ix >= x.width as isize {
+                                        continue;
+                                    }
+                                    let v = x.pixel(n, iy as usize, ix as usize)[c];
+                                    acc += f64::from(v) * f64::from(w[((o * cin + c) * kh + ky) * kw + kx]);
+                                }
+                            }
+                        }
+                        out.data[((n * oh + oy) * ow + ox) * cout + o] = acc as f32;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn values(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2654435761).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s % 2001) as f32 / 1000.0 - 1.0
+            })
+            .collect()
+    }
+
+    fn check(spec: ConvSpec, batch: usize, h: usize, w: usize) {
+        let x = FeatureMap::from_nhwc(values(batch * h * w * spec.in_channels, 1), batch, h, w, spec.in_channels)
+            .unwrap();
+        let wt = values(spec.out_channels * spec.patch_len(), 2);
+        let b = values(spec.out_channels, 3);
+        let conv = Conv2d::from_torch(spec, &wt, Some(&b)).unwrap();
+        let want = naive(&spec, &wt, &b, &x);
+        let got = conv.forward(&x, Activation::Identity, None).unwrap();
+        assert_eq!((got.height, got.width), (want.height, want.width), "{spec:?}");
+        for (g, e) in got.data.iter().zip(&want.data) {
+            assert!((g - e).abs() < 1e-4, "{spec:?}: {g} vs {e}");
+        }
+        // Residual + ReLU fused = ReLU(conv + residual).
+        let res = FeatureMap::from_nhwc(values(want.data.len(), 4), batch, want.height, want.width, spec.out_channels)
+            .unwrap();
+        let fused = conv.forward(&x, Activation::Relu, Some(&res)).unwrap();
+        for ((f, e), r) in fused.data.iter().zip(&want.data).zip(&res.data) {
+            assert!((f - (e + r).max(0.0)).abs() < 1e-4);
+        }
+    }
+
+    #[test]
+    fn matches_direct_convolution_for_every_shape_path() {
+        check(ConvSpec::new(5, 7, 1), 2, 9, 11); // direct 1x1
+        check(ConvSpec::new(5, 7, 1).stride(2), 1, 9, 11); // strided 1x1 (downsample)
+        check(ConvSpec::new(3, 8, 7).stride(2).padding(3), 1, 23, 17); // stem
+        check(ConvSpec::new(6, 4, 3).padding(1), 3, 5, 4);
+        check(ConvSpec::new(6, 4, 3).stride(2).padding(1), 1, 7, 8);
+        let mut dil = ConvSpec::new(4, 3, 3).padding(2);
+        dil.dilation = (2, 2);
+        check(dil, 1, 8, 9);
+        check(ConvSpec::new(4, 6, 3).padding(1), 1, 1, 1); // every tap but the centre is padding
+        // Many tiles: the parallel path (tiles >= 2 x threads).
+        check(ConvSpec::new(8, 16, 3).padding(1), 2, 40, 37);
+    }
+
+    #[test]
+    fn batch_norm_folds_into_weights_and_bias() {
+        let spec = ConvSpec::new(2, 3, 1);
+        let wt = values(6, 5);
+        let mut conv = Conv2d::from_torch(spec, &wt, None).unwrap();
+        let (g, be, m, v) = ([1.5, 0.5, 2.0], [0.1, -0.2, 0.3], [0.2, -0.1, 0.0], [0.5, 2.0, 1.0]);
+        conv.fold_batch_norm(&g, &be, &m, &v, 1e-5).unwrap();
+        let x = FeatureMap::from_nhwc(vec![0.3, -0.7], 1, 1, 1, 2).unwrap();
+        let y = conv.forward(&x, Activation::Identity, None).unwrap();
+        for o in 0..3 {
+            let z = f64::from(wt[o * 2]) * 0.3 + f64::from(wt[o * 2 + 1]) * -0.7;
+            let want = (z - f64::from(m[o])) * f64::from(g[o]) / (f64::from(v[o]) + 1e-5).sqrt() + f64::from(be[o]);
+            assert!((f64::from(y.data[o]) - want).abs() < 1e-6);
+        }
+        assert!(conv.fold_batch_norm(&g[..2], &be, &m, &v, 1e-5).is_err());
+    }
+
+    #[test]
+    fn bad_shapes_are_errors() {
+        let conv = Conv2d::from_torch(ConvSpec::new(3, 2, 3), &[0.0; 54], None).unwrap();
+        assert!(conv.forward(&FeatureMap::zeros(1, 5, 5, 4), Activation::Identity, None).is_err());
+        assert!(conv.forward(&FeatureMap::zeros(1, 2, 2, 3), Activation::Identity, None).is_err());
+        assert!(Conv2d::from_torch(ConvSpec::new(3, 2, 3), &[0.0; 53], None).is_err());
+        let res = FeatureMap::zeros(1, 2, 2, 2);
+        assert!(conv.forward(&FeatureMap::zeros(1, 5, 5, 3), Activation::Relu, Some(&res)).is_err());
+    }
+}

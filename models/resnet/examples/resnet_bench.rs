@@ -1,0 +1,113 @@
+//! Benchmark server for tools/bench/resnet_vs_torch.py (not a test): a
+//! full-size ResNet-50 with random weights (speed does not depend on the
+//! values) answering one command per stdin line, so the driver can alternate
+//! ours and PyTorch's runs pair by pair on the same machine state.
+//!
+//! Commands: `info` → SIMD path and threads; `b1_224`, `b1_256`, `b16_256`
+//! (pooled embeddings of N×3×S×S) and `pyramid_800x1088` (C2..C5 of one
+//! 800×1088 image) → one timed run, `{"case", "s"}`; `mem` → peak RSS so far.
+//! Each output is one JSON line.
+
+use std::collections::HashMap;
+use std::io::{BufRead, Write};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use tog_nn::conv::FeatureMap;
+use tog_resnet::{ResNet, ResNetConfig};
+
+/// Hands out random tensors of whatever shape the model asks for
+/// (positive variances for the batch norms).
+struct Random;
+
+impl candle_nn::var_builder::SimpleBackend for Random {
+    fn get(
+        &self,
+        s: candle_core::Shape,
+        name: &str,
+        _: candle_nn::Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        if name.ends_with("running_var") || name.ends_with(".weight") && s.rank() == 1 {
+            Tensor::ones(s, dtype, dev)
+        } else {
+            Tensor::randn(0f32, 0.02, s, dev)?.to_dtype(dtype)
+        }
+    }
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        Err(candle_core::Error::CannotFindTensor { path: name.into() })
+    }
+    fn contains_tensor(&self, _: &str) -> bool {
+        true
+    }
+}
+
+fn simd_path() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return "avx512f";
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            return "avx2+fma";
+        }
+    }
+    "baseline"
+}
+
+fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        })
+        .map_or(-1.0, |kib| kib / 1024.0)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    tog_nn::alloc::reuse_freed_memory();
+    let vb = VarBuilder::from_backend(Box::new(Random), DType::F32, Device::Cpu);
+    let net = ResNet::new(&ResNetConfig::resnet50(), vb)?;
+    let mut inputs: HashMap<&str, FeatureMap> = HashMap::new();
+    let mut make = |n: usize, h: usize, w: usize| -> Result<FeatureMap, Box<dyn std::error::Error>> {
+        let t = Tensor::randn(0f32, 1.0, (n, 3, h, w), &Device::Cpu)?;
+        Ok(FeatureMap::from_nchw(&t)?)
+    };
+    inputs.insert("b1_224", make(1, 224, 224)?);
+    inputs.insert("b1_256", make(1, 256, 256)?);
+    inputs.insert("b16_256", make(16, 256, 256)?);
+    inputs.insert("pyramid_800x1088", make(1, 800, 1088)?);
+    let stdout = std::io::stdout();
+    for line in std::io::stdin().lock().lines() {
+        let cmd = line?;
+        let cmd = cmd.trim();
+        let out = match cmd {
+            "" => continue,
+            "quit" => break,
+            "info" => format!(
+                "{{\"impl\":\"tog\",\"simd\":\"{}\",\"threads\":{}}}",
+                simd_path(),
+                rayon::current_num_threads()
+            ),
+            "mem" => format!("{{\"peak_rss_mib\":{:.1}}}", peak_rss_mib()),
+            case => {
+                let x = inputs.get(case).ok_or_else(|| format!("unknown case {case:?}"))?;
+                let t = Instant::now();
+                if case.starts_with("pyramid") {
+                    std::hint::black_box(net.pyramid(x)?);
+                } else {
+                    std::hint::black_box(net.pooled(x)?);
+                }
+                format!("{{\"case\":\"{case}\",\"s\":{:.6}}}", t.elapsed().as_secs_f64())
+            }
+        };
+        let mut o = stdout.lock();
+        writeln!(o, "{out}")?;
+        o.flush()?;
+    }
+    Ok(())
+}
