@@ -484,3 +484,111 @@ fn clip_recognizer_runs_with_weights_from_the_weights_dir() {
         .iter()
         .any(|n| n.as_str().unwrap().contains("mean-colour")));
 }
+
+/// `tog predict --segments … --recognizer <which>` on the fixture, plus `extra`.
+fn recognise_with(f: &Fixture, which: &str, extra: &[&str]) -> Output {
+    let mut args = question(f, "hammer_01", "hitting");
+    args.extend(["--segments", p(&f.segments), "--recognizer", which]);
+    args.extend_from_slice(extra);
+    tog(&args)
+}
+
+fn resnet_fixture(name: &str) -> String {
+    fixture_path(&format!("resnet/{name}")).display().to_string()
+}
+
+#[test]
+fn nnet_runs_a_trained_checkpoint_with_os_tog_names() {
+    let f = fixture();
+    let ckpt = resnet_fixture("bottleneck_os_tog.pth");
+    let arch = resnet_fixture("bottleneck.json");
+    let v = ok_json(&recognise_with(
+        &f,
+        "nnet",
+        &["--nnet-checkpoint", &ckpt, "--key-map", "os-tog", "--resnet-arch", &arch],
+    ));
+    assert_eq!(v["stages"]["recognizer"], "nnet");
+    let scores = f64s(&v["summary"]["recognition"]["scores"]);
+    assert_eq!(scores.len(), 2);
+    assert!(scores.iter().all(|s| *s <= 0.0 && *s >= -2.0), "scores are −L2 distances of unit vectors: {scores:?}");
+    assert_eq!(v["weights"][0]["files"][0], ckpt.as_str());
+    // Without the key map the names do not match: the error says which flag fixes it.
+    fails_with(
+        &recognise_with(&f, "nnet", &["--nnet-checkpoint", &ckpt, "--resnet-arch", &arch]),
+        &["conv1.weight", "--key-map os-tog"],
+    );
+}
+
+#[test]
+fn nnet_without_a_checkpoint_needs_the_imagenet_weights() {
+    let f = fixture();
+    fails_with(
+        &recognise_with(&f, "nnet", &[]),
+        &["model.safetensors", "tog weights pull resnet50-tv2-in1k"],
+    );
+}
+
+#[test]
+fn classifier_needs_matching_classes_and_reports_unknown_categories() {
+    let f = fixture();
+    let ckpt = resnet_fixture("bottleneck.pth");
+    let arch = resnet_fixture("bottleneck.json");
+    fails_with(
+        &recognise_with(&f, "classifier", &["--classifier-checkpoint", &ckpt]),
+        &["--classes FILE"],
+    );
+    let four = f.dir.join("four.txt");
+    std::fs::write(&four, "hammer\nmug\nknife\nspoon\n").unwrap();
+    fails_with(
+        &recognise_with(
+            &f,
+            "classifier",
+            &["--classifier-checkpoint", &ckpt, "--classes", p(&four), "--resnet-arch", &arch],
+        ),
+        &["5 output classes", "lists 4"],
+    );
+    // A class named by the entry's key (hammer_01) is known; one naming neither key,
+    // subcategory nor category is not.
+    let known = f.dir.join("known.json");
+    std::fs::write(&known, r#"["mug", "hammer_01", "knife", "spoon", "pan"]"#).unwrap();
+    let v = ok_json(&recognise_with(
+        &f,
+        "classifier",
+        &["--classifier-checkpoint", &ckpt, "--classes", p(&known), "--resnet-arch", &arch],
+    ));
+    assert_eq!(v["stages"]["recognizer"], "resnet-classifier");
+    let scores = f64s(&v["summary"]["recognition"]["scores"]);
+    assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)), "{scores:?}");
+    let unknown = f.dir.join("unknown.json");
+    std::fs::write(&unknown, r#"["mug", "cup", "knife", "spoon", "pan"]"#).unwrap();
+    let v = ok_json(&recognise_with(
+        &f,
+        "classifier",
+        &["--classifier-checkpoint", &ckpt, "--classes", p(&unknown), "--resnet-arch", &arch],
+    ));
+    assert_eq!(v["grasp"], Value::Null);
+    assert_eq!(v["diagnostics"][0]["code"], "recognizer_not_applicable", "{v}");
+    // Flags of another recogniser are refused rather than ignored.
+    fails_with(
+        &recognise_with(&f, "mean-colour", &["--classes", p(&unknown)]),
+        &["--classes is only used with another --recognizer"],
+    );
+}
+
+#[test]
+fn an_unreadable_reference_image_is_an_error_naming_it() {
+    let f = fixture();
+    // Corrupt the stored reference image of hammer_01.
+    let image = f.kb.join("entries/hammer_01/image.png");
+    assert!(image.is_file(), "kb layout changed");
+    std::fs::write(&image, b"not a png").unwrap();
+    let ckpt = resnet_fixture("bottleneck_os_tog.pth");
+    let arch = resnet_fixture("bottleneck.json");
+    let out = recognise_with(
+        &f,
+        "nnet",
+        &["--nnet-checkpoint", &ckpt, "--key-map", "os-tog", "--resnet-arch", &arch],
+    );
+    fails_with(&out, &["hammer_01"]);
+    assert!(out.stdout.is_empty());
+}

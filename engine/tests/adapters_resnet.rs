@@ -232,7 +232,7 @@ fn classifier_probabilities_match_torchvision_softmax() {
 fn classifier_checkpoint_and_class_list_must_agree() {
     let tmp = tempfile::tempdir().unwrap();
     let four = classes_file(tmp.path(), &["a", "b", "c", "d"]);
-    let e = ClassifierRecognizer::load(&fixture("bottleneck.pth"), &four, &KeyMap::identity())
+    let e = ClassifierRecognizer::load(&fixture("bottleneck.pth"), &four, &KeyMap::identity(), &headless())
         .unwrap_err()
         .to_string();
     assert!(e.contains("5 output classes") && e.contains("lists 4"), "{e}");
@@ -240,7 +240,12 @@ fn classifier_checkpoint_and_class_list_must_agree() {
     std::fs::write(&dup, r#"["a","b","a","c","d"]"#).unwrap();
     let e = read_class_list(&dup).unwrap_err().to_string();
     assert!(e.contains("listed twice"), "{e}");
-    let e = ClassifierRecognizer::load(&fixture("bottleneck_os_tog.pth"), &four, &KeyMap::os_tog_nnet())
+    let e = ClassifierRecognizer::load(
+        &fixture("bottleneck_os_tog.pth"),
+        &four,
+        &KeyMap::os_tog_nnet(),
+        &headless(),
+    )
         .unwrap_err()
         .to_string();
     assert!(e.contains("no fc.weight"), "{e}");

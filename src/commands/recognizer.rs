@@ -10,6 +10,7 @@ use tog_engine::adapters::{
 };
 use tog_engine::pipeline::testing::MeanColourRecognizer;
 use tog_engine::stages::ObjectRecognizer;
+use tog_resnet::ResNetConfig;
 use tog_weights::{KeyMap, Resolver};
 
 /// Which object recogniser runs.
@@ -49,6 +50,11 @@ pub struct RecognizerArgs {
     /// `FROM=TO,FROM=TO` applied in order (an empty TO strips, e.g. `module.=`).
     #[arg(long, value_name = "SPEC")]
     pub key_map: Option<String>,
+    /// Architecture of --nnet-checkpoint / --classifier-checkpoint: resnet18, resnet34,
+    /// resnet50 (os_tog's and the default) or resnet101, or a JSON file with
+    /// tog-resnet's `ResNetConfig` fields (block, layers, widths, …).
+    #[arg(long, value_name = "NAME_OR_JSON", default_value = "resnet50")]
+    pub resnet_arch: String,
 }
 
 impl RecognizerArgs {
@@ -58,6 +64,20 @@ impl RecognizerArgs {
             Some("os-tog") => KeyMap::os_tog_nnet(),
             Some(spec) => KeyMap::parse(spec).context("--key-map")?,
         })
+    }
+
+    fn arch(&self) -> anyhow::Result<ResNetConfig> {
+        if let Some(cfg) = ResNetConfig::named(&self.resnet_arch) {
+            return Ok(cfg);
+        }
+        let path = std::path::Path::new(&self.resnet_arch);
+        if !path.is_file() {
+            bail!(
+                "--resnet-arch {:?}: not a preset (resnet18, resnet34, resnet50, resnet101) nor a JSON file",
+                self.resnet_arch
+            );
+        }
+        ResNetConfig::from_json_file(path).context("--resnet-arch")
     }
 
     /// Builds the chosen recogniser (`default` when `--recognizer` is absent);
@@ -97,7 +117,7 @@ impl RecognizerArgs {
                     || format!("N-net's ImageNet fallback `{NNET_IMAGENET_ID}`"),
                     |p| format!("the N-net checkpoint {}", p.display()),
                 );
-                let (rec, report) = NNetRecognizer::load(resolver, ckpt, &keys)
+                let (rec, report) = NNetRecognizer::load(resolver, ckpt, &keys, &self.arch()?)
                     .map_err(|e| hint_key_map(e.into(), &keys))
                     .with_context(|| format!("loading {what}"))?;
                 let id = ckpt.map_or(NNET_IMAGENET_ID.to_string(), |p| p.display().to_string());
@@ -112,7 +132,7 @@ impl RecognizerArgs {
                     );
                 };
                 let keys = self.key_map()?;
-                let (rec, report) = ClassifierRecognizer::load(ckpt, classes, &keys)
+                let (rec, report) = ClassifierRecognizer::load(ckpt, classes, &keys, &self.arch()?)
                     .map_err(|e| hint_key_map(e.into(), &keys))
                     .with_context(|| format!("loading the classifier {}", ckpt.display()))?;
                 weights.push(report_json(CLASSIFIER_NAME, &report));

@@ -101,16 +101,20 @@ impl NNetRecognizer {
         }
     }
 
-    /// Loads a trained N-net from `checkpoint` (ResNet-50 layout, any head is
-    /// ignored; `keys` renames its tensors, e.g. [`KeyMap::os_tog_nnet`]), or,
-    /// without one, torchvision's ImageNet ResNet-50 ([`NNET_IMAGENET_ID`])
-    /// through `resolver`.
+    /// Loads a trained N-net of architecture `arch` (os_tog: ResNet-50) from
+    /// `checkpoint` (any `fc` head is ignored; `keys` renames its tensors, e.g.
+    /// [`KeyMap::os_tog_nnet`]), or, without one, torchvision's ImageNet
+    /// ResNet-50 ([`NNET_IMAGENET_ID`], whatever `arch` says) through `resolver`.
     pub fn load(
         resolver: &Resolver,
         checkpoint: Option<&Path>,
         keys: &KeyMap,
+        arch: &ResNetConfig,
     ) -> Result<(Self, LoadReport)> {
-        let cfg = ResNetConfig::resnet50().with_classes(None);
+        let cfg = match checkpoint {
+            Some(_) => arch.clone().with_classes(None),
+            None => ResNetConfig::resnet50().with_classes(None),
+        };
         let (files, trained) = match checkpoint {
             Some(p) => (vec![p.to_path_buf()], true),
             None => {
@@ -270,12 +274,14 @@ impl ClassifierRecognizer {
         Self { classifier, index }
     }
 
-    /// Loads a ResNet-50 classifier from `checkpoint` with the class names in
+    /// Loads a classifier of architecture `arch` (its class count is taken
+    /// from the checkpoint's `fc`) from `checkpoint` with the class names in
     /// `classes_file`; errors when the checkpoint's head and the list disagree.
     pub fn load(
         checkpoint: &Path,
         classes_file: &Path,
         keys: &KeyMap,
+        arch: &ResNetConfig,
     ) -> Result<(Self, LoadReport)> {
         let classes = read_class_list(classes_file)?;
         let files = vec![checkpoint.to_path_buf()];
@@ -293,7 +299,7 @@ impl ClassifierRecognizer {
                 classes.len()
             )));
         }
-        let cfg = ResNetConfig::resnet50().with_classes(Some(n));
+        let cfg = arch.clone().with_classes(Some(n));
         let (net, report) = load_resnet(&files, keys, &cfg)?;
         let classifier = Classifier::new(net, classes).map_err(|e| stage_err(CLASSIFIER_NAME, e))?;
         Ok((Self::new(classifier), report))

@@ -73,7 +73,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let vb = VarBuilder::from_backend(Box::new(Random), DType::F32, Device::Cpu);
     let net = ResNet::new(&ResNetConfig::resnet50(), vb)?;
     let mut inputs: HashMap<&str, FeatureMap> = HashMap::new();
-    let mut make = |n: usize, h: usize, w: usize| -> Result<FeatureMap, Box<dyn std::error::Error>> {
+    let make = |n: usize, h: usize, w: usize| -> Result<FeatureMap, Box<dyn std::error::Error>> {
         let t = Tensor::randn(0f32, 1.0, (n, 3, h, w), &Device::Cpu)?;
         Ok(FeatureMap::from_nchw(&t)?)
     };
