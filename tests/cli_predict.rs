@@ -494,7 +494,9 @@ fn recognise_with(f: &Fixture, which: &str, extra: &[&str]) -> Output {
 }
 
 fn resnet_fixture(name: &str) -> String {
-    fixture_path(&format!("resnet/{name}")).display().to_string()
+    fixture_path(&format!("resnet/{name}"))
+        .display()
+        .to_string()
 }
 
 #[test]
@@ -505,16 +507,30 @@ fn nnet_runs_a_trained_checkpoint_with_os_tog_names() {
     let v = ok_json(&recognise_with(
         &f,
         "nnet",
-        &["--nnet-checkpoint", &ckpt, "--key-map", "os-tog", "--resnet-arch", &arch],
+        &[
+            "--nnet-checkpoint",
+            &ckpt,
+            "--key-map",
+            "os-tog",
+            "--resnet-arch",
+            &arch,
+        ],
     ));
     assert_eq!(v["stages"]["recognizer"], "nnet");
     let scores = f64s(&v["summary"]["recognition"]["scores"]);
     assert_eq!(scores.len(), 2);
-    assert!(scores.iter().all(|s| *s <= 0.0 && *s >= -2.0), "scores are −L2 distances of unit vectors: {scores:?}");
+    assert!(
+        scores.iter().all(|s| *s <= 0.0 && *s >= -2.0),
+        "scores are −L2 distances of unit vectors: {scores:?}"
+    );
     assert_eq!(v["weights"][0]["files"][0], ckpt.as_str());
     // Without the key map the names do not match: the error says which flag fixes it.
     fails_with(
-        &recognise_with(&f, "nnet", &["--nnet-checkpoint", &ckpt, "--resnet-arch", &arch]),
+        &recognise_with(
+            &f,
+            "nnet",
+            &["--nnet-checkpoint", &ckpt, "--resnet-arch", &arch],
+        ),
         &["conv1.weight", "--key-map os-tog"],
     );
 }
@@ -543,7 +559,14 @@ fn classifier_needs_matching_classes_and_reports_unknown_categories() {
         &recognise_with(
             &f,
             "classifier",
-            &["--classifier-checkpoint", &ckpt, "--classes", p(&four), "--resnet-arch", &arch],
+            &[
+                "--classifier-checkpoint",
+                &ckpt,
+                "--classes",
+                p(&four),
+                "--resnet-arch",
+                &arch,
+            ],
         ),
         &["5 output classes", "lists 4"],
     );
@@ -554,7 +577,14 @@ fn classifier_needs_matching_classes_and_reports_unknown_categories() {
     let v = ok_json(&recognise_with(
         &f,
         "classifier",
-        &["--classifier-checkpoint", &ckpt, "--classes", p(&known), "--resnet-arch", &arch],
+        &[
+            "--classifier-checkpoint",
+            &ckpt,
+            "--classes",
+            p(&known),
+            "--resnet-arch",
+            &arch,
+        ],
     ));
     assert_eq!(v["stages"]["recognizer"], "resnet-classifier");
     let scores = f64s(&v["summary"]["recognition"]["scores"]);
@@ -564,10 +594,20 @@ fn classifier_needs_matching_classes_and_reports_unknown_categories() {
     let v = ok_json(&recognise_with(
         &f,
         "classifier",
-        &["--classifier-checkpoint", &ckpt, "--classes", p(&unknown), "--resnet-arch", &arch],
+        &[
+            "--classifier-checkpoint",
+            &ckpt,
+            "--classes",
+            p(&unknown),
+            "--resnet-arch",
+            &arch,
+        ],
     ));
     assert_eq!(v["grasp"], Value::Null);
-    assert_eq!(v["diagnostics"][0]["code"], "recognizer_not_applicable", "{v}");
+    assert_eq!(
+        v["diagnostics"][0]["code"], "recognizer_not_applicable",
+        "{v}"
+    );
     // Flags of another recogniser are refused rather than ignored.
     fails_with(
         &recognise_with(&f, "mean-colour", &["--classes", p(&unknown)]),
@@ -587,7 +627,14 @@ fn an_unreadable_reference_image_is_an_error_naming_it() {
     let out = recognise_with(
         &f,
         "nnet",
-        &["--nnet-checkpoint", &ckpt, "--key-map", "os-tog", "--resnet-arch", &arch],
+        &[
+            "--nnet-checkpoint",
+            &ckpt,
+            "--key-map",
+            "os-tog",
+            "--resnet-arch",
+            &arch,
+        ],
     );
     fails_with(&out, &["hammer_01"]);
     assert!(out.stdout.is_empty());

@@ -54,7 +54,10 @@ fn os_tog_nnet() -> NNetRecognizer {
     )
     .unwrap();
     assert!(
-        report.unused.iter().all(|n| n.ends_with("num_batches_tracked")),
+        report
+            .unused
+            .iter()
+            .all(|n| n.ends_with("num_batches_tracked")),
         "{:?}",
         report.unused
     );
@@ -89,7 +92,9 @@ fn reference(i: usize) -> KbEntry {
         .unwrap()
         .to_luma8();
     let (w, h) = (image.width() as usize, image.height() as usize);
-    let object_mask = BitMask::from_fn(w, h, |x, y| mask_img.get_pixel(x as u32, y as u32).0[0] > 127);
+    let object_mask = BitMask::from_fn(w, h, |x, y| {
+        mask_img.get_pixel(x as u32, y as u32).0[0] > 127
+    });
     KbEntry {
         key: format!("ref_{i}"),
         category: if i == 0 { "disc".into() } else { "bar".into() },
@@ -107,11 +112,19 @@ fn reference(i: usize) -> KbEntry {
 fn engine_crops_and_reference_inputs_equal_os_togs_bytes() {
     let (_, _, crops) = scene();
     for (s, c) in crops.iter().enumerate() {
-        assert_eq!(c.image, png(&format!("nnet/scene_input_{s}.png")), "scene crop {s}");
+        assert_eq!(
+            c.image,
+            png(&format!("nnet/scene_input_{s}.png")),
+            "scene crop {s}"
+        );
     }
     for r in 0..2 {
         let got = NNetRecognizer::reference_input(&reference(r)).unwrap();
-        assert_eq!(got, png(&format!("nnet/ref_input_{r}.png")), "reference {r}");
+        assert_eq!(
+            got,
+            png(&format!("nnet/ref_input_{r}.png")),
+            "reference {r}"
+        );
     }
 }
 
@@ -163,9 +176,13 @@ fn os_tog_pth_and_safetensors_checkpoints_embed_identically() {
         b.prepare(&image, &segments, &crops).unwrap().per_segment
     );
     // Without the key map the os_tog names are not found: an error naming a tensor.
-    let e = load_resnet(&[fixture("bottleneck_os_tog.pth")], &KeyMap::identity(), &headless())
-        .unwrap_err()
-        .to_string();
+    let e = load_resnet(
+        &[fixture("bottleneck_os_tog.pth")],
+        &KeyMap::identity(),
+        &headless(),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("conv1.weight"), "{e}");
 }
 
@@ -175,7 +192,10 @@ fn reference_embeddings_are_cached_per_entry_and_content() {
     let mut entry = reference(0);
     let first = rec.reference_embedding(&entry).unwrap();
     let again = rec.reference_embedding(&entry).unwrap();
-    assert!(std::sync::Arc::ptr_eq(&first, &again), "second call must hit the cache");
+    assert!(
+        std::sync::Arc::ptr_eq(&first, &again),
+        "second call must hit the cache"
+    );
     assert_eq!(rec.cached_references(), 1);
     // The reference changed (e.g. the file was edited and the KB reloaded).
     entry.image.put_pixel(100, 80, image::Rgb([255, 0, 255]));
@@ -192,7 +212,10 @@ fn an_empty_reference_mask_is_a_clear_error() {
     let (image, segments, crops) = scene();
     let f = rec.prepare(&image, &segments, &crops).unwrap();
     let e = rec.score(&f, &entry).unwrap_err().to_string();
-    assert!(e.contains("ref_1") && e.contains("empty object mask"), "{e}");
+    assert!(
+        e.contains("ref_1") && e.contains("empty object mask"),
+        "{e}"
+    );
 }
 
 fn classes_file(dir: &std::path::Path, names: &[&str]) -> PathBuf {
@@ -232,10 +255,18 @@ fn classifier_probabilities_match_torchvision_softmax() {
 fn classifier_checkpoint_and_class_list_must_agree() {
     let tmp = tempfile::tempdir().unwrap();
     let four = classes_file(tmp.path(), &["a", "b", "c", "d"]);
-    let e = ClassifierRecognizer::load(&fixture("bottleneck.pth"), &four, &KeyMap::identity(), &headless())
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("5 output classes") && e.contains("lists 4"), "{e}");
+    let e = ClassifierRecognizer::load(
+        &fixture("bottleneck.pth"),
+        &four,
+        &KeyMap::identity(),
+        &headless(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("5 output classes") && e.contains("lists 4"),
+        "{e}"
+    );
     let dup = tmp.path().join("dup.json");
     std::fs::write(&dup, r#"["a","b","a","c","d"]"#).unwrap();
     let e = read_class_list(&dup).unwrap_err().to_string();
@@ -246,8 +277,8 @@ fn classifier_checkpoint_and_class_list_must_agree() {
         &KeyMap::os_tog_nnet(),
         &headless(),
     )
-        .unwrap_err()
-        .to_string();
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("no fc.weight"), "{e}");
 }
 
@@ -281,12 +312,15 @@ fn unknown_category_is_a_not_applicable_diagnostic_not_an_error() {
         ..PipelineConfig::default()
     });
     let scene = pipeline.prepare(image).unwrap();
-    let t = pipeline.query(&scene, &kb, "kettle_01", "transport").unwrap();
+    let t = pipeline
+        .query(&scene, &kb, "kettle_01", "transport")
+        .unwrap();
     assert!(t.grasp.is_none() && t.recognition.is_none());
     assert!(
         t.diagnostics
             .iter()
-            .any(|d| d.code == DiagnosticCode::RecognizerNotApplicable && d.message.contains("kettle")),
+            .any(|d| d.code == DiagnosticCode::RecognizerNotApplicable
+                && d.message.contains("kettle")),
         "{:?}",
         t.diagnostics
     );

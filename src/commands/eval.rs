@@ -112,9 +112,9 @@ pub fn run(args: EvalArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
             )?).context("opening the knowledge base")?;
             kb.set_tasks(opts.tasks.clone());
             let resolver = tog_weights::Resolver::new(global.weights_dir.clone());
-            let rec = args
-                .recognizer
-                .build(RecognizerArg::MeanColour, &resolver, &mut Vec::new())?;
+            let rec =
+                args.recognizer
+                    .build(RecognizerArg::MeanColour, &resolver, &mut Vec::new())?;
             let name = match rec.name() {
                 "mean-colour" => "gt-segments-baseline".to_string(),
                 other => format!("gt-segments-{other}"),

@@ -99,7 +99,10 @@ impl RecognizerArgs {
             unused("--nnet-checkpoint", self.nnet_checkpoint.is_some())?;
         }
         if which != RecognizerArg::Classifier {
-            unused("--classifier-checkpoint", self.classifier_checkpoint.is_some())?;
+            unused(
+                "--classifier-checkpoint",
+                self.classifier_checkpoint.is_some(),
+            )?;
             unused("--classes", self.classes.is_some())?;
         }
         Ok(match which {
@@ -125,7 +128,8 @@ impl RecognizerArgs {
                 Box::new(rec)
             }
             RecognizerArg::Classifier => {
-                let (Some(ckpt), Some(classes)) = (&self.classifier_checkpoint, &self.classes) else {
+                let (Some(ckpt), Some(classes)) = (&self.classifier_checkpoint, &self.classes)
+                else {
                     bail!(
                         "--recognizer classifier needs --classifier-checkpoint FILE (a trained ResNet-50) \
                          and --classes FILE (its class names in output order); no public Standard-TOG classifier exists"

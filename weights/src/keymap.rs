@@ -113,7 +113,10 @@ mod tests {
             m.apply("module.feature_extractor.model.4.0.conv1.weight"),
             "layer1.0.conv1.weight"
         );
-        assert_eq!(m.apply("feature_extractor.model.1.running_var"), "bn1.running_var");
+        assert_eq!(
+            m.apply("feature_extractor.model.1.running_var"),
+            "bn1.running_var"
+        );
         assert_eq!(
             m.apply("module.feature_extractor.model.7.2.bn3.bias"),
             "layer4.2.bn3.bias"

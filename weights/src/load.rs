@@ -136,7 +136,10 @@ pub fn load_safetensors<M>(
 /// `.bin`, `.ckpt`, `.tar`); everything else is read as safetensors.
 fn is_pickle(path: &Path) -> bool {
     matches!(
-        path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref(),
+        path.extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref(),
         Some("pth" | "pt" | "bin" | "ckpt" | "tar")
     )
 }

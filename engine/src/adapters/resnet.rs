@@ -82,12 +82,15 @@ pub fn checkpoint_classes(files: &[PathBuf], keys: &KeyMap) -> Result<Option<usi
     Ok(None)
 }
 
+/// Reference embeddings by (entry key, content hash).
+type ReferenceCache = HashMap<(String, u64), Arc<Vec<f32>>>;
+
 /// OS-TOG's one-shot recogniser over N-net embeddings.
 #[derive(Debug)]
 pub struct NNetRecognizer {
     nnet: NNet,
     name: &'static str,
-    cache: Mutex<HashMap<(String, u64), Arc<Vec<f32>>>>,
+    cache: Mutex<ReferenceCache>,
 }
 
 impl NNetRecognizer {
@@ -96,7 +99,11 @@ impl NNetRecognizer {
     pub fn new(nnet: NNet, trained: bool) -> Self {
         Self {
             nnet,
-            name: if trained { NNET_NAME } else { NNET_IMAGENET_NAME },
+            name: if trained {
+                NNET_NAME
+            } else {
+                NNET_IMAGENET_NAME
+            },
             cache: Mutex::new(HashMap::new()),
         }
     }
@@ -118,8 +125,11 @@ impl NNetRecognizer {
         let (files, trained) = match checkpoint {
             Some(p) => (vec![p.to_path_buf()], true),
             None => {
-                let entry = tog_weights::entry(NNET_IMAGENET_ID).map_err(|e| stage_err(NNET_NAME, e))?;
-                let files = resolver.resolve(entry).map_err(|e| stage_err(NNET_NAME, e))?;
+                let entry =
+                    tog_weights::entry(NNET_IMAGENET_ID).map_err(|e| stage_err(NNET_NAME, e))?;
+                let files = resolver
+                    .resolve(entry)
+                    .map_err(|e| stage_err(NNET_NAME, e))?;
                 (files.weights(), false)
             }
         };
@@ -301,7 +311,8 @@ impl ClassifierRecognizer {
         }
         let cfg = arch.clone().with_classes(Some(n));
         let (net, report) = load_resnet(&files, keys, &cfg)?;
-        let classifier = Classifier::new(net, classes).map_err(|e| stage_err(CLASSIFIER_NAME, e))?;
+        let classifier =
+            Classifier::new(net, classes).map_err(|e| stage_err(CLASSIFIER_NAME, e))?;
         Ok((Self::new(classifier), report))
     }
 

@@ -50,7 +50,8 @@ fn simd_path() -> &'static str {
         if std::arch::is_x86_feature_detected!("avx512f") {
             return "avx512f";
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             return "avx2+fma";
         }
     }
@@ -61,9 +62,11 @@ fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
         })
         .map_or(-1.0, |kib| kib / 1024.0)
 }
@@ -95,14 +98,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ),
             "mem" => format!("{{\"peak_rss_mib\":{:.1}}}", peak_rss_mib()),
             case => {
-                let x = inputs.get(case).ok_or_else(|| format!("unknown case {case:?}"))?;
+                let x = inputs
+                    .get(case)
+                    .ok_or_else(|| format!("unknown case {case:?}"))?;
                 let t = Instant::now();
                 if case.starts_with("pyramid") {
                     std::hint::black_box(net.pyramid(x)?);
                 } else {
                     std::hint::black_box(net.pooled(x)?);
                 }
-                format!("{{\"case\":\"{case}\",\"s\":{:.6}}}", t.elapsed().as_secs_f64())
+                format!(
+                    "{{\"case\":\"{case}\",\"s\":{:.6}}}",
+                    t.elapsed().as_secs_f64()
+                )
             }
         };
         let mut o = stdout.lock();

@@ -158,10 +158,7 @@ impl ResNet {
         }
         if x.height < 1 || x.width < 1 || x.batch == 0 {
             return Err(ResNetError::Input {
-                message: format!(
-                    "empty input batch {}x{}x{}",
-                    x.batch, x.height, x.width
-                ),
+                message: format!("empty input batch {}x{}x{}", x.batch, x.height, x.width),
             });
         }
         Ok(())
@@ -224,7 +221,10 @@ impl ResNet {
             });
         }
         let out = fc.forward(&flat, pooled.len())?;
-        Ok(out.chunks_exact(fc.out_dim()).map(<[f32]>::to_vec).collect())
+        Ok(out
+            .chunks_exact(fc.out_dim())
+            .map(<[f32]>::to_vec)
+            .collect())
     }
 
     /// Logits of a normalised batch.

@@ -71,7 +71,11 @@ pub fn resize_bilinear(image: &RgbImage, width: u32, height: u32) -> Result<RgbI
 
 /// Scales `v` to unit L2 norm (`torch.nn.functional.normalize`, eps 1e-12).
 pub fn l2_normalise(v: &mut [f32]) {
-    let norm = v.iter().map(|x| f64::from(*x) * f64::from(*x)).sum::<f64>().sqrt();
+    let norm = v
+        .iter()
+        .map(|x| f64::from(*x) * f64::from(*x))
+        .sum::<f64>()
+        .sqrt();
     let d = norm.max(1e-12) as f32;
     for x in v {
         *x /= d;

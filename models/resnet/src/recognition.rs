@@ -117,7 +117,10 @@ impl Classifier {
 /// Numerically stable softmax (f64 inside, as a reference within 1 ulp of f32).
 pub fn softmax(logits: &[f32]) -> Vec<f32> {
     let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let e: Vec<f64> = logits.iter().map(|v| (f64::from(*v) - f64::from(m)).exp()).collect();
+    let e: Vec<f64> = logits
+        .iter()
+        .map(|v| (f64::from(*v) - f64::from(m)).exp())
+        .collect();
     let s: f64 = e.iter().sum();
     e.iter().map(|v| (v / s) as f32).collect()
 }

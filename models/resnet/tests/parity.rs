@@ -1,6 +1,8 @@
 //! torchvision parity of tog-resnet on tiny random networks
 //! (tests/fixtures/resnet, made by tools/parity/resnet.py).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor};
@@ -87,7 +89,9 @@ fn pth_and_safetensors_give_the_same_network() {
 }
 
 /// Hands out zero tensors of the requested shape and records every request.
-struct Recorder(std::sync::Arc<std::sync::Mutex<Vec<(String, Vec<usize>)>>>);
+type Requests = std::sync::Arc<std::sync::Mutex<Vec<(String, Vec<usize>)>>>;
+
+struct Recorder(Requests);
 
 impl candle_nn::var_builder::SimpleBackend for Recorder {
     fn get(
@@ -98,7 +102,10 @@ impl candle_nn::var_builder::SimpleBackend for Recorder {
         dtype: DType,
         dev: &Device,
     ) -> candle_core::Result<Tensor> {
-        self.0.lock().unwrap().push((name.to_string(), s.dims().to_vec()));
+        self.0
+            .lock()
+            .unwrap()
+            .push((name.to_string(), s.dims().to_vec()));
         Tensor::zeros(s, dtype, dev)
     }
     fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
@@ -128,8 +135,13 @@ fn full_size_presets_read_exactly_torchvisions_tensors() {
             .collect();
         for headless in [false, true] {
             let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-            let vb = VarBuilder::from_backend(Box::new(Recorder(log.clone())), DType::F32, Device::Cpu);
-            let cfg = if headless { cfg.clone().with_classes(None) } else { cfg.clone() };
+            let vb =
+                VarBuilder::from_backend(Box::new(Recorder(log.clone())), DType::F32, Device::Cpu);
+            let cfg = if headless {
+                cfg.clone().with_classes(None)
+            } else {
+                cfg.clone()
+            };
             ResNet::new(&cfg, vb).unwrap();
             let got: std::collections::BTreeMap<String, Vec<usize>> =
                 log.lock().unwrap().iter().cloned().collect();
@@ -139,7 +151,11 @@ fn full_size_presets_read_exactly_torchvisions_tensors() {
                 .map(|(k, v)| (k.clone(), v.clone()))
                 .collect();
             assert_eq!(got, expected, "{name} (headless: {headless})");
-            assert_eq!(log.lock().unwrap().len(), expected.len(), "{name}: a tensor was read twice");
+            assert_eq!(
+                log.lock().unwrap().len(),
+                expected.len(),
+                "{name}: a tensor was read twice"
+            );
         }
     }
 }
@@ -153,10 +169,20 @@ fn bad_inputs_are_errors() {
     // 1x1 input still runs (every stage floors to at least one pixel).
     assert!(net.pooled(&FeatureMap::zeros(1, 1, 1, 3)).is_ok());
     let headless = ResNet::new(
-        &ResNetConfig::from_json_file(fixture("basic.json")).unwrap().with_classes(None),
-        VarBuilder::from_tensors(load_fixture(fixture("basic.safetensors")), DType::F32, &Device::Cpu),
+        &ResNetConfig::from_json_file(fixture("basic.json"))
+            .unwrap()
+            .with_classes(None),
+        VarBuilder::from_tensors(
+            load_fixture(fixture("basic.safetensors")),
+            DType::F32,
+            &Device::Cpu,
+        ),
     )
     .unwrap();
     let pooled = headless.pooled(&FeatureMap::zeros(1, 16, 16, 3)).unwrap();
-    assert!(headless.head(&pooled).unwrap_err().to_string().contains("without a classifier head"));
+    assert!(headless
+        .head(&pooled)
+        .unwrap_err()
+        .to_string()
+        .contains("without a classifier head"));
 }

@@ -76,8 +76,20 @@ impl ConvSpec {
             (n + 2 * p).checked_sub(span).map(|r| r / s + 1)
         };
         match (
-            dim(h, self.kernel.0, self.stride.0, self.padding.0, self.dilation.0),
-            dim(w, self.kernel.1, self.stride.1, self.padding.1, self.dilation.1),
+            dim(
+                h,
+                self.kernel.0,
+                self.stride.0,
+                self.padding.0,
+                self.dilation.0,
+            ),
+            dim(
+                w,
+                self.kernel.1,
+                self.stride.1,
+                self.padding.1,
+                self.dilation.1,
+            ),
         ) {
             (Some(oh), Some(ow)) => Ok((oh, ow)),
             _ => bail!(
@@ -160,10 +172,7 @@ impl Conv2d {
     /// Loads `weight` (and `bias` when `with_bias`) from `vb`, PyTorch layout.
     pub fn load(spec: ConvSpec, with_bias: bool, vb: VarBuilder) -> Result<Self> {
         let (kh, kw) = spec.kernel;
-        let w = to_vec(&vb.get(
-            (spec.out_channels, spec.in_channels, kh, kw),
-            "weight",
-        )?)?;
+        let w = to_vec(&vb.get((spec.out_channels, spec.in_channels, kh, kw), "weight")?)?;
         let b = if with_bias {
             Some(to_vec(&vb.get(spec.out_channels, "bias")?)?)
         } else {
@@ -275,31 +284,32 @@ impl Conv2d {
         let threads = rayon::current_num_threads();
         let rhs = MatRef::row_major(&self.weight, k, n_out);
         let geometry = PatchGeometry::new(s, x, ow, oh);
-        let run_tile = |buf: &mut Vec<f32>, t: usize, dst: &mut [f32], gemm: Threads| -> Result<()> {
-            let row0 = t * tile_rows;
-            let rows = dst.len() / n_out;
-            for (r, d) in dst.chunks_exact_mut(n_out).enumerate() {
-                d.copy_from_slice(&self.bias);
-                if let Some(res) = residual {
-                    let o = (row0 + r) * n_out;
-                    for (v, a) in d.iter_mut().zip(&res.data[o..o + n_out]) {
-                        *v += a;
+        let run_tile =
+            |buf: &mut Vec<f32>, t: usize, dst: &mut [f32], gemm: Threads| -> Result<()> {
+                let row0 = t * tile_rows;
+                let rows = dst.len() / n_out;
+                for (r, d) in dst.chunks_exact_mut(n_out).enumerate() {
+                    d.copy_from_slice(&self.bias);
+                    if let Some(res) = residual {
+                        let o = (row0 + r) * n_out;
+                        for (v, a) in d.iter_mut().zip(&res.data[o..o + n_out]) {
+                            *v += a;
+                        }
                     }
                 }
-            }
-            let lhs = if direct {
-                MatRef::row_major(&x.data[row0 * k..(row0 + rows) * k], rows, k)
-            } else {
-                buf.resize(rows * k, 0.0);
-                geometry.fill(&x.data, row0, rows, &mut buf[..rows * k]);
-                MatRef::row_major(&buf[..rows * k], rows, k)
+                let lhs = if direct {
+                    MatRef::row_major(&x.data[row0 * k..(row0 + rows) * k], rows, k)
+                } else {
+                    buf.resize(rows * k, 0.0);
+                    geometry.fill(&x.data, row0, rows, &mut buf[..rows * k]);
+                    MatRef::row_major(&buf[..rows * k], rows, k)
+                };
+                matmul(dst, n_out, true, lhs, rhs, gemm)?;
+                if act == Activation::Relu {
+                    relu(dst);
+                }
+                Ok(())
             };
-            matmul(dst, n_out, true, lhs, rhs, gemm)?;
-            if act == Activation::Relu {
-                relu(dst);
-            }
-            Ok(())
-        };
         if tiles >= 2 * threads && threads > 1 {
             out.data
                 .par_chunks_mut(tile_rows * n_out)
@@ -371,8 +381,8 @@ impl PatchGeometry {
             let image = n * self.in_h * self.in_w * cin;
             for ky in 0..self.kh {
                 let row = &mut patch[ky * self.kw * cin..(ky + 1) * self.kw * cin];
-                let iy = (oy * self.stride.0 + ky * self.dilation.0) as isize
-                    - self.padding.0 as isize;
+                let iy =
+                    (oy * self.stride.0 + ky * self.dilation.0) as isize - self.padding.0 as isize;
                 if iy < 0 || iy >= self.in_h as isize {
                     row.fill(0.0);
                     continue;
@@ -428,11 +438,16 @@ mod tests {
                                         - spec.padding.0 as isize;
                                     let ix = (ox * spec.stride.1 + kx * spec.dilation.1) as isize
                                         - spec.padding.1 as isize;
-                                    if iy < 0 || ix < 0 || iy >= x.height as isize || ix >= x.width as isize {
+                                    if iy < 0
+                                        || ix < 0
+                                        || iy >= x.height as isize
+                                        || ix >= x.width as isize
+                                    {
                                         continue;
                                     }
                                     let v = x.pixel(n, iy as usize, ix as usize)[c];
-                                    acc += f64::from(v) * f64::from(w[((o * cin + c) * kh + ky) * kw + kx]);
+                                    acc += f64::from(v)
+                                        * f64::from(w[((o * cin + c) * kh + ky) * kw + kx]);
                                 }
                             }
                         }
@@ -457,20 +472,36 @@ mod tests {
     }
 
     fn check(spec: ConvSpec, batch: usize, h: usize, w: usize) {
-        let x = FeatureMap::from_nhwc(values(batch * h * w * spec.in_channels, 1), batch, h, w, spec.in_channels)
-            .unwrap();
+        let x = FeatureMap::from_nhwc(
+            values(batch * h * w * spec.in_channels, 1),
+            batch,
+            h,
+            w,
+            spec.in_channels,
+        )
+        .unwrap();
         let wt = values(spec.out_channels * spec.patch_len(), 2);
         let b = values(spec.out_channels, 3);
         let conv = Conv2d::from_torch(spec, &wt, Some(&b)).unwrap();
         let want = naive(&spec, &wt, &b, &x);
         let got = conv.forward(&x, Activation::Identity, None).unwrap();
-        assert_eq!((got.height, got.width), (want.height, want.width), "{spec:?}");
+        assert_eq!(
+            (got.height, got.width),
+            (want.height, want.width),
+            "{spec:?}"
+        );
         for (g, e) in got.data.iter().zip(&want.data) {
             assert!((g - e).abs() < 1e-4, "{spec:?}: {g} vs {e}");
         }
         // Residual + ReLU fused = ReLU(conv + residual).
-        let res = FeatureMap::from_nhwc(values(want.data.len(), 4), batch, want.height, want.width, spec.out_channels)
-            .unwrap();
+        let res = FeatureMap::from_nhwc(
+            values(want.data.len(), 4),
+            batch,
+            want.height,
+            want.width,
+            spec.out_channels,
+        )
+        .unwrap();
         let fused = conv.forward(&x, Activation::Relu, Some(&res)).unwrap();
         for ((f, e), r) in fused.data.iter().zip(&want.data).zip(&res.data) {
             assert!((f - (e + r).max(0.0)).abs() < 1e-4);
@@ -488,7 +519,7 @@ mod tests {
         dil.dilation = (2, 2);
         check(dil, 1, 8, 9);
         check(ConvSpec::new(4, 6, 3).padding(1), 1, 1, 1); // every tap but the centre is padding
-        // Many tiles: the parallel path (tiles >= 2 x threads).
+                                                           // Many tiles: the parallel path (tiles >= 2 x threads).
         check(ConvSpec::new(8, 16, 3).padding(1), 2, 40, 37);
     }
 
@@ -497,13 +528,19 @@ mod tests {
         let spec = ConvSpec::new(2, 3, 1);
         let wt = values(6, 5);
         let mut conv = Conv2d::from_torch(spec, &wt, None).unwrap();
-        let (g, be, m, v) = ([1.5, 0.5, 2.0], [0.1, -0.2, 0.3], [0.2, -0.1, 0.0], [0.5, 2.0, 1.0]);
+        let (g, be, m, v) = (
+            [1.5, 0.5, 2.0],
+            [0.1, -0.2, 0.3],
+            [0.2, -0.1, 0.0],
+            [0.5, 2.0, 1.0],
+        );
         conv.fold_batch_norm(&g, &be, &m, &v, 1e-5).unwrap();
         let x = FeatureMap::from_nhwc(vec![0.3, -0.7], 1, 1, 1, 2).unwrap();
         let y = conv.forward(&x, Activation::Identity, None).unwrap();
         for o in 0..3 {
             let z = f64::from(wt[o * 2]) * 0.3 + f64::from(wt[o * 2 + 1]) * -0.7;
-            let want = (z - f64::from(m[o])) * f64::from(g[o]) / (f64::from(v[o]) + 1e-5).sqrt() + f64::from(be[o]);
+            let want = (z - f64::from(m[o])) * f64::from(g[o]) / (f64::from(v[o]) + 1e-5).sqrt()
+                + f64::from(be[o]);
             assert!((f64::from(y.data[o]) - want).abs() < 1e-6);
         }
         assert!(conv.fold_batch_norm(&g[..2], &be, &m, &v, 1e-5).is_err());
@@ -512,10 +549,16 @@ mod tests {
     #[test]
     fn bad_shapes_are_errors() {
         let conv = Conv2d::from_torch(ConvSpec::new(3, 2, 3), &[0.0; 54], None).unwrap();
-        assert!(conv.forward(&FeatureMap::zeros(1, 5, 5, 4), Activation::Identity, None).is_err());
-        assert!(conv.forward(&FeatureMap::zeros(1, 2, 2, 3), Activation::Identity, None).is_err());
+        assert!(conv
+            .forward(&FeatureMap::zeros(1, 5, 5, 4), Activation::Identity, None)
+            .is_err());
+        assert!(conv
+            .forward(&FeatureMap::zeros(1, 2, 2, 3), Activation::Identity, None)
+            .is_err());
         assert!(Conv2d::from_torch(ConvSpec::new(3, 2, 3), &[0.0; 53], None).is_err());
         let res = FeatureMap::zeros(1, 2, 2, 2);
-        assert!(conv.forward(&FeatureMap::zeros(1, 5, 5, 3), Activation::Relu, Some(&res)).is_err());
+        assert!(conv
+            .forward(&FeatureMap::zeros(1, 5, 5, 3), Activation::Relu, Some(&res))
+            .is_err());
     }
 }

@@ -16,7 +16,11 @@ pub fn max_pool2d(
     if kernel == 0 || stride == 0 || 2 * padding > kernel {
         bail!("max pool: kernel {kernel}, stride {stride}, padding {padding} is not a valid pool");
     }
-    let out_dim = |n: usize| (n + 2 * padding).checked_sub(kernel).map(|r| r / stride + 1);
+    let out_dim = |n: usize| {
+        (n + 2 * padding)
+            .checked_sub(kernel)
+            .map(|r| r / stride + 1)
+    };
     let (Some(oh), Some(ow)) = (out_dim(x.height), out_dim(x.width)) else {
         bail!(
             "max pool: input {}x{} is smaller than the kernel {kernel}",
@@ -38,7 +42,8 @@ pub fn max_pool2d(
             let ys = y0.max(0) as usize..((y0 + kernel as isize).min(x.height as isize)) as usize;
             for (ox, cell) in dst.chunks_exact_mut(c).enumerate() {
                 let x0 = (ox * stride) as isize - padding as isize;
-                let xs = x0.max(0) as usize..((x0 + kernel as isize).min(x.width as isize)) as usize;
+                let xs =
+                    x0.max(0) as usize..((x0 + kernel as isize).min(x.width as isize)) as usize;
                 cell.fill(f32::NEG_INFINITY);
                 for y in ys.clone() {
                     for xx in xs.clone() {
@@ -76,7 +81,9 @@ pub fn global_avg_pool(x: &FeatureMap) -> Vec<Vec<f32>> {
                     *a += f64::from(*v);
                 }
             }
-            acc.iter().map(|a| (a / plane.max(1) as f64) as f32).collect()
+            acc.iter()
+                .map(|a| (a / plane.max(1) as f64) as f32)
+                .collect()
         })
         .collect()
 }
@@ -88,7 +95,8 @@ mod tests {
     #[test]
     fn max_pool_matches_a_hand_computed_case_with_padding() {
         // 1x3x3x1: values 0..9; 3x3 stride 2 pad 1 → 2x2
-        let x = FeatureMap::from_nhwc((0..9).map(|v| v as f32 - 4.0).collect(), 1, 3, 3, 1).unwrap();
+        let x =
+            FeatureMap::from_nhwc((0..9).map(|v| v as f32 - 4.0).collect(), 1, 3, 3, 1).unwrap();
         let y = max_pool2d(&x, 3, 2, 1).unwrap();
         assert_eq!((y.height, y.width), (2, 2));
         assert_eq!(y.data, vec![0.0, 1.0, 3.0, 4.0]);
