@@ -16,7 +16,9 @@ Writes descriptor_kmeans.safetensors:
   km_x (240, 16) L2-normalised rows in 6 noisy directions, km_init (6, 16),
   km_centroids (6, 16) L2-normalised final centroids, km_labels (240,) int64
   (predict with the final centroids), and the same for an init with a
-  duplicated row (km2_*: one cluster ends empty -> zero centroid).
+  duplicated row (km2_*: one cluster ends empty -> zero centroid);
+  lanczos_src (90, 120, 3) uint8 and PIL LANCZOS resizes of it to 77x58
+  (lanczos_down) and 341x256 (lanczos_up).
 """
 import argparse
 import os
@@ -66,6 +68,17 @@ def main():
         out[f"{tag}_init"] = init
         out[f"{tag}_centroids"] = cents.contiguous()
         out[f"{tag}_labels"] = labels.to(torch.int64)
+    # AffCorrs loads images at 256 short side with PIL's LANCZOS (ANTIALIAS): a
+    # photo-like random image down- and up-sampled.
+    from PIL import Image
+    rng = np.random.default_rng(5)
+    base = rng.integers(0, 256, (9, 12, 3), dtype=np.uint8)
+    img = Image.fromarray(base).resize((120, 90), Image.BILINEAR)
+    arr = np.asarray(img).astype(np.int16) + rng.integers(-20, 21, (90, 120, 3))
+    img = Image.fromarray(np.clip(arr, 0, 255).astype(np.uint8))
+    out["lanczos_src"] = torch.from_numpy(np.asarray(img).copy())
+    out["lanczos_down"] = torch.from_numpy(np.asarray(img.resize((77, 58), Image.LANCZOS)).copy())
+    out["lanczos_up"] = torch.from_numpy(np.asarray(img.resize((341, 256), Image.LANCZOS)).copy())
     os.makedirs(OUT, exist_ok=True)
     save_file(out, os.path.join(OUT, "descriptor_kmeans.safetensors"))
     print({k: tuple(v.shape) for k, v in out.items()})

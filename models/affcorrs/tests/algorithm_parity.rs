@@ -104,3 +104,20 @@ fn degenerate_inputs_are_errors_or_defined() {
     let km = cosine_kmeans(&[0.0; 8], 2, &KMeansConfig::new(2), None).unwrap();
     assert!(km.centroids.iter().all(|v| v.is_finite()));
 }
+
+#[test]
+fn lanczos_loading_is_pillow_exact() {
+    let f = fixture();
+    let src = f["lanczos_src"]
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<u8>()
+        .unwrap();
+    for (key, w, h) in [("lanczos_down", 77, 58), ("lanczos_up", 341, 256)] {
+        let want = f[key].flatten_all().unwrap().to_vec1::<u8>().unwrap();
+        let got =
+            tog_nn::resize::resize_u8(&src, 120, 90, 3, w, h, tog_nn::resize::Filter::Lanczos)
+                .unwrap();
+        assert_eq!(got, want, "{key}");
+    }
+}

@@ -1,13 +1,14 @@
 //! Resizing of 8-bit images, bit-exact with Pillow's `Image.resize(…,
-//! BICUBIC | BILINEAR)`.
+//! BICUBIC | BILINEAR | LANCZOS)`.
 //!
 //! Pillow resamples in two separable passes (horizontal, then vertical), each
-//! a convolution with the filter (cubic with a = −0.5, support 2; or the
-//! triangle, support 1) whose support is stretched by the downscale factor
+//! a convolution with the filter (cubic with a = −0.5, support 2; the
+//! triangle, support 1; or Lanczos-3, support 3) whose support is stretched by the downscale factor
 //! (antialiasing), with weights normalised per output pixel, converted to
 //! 22-bit fixed point, and the result rounded and clamped to `0..=255`
 //! between the passes. CLIP's OpenAI preprocessing (bicubic) and SAM's
-//! `ResizeLongestSide` (bilinear) both go through exactly this path.
+//! `ResizeLongestSide` (bilinear) both go through exactly this path, and so
+//! does AffCorrs' loading at 256 short side (Lanczos).
 
 use candle_core::{bail, Result};
 
@@ -20,6 +21,8 @@ pub enum Filter {
     Bilinear,
     /// `Image.BICUBIC`: the cubic filter with a = −0.5, support 2.
     Bicubic,
+    /// `Image.LANCZOS` (`ANTIALIAS`): `sinc(x)·sinc(x/3)`, support 3.
+    Lanczos,
 }
 
 impl Filter {
@@ -27,6 +30,7 @@ impl Filter {
         match self {
             Filter::Bilinear => 1.0,
             Filter::Bicubic => 2.0,
+            Filter::Lanczos => 3.0,
         }
     }
 
@@ -41,7 +45,23 @@ impl Filter {
                 }
             }
             Filter::Bicubic => cubic(x),
+            Filter::Lanczos => {
+                if (-3.0..3.0).contains(&x) {
+                    sinc(x) * sinc(x / 3.0)
+                } else {
+                    0.0
+                }
+            }
         }
+    }
+}
+
+fn sinc(x: f64) -> f64 {
+    if x == 0.0 {
+        1.0
+    } else {
+        let px = x * std::f64::consts::PI;
+        px.sin() / px
     }
 }
 
