@@ -19,6 +19,12 @@ Writes descriptor_kmeans.safetensors:
   duplicated row (km2_*: one cluster ends empty -> zero centroid);
   lanczos_src (90, 120, 3) uint8 and PIL LANCZOS resizes of it to 77x58
   (lanczos_down) and 341x256 (lanczos_up).
+
+and matching.safetensors (see `matching`): AffCorrs_V1's clustering and
+part scores on synthetic descriptors (source 12x14, target 20x22, dim 24, two
+parts, N_Kq 4, N_Kt 12, N_Kt_bg 6; needs scikit-image,
+pytorch-metric-learning, faiss-cpu, opencv and matplotlib for the module's
+imports).
 """
 import argparse
 import os
@@ -81,6 +87,78 @@ def main():
     out["lanczos_up"] = torch.from_numpy(np.asarray(img.resize((341, 256), Image.LANCZOS)).copy())
     os.makedirs(OUT, exist_ok=True)
     save_file(out, os.path.join(OUT, "descriptor_kmeans.safetensors"))
+    print({k: tuple(v.shape) for k, v in out.items()})
+    matching(a.affcorrs_src)
+
+
+def matching(src):
+    """AffCorrs_V1's clustering and part matching on given descriptors.
+
+    The model object is made without its ViT (descriptors, grids and masks are
+    set directly), its k-means start from the first k rows (fast_pytorch_kmeans
+    is called with centroids=X[:k]), `.cuda()` is a no-op on this CPU machine,
+    and the CRF call is replaced by one that records its unary input: the
+    fixture holds the reference's patch-level score and constant maps.
+    """
+    sys.path.insert(0, src)
+    import fast_pytorch_kmeans
+    torch.Tensor.cuda = lambda self, *a, **k: self
+    orig = fast_pytorch_kmeans.KMeans.fit_predict
+
+    def first_rows(self, X, centroids=None):
+        return orig(self, X, centroids=X[: self.n_clusters].clone() if centroids is None else centroids)
+
+    fast_pytorch_kmeans.KMeans.fit_predict = first_rows
+    import models.aff_corrs as ac
+    from pytorch_metric_learning import distances
+
+    captured = []
+
+    def fake_crf(img, unary, nps, parts, load_size):
+        captured.append(np.array(unary, dtype=np.float32))
+        return np.zeros(nps, dtype=np.int64)
+
+    ac.CRF = fake_crf
+    torch.manual_seed(21)
+    dim, (sh, sw), (th, tw) = 24, (12, 14), (20, 22)
+    protos = torch.nn.functional.normalize(torch.randn(5, dim), dim=-1)
+
+    def grid(h, w, layout):
+        d = protos[layout.flatten()] + 0.3 * torch.randn(h * w, dim)
+        return d
+
+    ys, xs = np.mgrid[0:sh, 0:sw]
+    src_layout = np.where(xs < 7, 1, 2) * ((ys > 2) & (ys < 10)) + 0  # part 1 left, part 2 right, 0 bg
+    ys, xs = np.mgrid[0:th, 0:tw]
+    obj = (ys > 3) & (ys < 17) & (xs > 2) & (xs < 19)
+    tgt_layout = np.where(xs < 11, 2, 1) * obj + np.where(obj, 0, 3 + (ys % 2))  # mirrored parts, 2 bg kinds
+    src = grid(sh, sw, src_layout)
+    tgt = grid(th, tw, tgt_layout)
+    parts = [src_layout == 1, src_layout == 2]
+    m = ac.AffCorrs_V1.__new__(ac.AffCorrs_V1)
+    m.args = {"elbow": 0.975}
+    m.d_fn = distances.CosineSimilarity()
+    m.src_descs = src[None, None]
+    m.src_num_patches = (sh, sw)
+    m.src_query_parts = parts
+    m.tgt_descs = tgt[None, None]
+    m.tgt_num_patches = (th, tw)
+    m.tgt_saliency_mask = obj
+    m.tgt_img_batch = torch.zeros(1, 3, th, tw)
+    m.tgt_img_resized = None
+    m.tgt_load_size = (th, tw)
+    m.generate_source_clusters(N_Kq=4)
+    m.generate_target_clusters(N_Kt=12, N_Kt_bg=6)
+    m.find_part_correspondences()
+    out = {
+        "src": src, "tgt": tgt,
+        "parts": torch.from_numpy(np.stack(parts).astype(np.uint8)),
+        "fg": torch.from_numpy(obj.astype(np.uint8)),
+        "assignment": m.K_target_mapped.to(torch.int64).reshape(-1),
+        "score": torch.from_numpy(np.stack([c[..., 0] for c in captured])),
+        "not_part": torch.from_numpy(np.stack([c[..., 1] for c in captured])),
+    }
+    save_file({k: v.contiguous() for k, v in out.items()}, os.path.join(OUT, "matching.safetensors"))
     print({k: tuple(v.shape) for k, v in out.items()})
 
 

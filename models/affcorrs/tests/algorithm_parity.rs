@@ -121,3 +121,79 @@ fn lanczos_loading_is_pillow_exact() {
         assert_eq!(got, want, "{key}");
     }
 }
+
+/// AffCorrs_V1's clustering and part scores (the CRF's unary maps) on given
+/// descriptors, both sides' k-means started from the first k rows.
+#[test]
+fn part_matching_equals_affcorrs_v1() {
+    use tog_affcorrs::matching::{part_scores, target_clusters, GridDescriptors, MatchConfig};
+    let f = load_fixture(fixture_path(
+        env!("CARGO_MANIFEST_DIR"),
+        "affcorrs/matching.safetensors",
+    ));
+    let src = flat(&f["src"]);
+    let tgt = flat(&f["tgt"]);
+    let as_bools = |t: &candle_core::Tensor| -> Vec<bool> {
+        t.flatten_all()
+            .unwrap()
+            .to_vec1::<u8>()
+            .unwrap()
+            .into_iter()
+            .map(|v| v != 0)
+            .collect()
+    };
+    let parts_all = as_bools(&f["parts"]);
+    let parts: Vec<Vec<bool>> = parts_all.chunks(12 * 14).map(<[bool]>::to_vec).collect();
+    let fg = as_bools(&f["fg"]);
+    let cfg = MatchConfig {
+        n_kq: 4,
+        n_kt: 12,
+        n_kt_bg: 6,
+        first_rows_init: true,
+        ..MatchConfig::default()
+    };
+    let target = GridDescriptors {
+        data: &tgt,
+        rows: 20,
+        cols: 22,
+        dim: 24,
+    };
+    let source = GridDescriptors {
+        data: &src,
+        rows: 12,
+        cols: 14,
+        dim: 24,
+    };
+    let clusters = target_clusters(&target, &fg, &cfg).unwrap();
+    let want: Vec<usize> = f["assignment"]
+        .to_vec1::<i64>()
+        .unwrap()
+        .into_iter()
+        .map(|v| v as usize)
+        .collect();
+    assert_eq!(clusters.assignment, want, "target patch → cluster");
+    let scores = part_scores(&source, &parts, &clusters, &cfg).unwrap();
+    let want_score = flat(&f["score"]);
+    let want_const = flat(&f["not_part"]);
+    for (k, s) in scores.iter().enumerate() {
+        let d = max_abs(&s.score, &want_score[k * 440..(k + 1) * 440]);
+        assert!(d <= 1e-5, "part {k}: scores differ by {d}");
+        assert!(want_const[k * 440..(k + 1) * 440]
+            .iter()
+            .all(|v| (v - s.not_part).abs() < 1e-7));
+        assert!(s.diagnostics.is_empty(), "{:?}", s.diagnostics);
+    }
+    // A part that covers no patch: an empty region with a diagnostic, no NaN.
+    let none = vec![vec![false; 12 * 14]];
+    let s = part_scores(&source, &none, &clusters, &cfg).unwrap();
+    assert!(s[0].score.iter().all(|v| *v == 0.0) && !s[0].diagnostics.is_empty());
+    // Fewer foreground patches than clusters: defined, with a diagnostic.
+    let mut few = vec![false; 440];
+    few[100] = true;
+    let c = target_clusters(&target, &few, &cfg).unwrap();
+    assert!(!c.diagnostics.is_empty());
+    assert!(part_scores(&source, &parts, &c, &cfg)
+        .unwrap()
+        .iter()
+        .all(|p| p.score.iter().all(|v| v.is_finite())));
+}
