@@ -246,10 +246,10 @@ fn request(src: &Path, key: &str) -> AddRequest {
     AddRequest {
         key: key.to_string(),
         image: rgb(src, "in/image.png", W, H),
-        mask: mask(src, "in/mask.png", W, H, [3, 3, 9, 9]),
+        mask: mask(src, "in/mask.png", W, H, [3, 3, 9, 9]).into(),
         affordances: vec![(
             "grasp".to_string(),
-            mask(src, "in/grasp.png", W, H, [3, 3, 5, 9]),
+            mask(src, "in/grasp.png", W, H, [3, 3, 5, 9]).into(),
         )],
         grasps: vec![[4.0, 5.0, 6.0, 2.0, 0.5]],
         description: "a red mug".to_string(),
@@ -299,11 +299,11 @@ fn a_rejected_add_changes_nothing() {
     let mut bad = request(tmp.path(), "hammer_04"); // duplicate key
     bad.affordances.push((
         "paint".into(),
-        mask(tmp.path(), "in/p.png", W, H, [0, 0, 0, 0]),
+        mask(tmp.path(), "in/p.png", W, H, [0, 0, 0, 0]).into(),
     ));
     bad.affordances.push((
         "wobble".into(),
-        mask(tmp.path(), "in/wob.png", W + 1, H, [0, 0, 2, 2]),
+        mask(tmp.path(), "in/wob.png", W + 1, H, [0, 0, 2, 2]).into(),
     ));
     bad.grasps.push([1.0, 1.0, -2.0, 1.0, 0.0]);
     bad.description = " ".into();
@@ -325,7 +325,7 @@ fn a_rejected_add_changes_nothing() {
     // Into a directory that does not exist: nothing is created.
     let absent = tmp.path().join("absent");
     let mut bad = request(tmp.path(), "x_01");
-    bad.mask = tmp.path().join("in/none.png");
+    bad.mask = tmp.path().join("in/none.png").into();
     assert!(matches!(
         add_entry(&absent, &bad).unwrap(),
         AddOutcome::Rejected(_)
@@ -335,7 +335,7 @@ fn a_rejected_add_changes_nothing() {
     let mut ext = request(tmp.path(), "mug_03");
     ext.affordances = vec![(
         "pour".into(),
-        mask(tmp.path(), "in/pour.png", W, H, [3, 3, 4, 4]),
+        mask(tmp.path(), "in/pour.png", W, H, [3, 3, 4, 4]).into(),
     )];
     ext.extend_vocabulary = true;
     assert!(matches!(

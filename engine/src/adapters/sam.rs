@@ -1,4 +1,7 @@
-//! SAM's automatic mask generator as the engine's [`Segmenter`].
+//! SAM's automatic mask generator as the engine's [`Segmenter`], and SAM
+//! loading shared with the prompted reference masks of
+//! [`crate::kb::prompted`] ([`load_sam`], [`resolve_sam`],
+//! [`sam_config_from_json`]).
 //!
 //! The adapter only converts: the scene image to tog-sam's RGB buffer, each
 //! generated mask to a [`Segment`] (score = SAM's predicted IoU, source
@@ -10,8 +13,9 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device};
 use image::RgbImage;
-pub use tog_sam::{AmgConfig, SamConfig};
-use tog_sam::{OutputMode, Sam, SamAutomaticMaskGenerator, Segmentation};
+use serde::Deserialize;
+pub use tog_sam::{AmgConfig, Sam, SamConfig};
+use tog_sam::{OutputMode, SamAutomaticMaskGenerator, Segmentation};
 use tog_weights::{LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
@@ -24,6 +28,14 @@ pub const SAM_SEGMENTER_NAME: &str = "sam-amg";
 fn stage_err(e: impl std::fmt::Display) -> EngineError {
     EngineError::Stage {
         stage: SAM_SEGMENTER_NAME.to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Errors while loading SAM's weights, whichever mode will use them.
+fn load_err(e: impl std::fmt::Display) -> EngineError {
+    EngineError::Stage {
+        stage: "sam".to_string(),
         message: e.to_string(),
     }
 }
@@ -50,42 +62,27 @@ impl SamSegmenter {
         Ok(SamSegmenter { model, amg })
     }
 
-    /// Builds the model of `config` from safetensors `files`, with Meta's
-    /// key names or the hub's transformers names (detected from the files'
-    /// headers, see [`SamNaming::detect`]); returns the load report. A
-    /// missing or mis-shaped tensor is an error naming it and the files.
+    /// Builds the model of `config` from safetensors `files` (see
+    /// [`load_sam`]) and wraps it; returns the load report.
     pub fn from_safetensors(
         files: &[PathBuf],
         config: &SamConfig,
         amg: AmgConfig,
     ) -> Result<(Self, LoadReport)> {
-        let naming = SamNaming::detect(files)?;
-        let (model, report) =
-            tog_weights::load_safetensors(files, DType::F32, &Device::Cpu, |vb| {
-                let vb = match naming {
-                    SamNaming::Meta => vb,
-                    SamNaming::Transformers => {
-                        vb.rename_f(tog_weights::sam_rename::meta_to_transformers)
-                    }
-                };
-                Sam::new(config, vb).map_err(|e| candle_core::Error::Msg(e.to_string()))
-            })
-            .map_err(stage_err)?;
+        let (model, report) = load_sam(files, config)?;
         Ok((Self::new(model, amg)?, report))
     }
 
     /// Resolves the weights of manifest entry `id` through `resolver` (no
-    /// download) and builds the model of `config`. A missing file is an
-    /// error naming it and the `tog weights pull` command that fetches it.
+    /// download) and builds the model of `config` (see [`resolve_sam`]).
     pub fn load(
         resolver: &Resolver,
         id: &str,
         config: &SamConfig,
         amg: AmgConfig,
     ) -> Result<(Self, LoadReport)> {
-        let entry = tog_weights::entry(id).map_err(stage_err)?;
-        let files = resolver.resolve(entry).map_err(stage_err)?;
-        Self::from_safetensors(&files.weights(), config, amg)
+        let (model, report) = resolve_sam(resolver, id, config)?;
+        Ok((Self::new(model, amg)?, report))
     }
 
     /// The generator's parameters.
@@ -97,6 +94,124 @@ impl SamSegmenter {
     pub fn model(&self) -> &Sam {
         &self.model
     }
+}
+
+/// Builds the SAM of `config` from safetensors `files`, with Meta's key
+/// names or the hub's transformers names (detected from the files' headers,
+/// see [`SamNaming::detect`]); returns the load report. A missing or
+/// mis-shaped tensor is an error naming it and the files.
+pub fn load_sam(files: &[PathBuf], config: &SamConfig) -> Result<(Sam, LoadReport)> {
+    let naming = SamNaming::detect(files)?;
+    tog_weights::load_safetensors(files, DType::F32, &Device::Cpu, |vb| {
+        let vb = match naming {
+            SamNaming::Meta => vb,
+            SamNaming::Transformers => vb.rename_f(tog_weights::sam_rename::meta_to_transformers),
+        };
+        Sam::new(config, vb).map_err(|e| candle_core::Error::Msg(e.to_string()))
+    })
+    .map_err(load_err)
+}
+
+/// Resolves the weights of manifest entry `id` through `resolver` (no
+/// download) and builds the SAM of `config`. A missing file is an error
+/// naming it and the `tog weights pull` command that fetches it.
+pub fn resolve_sam(resolver: &Resolver, id: &str, config: &SamConfig) -> Result<(Sam, LoadReport)> {
+    let entry = tog_weights::entry(id).map_err(load_err)?;
+    let files = resolver.resolve(entry).map_err(load_err)?;
+    load_sam(&files.weights(), config)
+}
+
+/// A SAM configuration from JSON: the fields present replace those of
+/// `base` (a preset), the others keep the preset's values; the result is
+/// checked with [`SamConfig::validate`]. For checkpoints that are not one of
+/// the released presets (a distilled or test model). The fields are
+/// [`SamConfig`]'s and, under `"encoder"`, [`tog_sam::EncoderConfig`]'s,
+/// e.g. `{"encoder": {"img_size": 256, "embed_dim": 64, "depth": 2,
+/// "global_attn_indexes": [1]}, "prompt_embed_dim": 64}`; an unknown field
+/// is an error naming it. `path` is what errors name.
+pub fn sam_config_from_json(base: SamConfig, text: &str, path: &Path) -> Result<SamConfig> {
+    let patch: ConfigPatch = serde_json::from_str(text)
+        .map_err(|e| EngineError::format(path, format!("not a SAM configuration: {e}")))?;
+    let mut c = base;
+    macro_rules! set {
+        ($dst:expr, $src:expr, $($f:ident),*) => {
+            $(if let Some(v) = $src.$f.clone() { $dst.$f = v; })*
+        };
+    }
+    if let Some(e) = &patch.encoder {
+        set!(
+            c.encoder,
+            e,
+            img_size,
+            patch_size,
+            in_chans,
+            embed_dim,
+            depth,
+            num_heads,
+            mlp_ratio,
+            out_chans,
+            qkv_bias,
+            use_rel_pos,
+            use_abs_pos,
+            window_size,
+            global_attn_indexes
+        );
+    }
+    set!(
+        c,
+        patch,
+        prompt_embed_dim,
+        mask_in_chans,
+        num_multimask_outputs,
+        iou_head_depth,
+        iou_head_hidden_dim,
+        decoder_depth,
+        decoder_heads,
+        decoder_mlp_dim,
+        mask_threshold,
+        pixel_mean,
+        pixel_std
+    );
+    c.validate()
+        .map_err(|e| EngineError::format(path, format!("inconsistent SAM configuration: {e}")))?;
+    Ok(c)
+}
+
+/// The fields of [`SamConfig`], each optional.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ConfigPatch {
+    encoder: Option<EncoderPatch>,
+    prompt_embed_dim: Option<usize>,
+    mask_in_chans: Option<usize>,
+    num_multimask_outputs: Option<usize>,
+    iou_head_depth: Option<usize>,
+    iou_head_hidden_dim: Option<usize>,
+    decoder_depth: Option<usize>,
+    decoder_heads: Option<usize>,
+    decoder_mlp_dim: Option<usize>,
+    mask_threshold: Option<f32>,
+    pixel_mean: Option<[f32; 3]>,
+    pixel_std: Option<[f32; 3]>,
+}
+
+/// The fields of [`tog_sam::EncoderConfig`], each optional.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EncoderPatch {
+    img_size: Option<usize>,
+    patch_size: Option<usize>,
+    in_chans: Option<usize>,
+    embed_dim: Option<usize>,
+    depth: Option<usize>,
+    num_heads: Option<usize>,
+    mlp_ratio: Option<usize>,
+    out_chans: Option<usize>,
+    qkv_bias: Option<bool>,
+    use_rel_pos: Option<bool>,
+    use_abs_pos: Option<bool>,
+    window_size: Option<usize>,
+    global_attn_indexes: Option<Vec<usize>>,
 }
 
 /// The tensor naming of a SAM checkpoint.
@@ -127,7 +242,7 @@ impl SamNaming {
 }
 
 /// Tensor names in a safetensors file's header (8-byte little-endian length, then JSON).
-fn safetensors_names(path: &Path) -> Result<Vec<String>> {
+pub(crate) fn safetensors_names(path: &Path) -> Result<Vec<String>> {
     let bad = |m: String| EngineError::format(path, format!("not a safetensors file: {m}"));
     let mut f = std::fs::File::open(path).map_err(|e| EngineError::io(path, e))?;
     let mut len = [0u8; 8];

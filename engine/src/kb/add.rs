@@ -9,6 +9,9 @@
 //! 3. rename the staging directory to `entries/<key>`, then `kb.json.tmp`
 //!    to `kb.json` (the commit point), and fsync the directory.
 //!
+//! [`check_add`] runs step 1 alone: the same validation, nothing written
+//! (what `tog kb add` without `--yes` uses when masks come from prompts).
+//!
 //! A failure in 2–3 undoes what was done (removes the staging directory,
 //! the temporary manifest, `entries/<key>`, an `entries/` or `DIR` it
 //! created). A crash between the two renames leaves an unreferenced
@@ -26,10 +29,71 @@ use super::manifest::{
     read_manifest_value, vocabulary_and_tasks, ManifestEntry, MANIFEST_FILE, MANIFEST_FORMAT,
     MANIFEST_VERSION,
 };
-use super::problem::{check_grasps, is_valid_key, load_mask, load_rgb};
+use super::problem::{check_grasps, check_mask, is_valid_key, load_mask, load_rgb};
 use super::{Problem, ProblemKind, Problems};
 use crate::error::{EngineError, Result};
 use crate::tasks::TaskTable;
+
+/// Where one mask of a new entry comes from. Both kinds are validated the
+/// same way (size equal to the image's, not empty) and stored the same way
+/// (a 0/255 PNG).
+#[derive(Debug, Clone)]
+pub enum MaskSource {
+    /// A mask image file (any non-zero pixel is set).
+    File(PathBuf),
+    /// A mask already in memory, e.g. predicted from clicks by
+    /// [`super::prompted`]; `origin` stands for the file in problems
+    /// (e.g. `"(prompts)"`).
+    Given {
+        /// The mask.
+        mask: BitMask,
+        /// What problems about this mask name as their file.
+        origin: String,
+    },
+}
+
+impl Default for MaskSource {
+    fn default() -> Self {
+        MaskSource::File(PathBuf::new())
+    }
+}
+
+impl From<PathBuf> for MaskSource {
+    fn from(p: PathBuf) -> Self {
+        MaskSource::File(p)
+    }
+}
+
+impl From<&Path> for MaskSource {
+    fn from(p: &Path) -> Self {
+        MaskSource::File(p.to_path_buf())
+    }
+}
+
+impl MaskSource {
+    /// The file problems about this mask are reported against.
+    fn problem_file(&self) -> PathBuf {
+        match self {
+            MaskSource::File(p) => p.clone(),
+            MaskSource::Given { origin, .. } => PathBuf::from(origin),
+        }
+    }
+
+    /// The mask, checked against the image size; problems are recorded.
+    fn load(
+        &self,
+        field: &str,
+        size: Option<(usize, usize)>,
+        problems: &mut Problems,
+    ) -> Option<BitMask> {
+        match self {
+            MaskSource::File(p) => load_mask(p, field, size, problems),
+            MaskSource::Given { mask, origin } => {
+                check_mask(mask, Path::new(origin), field, size, problems).then(|| mask.clone())
+            }
+        }
+    }
+}
 
 /// What to add.
 #[derive(Debug, Clone, Default)]
@@ -38,10 +102,10 @@ pub struct AddRequest {
     pub key: String,
     /// RGB image file (any format the `image` crate reads; stored as PNG).
     pub image: PathBuf,
-    /// Object mask image (non-zero = object; stored as a 0/255 PNG).
-    pub mask: PathBuf,
+    /// Object mask (non-zero = object; stored as a 0/255 PNG).
+    pub mask: MaskSource,
     /// Affordance masks by name.
-    pub affordances: Vec<(String, PathBuf)>,
+    pub affordances: Vec<(String, MaskSource)>,
     /// Grasps `(cx, cy, w, h, theta_rad)`.
     pub grasps: Vec<[f64; 5]>,
     /// Text description (required, non-empty).
@@ -54,11 +118,14 @@ pub struct AddRequest {
     pub extend_vocabulary: bool,
 }
 
-/// The outcome of [`add_entry`].
+/// The outcome of [`add_entry`] and [`check_add`].
 #[derive(Debug, Clone)]
 pub enum AddOutcome {
     /// The entry was written; this is its manifest record.
     Added(ManifestEntry),
+    /// [`check_add`]: validation passed and nothing was written; this is the
+    /// manifest record [`add_entry`] would write.
+    Checked(ManifestEntry),
     /// Validation failed; nothing was written.
     Rejected(Vec<Problem>),
 }
@@ -67,6 +134,56 @@ pub enum AddOutcome {
 /// `kb.json` if absent) and adds it atomically (see the module docs).
 /// I/O failures while writing are errors, after the directory was restored.
 pub fn add_entry(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
+    let plan = match prepare(dir, req)? {
+        Prepared::Ready(plan) => plan,
+        Prepared::Rejected(problems) => return Ok(AddOutcome::Rejected(problems)),
+    };
+    let mut tx = Transaction::new(dir);
+    let written = tx.run(
+        &plan.image,
+        &plan.mask,
+        &plan.affs,
+        &plan.rel_dir,
+        &req.key,
+        plan.manifest.as_bytes(),
+    );
+    match written {
+        Ok(()) => Ok(AddOutcome::Added(plan.record)),
+        Err(e) => {
+            tx.rollback();
+            Err(e)
+        }
+    }
+}
+
+/// Validates `req` exactly as [`add_entry`] does and writes nothing:
+/// [`AddOutcome::Checked`] with the record that would be written, or
+/// [`AddOutcome::Rejected`] with every problem.
+pub fn check_add(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
+    Ok(match prepare(dir, req)? {
+        Prepared::Ready(plan) => AddOutcome::Checked(plan.record),
+        Prepared::Rejected(problems) => AddOutcome::Rejected(problems),
+    })
+}
+
+/// A validated add, ready to be written.
+struct Plan {
+    record: ManifestEntry,
+    image: RgbImage,
+    mask: BitMask,
+    affs: Vec<(String, BitMask)>,
+    rel_dir: String,
+    /// The new manifest's text.
+    manifest: String,
+}
+
+enum Prepared {
+    Ready(Box<Plan>),
+    Rejected(Vec<Problem>),
+}
+
+/// Step 1 of the module docs: reads the manifest and validates `req`; writes nothing.
+fn prepare(dir: &Path, req: &AddRequest) -> Result<Prepared> {
     let manifest_path = dir.join(MANIFEST_FILE);
     let mut manifest = if manifest_path.exists() {
         read_manifest_value(dir)?.1
@@ -152,10 +269,10 @@ pub fn add_entry(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
     let size = image
         .as_ref()
         .map(|i| (i.width() as usize, i.height() as usize));
-    let mask = load_mask(&req.mask, "mask", size, &mut problems);
+    let mask = req.mask.load("mask", size, &mut problems);
     let mut affs: Vec<(String, BitMask)> = Vec::new();
     let mut new_names = Vec::new();
-    for (name, path) in &req.affordances {
+    for (name, source) in &req.affordances {
         let field = format!("affordance.{name}");
         if !is_valid_key(name) {
             problems.push(
@@ -179,23 +296,23 @@ pub fn add_entry(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
             } else {
                 let known: Vec<&str> = vocabulary.iter().map(String::as_str).collect();
                 problems.push(
-                    path,
+                    source.problem_file(),
                     &field,
                     ProblemKind::UnknownAffordance,
                     format!("'{name}' is not in the vocabulary [{}]; pass --extend-vocabulary to add it", known.join(", ")),
                 );
             }
         }
-        if let Some(m) = load_mask(path, &field, size, &mut problems) {
+        if let Some(m) = source.load(&field, size, &mut problems) {
             affs.push((name.clone(), m));
         }
     }
     check_grasps(&req.grasps, cli, "grasps", &mut problems);
     let (Some(image), Some(mask)) = (image, mask) else {
-        return Ok(AddOutcome::Rejected(problems.into_vec()));
+        return Ok(Prepared::Rejected(problems.into_vec()));
     };
     if !problems.is_empty() {
-        return Ok(AddOutcome::Rejected(problems.into_vec()));
+        return Ok(Prepared::Rejected(problems.into_vec()));
     }
 
     let record = ManifestEntry {
@@ -229,15 +346,14 @@ pub fn add_entry(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
     }
     let text = serde_json::to_string_pretty(&manifest)
         .map_err(|e| EngineError::format(&manifest_path, format!("cannot encode manifest: {e}")))?;
-
-    let mut tx = Transaction::new(dir);
-    match tx.run(&image, &mask, &affs, &rel_dir, &req.key, text.as_bytes()) {
-        Ok(()) => Ok(AddOutcome::Added(record)),
-        Err(e) => {
-            tx.rollback();
-            Err(e)
-        }
-    }
+    Ok(Prepared::Ready(Box::new(Plan {
+        record,
+        image,
+        mask,
+        affs,
+        rel_dir,
+        manifest: text,
+    })))
 }
 
 /// What a write has done so far, to undo it.

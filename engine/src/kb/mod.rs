@@ -5,7 +5,8 @@
 //! Three sources load into the same [`KnowledgeBase`]:
 //! - our own format ([`KbSource::Dir`]): a directory with a versioned
 //!   `kb.json` manifest and PNG image/masks, written by [`add_entry`]
-//!   (`tog kb add`) atomically;
+//!   (`tog kb add`) atomically — the masks from files or from a few clicks
+//!   on the image through SAM ([`prompted`], previews by [`preview`]);
 //! - the OS-TOG database JSON ([`KbSource::OsTog`]);
 //! - a TD-TOG reference split ([`KbSource::TdTog`]): COCO-extended
 //!   annotations plus an image directory, one entry per annotation.
@@ -32,10 +33,12 @@ mod add;
 mod assemble;
 mod manifest;
 mod os_tog;
+pub mod preview;
 mod problem;
+pub mod prompted;
 mod td_tog;
 
-pub use add::{add_entry, AddOutcome, AddRequest};
+pub use add::{add_entry, check_add, AddOutcome, AddRequest, MaskSource};
 pub use manifest::parse_grasps;
 pub use manifest::{Manifest, ManifestEntry, MANIFEST_FILE, MANIFEST_VERSION};
 pub use problem::{is_valid_key, Problem, ProblemKind, Problems};

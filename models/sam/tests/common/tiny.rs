@@ -1,6 +1,9 @@
 //! The tiny SAM's hyper-parameters, as tools/parity/sam.py builds it. One
 //! definition for every test that loads `tests/fixtures/sam/tiny_sam*.safetensors`
 //! (tog-sam's own tests, and tog-engine's adapter test via `#[path]`).
+//! `tests/fixtures/sam/tiny_sam_config.json` is the same configuration as
+//! JSON for the CLI's `--sam-config` (the CLI tests cannot name tog-sam);
+//! engine/tests/kb_prompted.rs checks that the two agree.
 
 use tog_sam::{EncoderConfig, SamConfig};
 
