@@ -639,3 +639,29 @@ fn an_unreadable_reference_image_is_an_error_naming_it() {
     fails_with(&out, &["hammer_01"]);
     assert!(out.stdout.is_empty());
 }
+
+#[test]
+fn affcorrs_needs_dino_weights_and_auto_falls_back_with_a_note() {
+    let f = fixture();
+    fails_with(
+        &predict(&f, &f.segments, "hitting", &["--affordance", "affcorrs"]),
+        &["dino-vits8", "tog weights pull dino-vits8"],
+    );
+    let v = hitting(&f, &[]);
+    assert_eq!(v["stages"]["affordance"], "aligned-transfer");
+    assert!(
+        v["stage_notes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|n| n.as_str().unwrap().contains("tog weights pull dino-vits8")),
+        "{}",
+        v["stage_notes"]
+    );
+    let v = hitting(&f, &["--affordance", "aligned-transfer"]);
+    assert!(!v["stage_notes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|n| n.as_str().unwrap().contains("dino-vits8")));
+}

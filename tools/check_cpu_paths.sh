@@ -14,15 +14,17 @@ PKGS=("$@")
 pflags=()
 for p in "${PKGS[@]}"; do pflags+=(-p "$p"); done
 cargo build -q -p tog-nn --example simd_path
+# Test executables only (examples are built too, but their profile has "test":false).
 mapfile -t BINS < <(cargo test -q "${pflags[@]}" --no-run --message-format=json 2>/dev/null \
-    | grep -o '"executable":"[^"]*"' | sed 's/"executable":"//; s/"$//')
+    | grep '"test":true' | grep -o '"executable":"[^"]*"' | sed 's/"executable":"//; s/"$//')
 status=0
 for cpu in Haswell Nehalem; do
-    echo "== CPU model $cpu: $(qemu-x86_64 -cpu "$cpu" "$CARGO_TARGET_DIR/debug/examples/simd_path")"
+    echo "== CPU model $cpu: $(qemu-x86_64 -cpu "$cpu" "$CARGO_TARGET_DIR/debug/examples/simd_path" 2>/dev/null)"
     for b in "${BINS[@]}"; do
         name=$(basename "$b")
         start=$(date +%s)
-        if out=$(qemu-x86_64 -cpu "$cpu" "$b" -q 2>&1); then
+        # QEMU warns about CPUID bits TCG cannot emulate; those lines are noise here.
+        if out=$(qemu-x86_64 -cpu "$cpu" "$b" -q 2>&1 | grep -v "TCG doesn't support"; exit "${PIPESTATUS[0]}"); then
             echo "   ok   $name ($(( $(date +%s) - start )) s): $(echo "$out" | grep -E '^test result' | tr '\n' ' ')"
         else
             echo "   FAIL $name"; echo "$out" | tail -20; status=1

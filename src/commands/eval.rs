@@ -5,7 +5,6 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use tog_engine::kb::KnowledgeBase;
-use tog_engine::pipeline::baseline::AlignedTransfer;
 use tog_engine::pipeline::testing::FixedSegmenter;
 use tog_engine::proposer::AntipodalProposer;
 use tog_eval::annotations::Dataset;
@@ -13,6 +12,7 @@ use tog_eval::engine_pipeline::{EnginePipeline, SegmentSource};
 use tog_eval::pipeline::{OraclePipeline, Pipeline};
 use tog_eval::trials::enumerate_trials;
 
+use super::affordance::AffordanceArgs;
 use super::common::{write_json, KbArgs};
 use super::recognizer::{RecognizerArg, RecognizerArgs};
 use super::score::ScoringArgs;
@@ -28,7 +28,8 @@ pub enum PipelineArg {
     /// no network, by default; or clip / nnet / classifier), the aligned
     /// reference task region, the antipodal grasp proposer. Needs a knowledge
     /// base and the scene images. Recorded as `gt-segments-baseline` with mean
-    /// colour, else `gt-segments-<recogniser stage>`.
+    /// colour and the aligned-transfer baseline, else
+    /// `gt-segments-<recogniser>[-<affordance>]`.
     GtSegmentsBaseline,
 }
 
@@ -53,6 +54,10 @@ pub struct EvalArgs {
     /// Recogniser of the engine pipelines, and its weights.
     #[command(flatten)]
     pub recognizer: RecognizerArgs,
+    /// Affordance stage of the engine pipelines (default `auto`: AffCorrs when
+    /// its weights resolve), and its weights.
+    #[command(flatten)]
+    pub affordance: AffordanceArgs,
     /// Stop after this many new trials (the run can be resumed later).
     #[arg(long)]
     pub limit: Option<usize>,
@@ -115,14 +120,19 @@ pub fn run(args: EvalArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
             let rec =
                 args.recognizer
                     .build(RecognizerArg::MeanColour, &resolver, &mut Vec::new())?;
-            let name = match rec.name() {
-                "mean-colour" => "gt-segments-baseline".to_string(),
-                other => format!("gt-segments-{other}"),
+            let (affordance, note) = args.affordance.build(&resolver, &mut Vec::new())?;
+            if let Some(n) = note {
+                eprintln!("note: {n}");
+            }
+            let name = match (rec.name(), affordance.name()) {
+                ("mean-colour", "aligned-transfer") => "gt-segments-baseline".to_string(),
+                (r, "aligned-transfer") => format!("gt-segments-{r}"),
+                (r, a) => format!("gt-segments-{r}-{a}"),
             };
             let core = tog_engine::pipeline::Pipeline::new(
                 Box::new(FixedSegmenter::default()),
                 rec,
-                Box::new(AlignedTransfer::default()),
+                affordance,
                 Box::new(AntipodalProposer::default()),
             );
             Box::new(EnginePipeline::new(

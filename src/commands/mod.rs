@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 use crate::{Cli, Command};
 
+pub mod affordance;
 pub mod common;
 pub mod eval;
 pub mod kb;

@@ -28,7 +28,6 @@ use image::RgbImage;
 use serde_json::{json, Value};
 use tog_engine::adapters::{sam_preset, AmgConfig, SamSegmenter};
 use tog_engine::kb::KnowledgeBase;
-use tog_engine::pipeline::baseline::AlignedTransfer;
 use tog_engine::pipeline::testing::FixedSegmenter;
 use tog_engine::pipeline::{Pipeline, PipelineConfig};
 use tog_engine::pose::grasp_pose;
@@ -37,6 +36,7 @@ use tog_engine::stages::Segmenter;
 use tog_engine::types::{Segment, Trace};
 use tog_weights::Resolver;
 
+use super::affordance::AffordanceArgs;
 use super::common::{
     self, print_json, read_depth, read_intrinsics, read_json, read_matrix, KbArgs,
 };
@@ -114,6 +114,9 @@ pub struct PredictArgs {
     /// Object recogniser and its weights.
     #[command(flatten)]
     pub recognizer: RecognizerArgs,
+    /// Affordance stage and its weights.
+    #[command(flatten)]
+    pub affordance: AffordanceArgs,
     /// Aligned 16-bit depth PNG (0 = no measurement); with --intrinsics adds the robot pose.
     #[arg(long, value_name = "PNG", requires = "intrinsics")]
     pub depth: Option<PathBuf>,
@@ -266,12 +269,19 @@ fn summary(trace: &Trace, scene_segments: &[Segment]) -> Value {
     })
 }
 
-fn stage_notes(trace: &Trace) -> Vec<String> {
-    let mut notes = vec![format!(
-        "affordance stage `{}` is a baseline: the reference task region carried over by crop, pad and alignment rotation (no affordance network)",
-        trace.stages.affordance
-    ),
-    format!("grasp stage `{}` is the training-free antipodal proposer (no grasp network)", trace.stages.proposer)];
+fn stage_notes(trace: &Trace, affordance_note: Option<String>) -> Vec<String> {
+    let mut notes = Vec::new();
+    if trace.stages.affordance == "aligned-transfer" {
+        notes.push(format!(
+            "affordance stage `{}` is a baseline: the reference task region carried over by crop, pad and alignment rotation (no affordance network)",
+            trace.stages.affordance
+        ));
+    }
+    notes.extend(affordance_note);
+    notes.push(format!(
+        "grasp stage `{}` is the training-free antipodal proposer (no grasp network)",
+        trace.stages.proposer
+    ));
     notes.extend(recognizer::stage_note(&trace.stages.recognizer));
     if trace.stages.segmenter == segments::GIVEN_NAME {
         notes.push("segments were given (--segments); no segmenter ran".to_string());
@@ -302,13 +312,9 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let rec = args
         .recognizer
         .build(RecognizerArg::Clip, &resolver, &mut weights)?;
-    let pipeline = Pipeline::new(
-        seg,
-        rec,
-        Box::new(AlignedTransfer::default()),
-        Box::new(AntipodalProposer::default()),
-    )
-    .with_config(config);
+    let (affordance, affordance_note) = args.affordance.build(&resolver, &mut weights)?;
+    let pipeline = Pipeline::new(seg, rec, affordance, Box::new(AntipodalProposer::default()))
+        .with_config(config);
     let scene = pipeline
         .prepare(image.clone())
         .with_context(|| format!("processing the scene {}", args.image.display()))?;
@@ -337,7 +343,7 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         "pose": pose,
         "pose_error": pose_error,
         "stages": trace.stages,
-        "stage_notes": stage_notes(&trace),
+        "stage_notes": stage_notes(&trace, affordance_note),
         "weights": weights,
         "summary": summary(&trace, scene.segments()),
         "diagnostics": trace.diagnostics,

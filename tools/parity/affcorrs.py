@@ -41,6 +41,8 @@ OUT = "tests/fixtures/affcorrs"
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--affcorrs-src", default=os.environ.get("AFFCORRS_SRC"))
+    ap.add_argument("--dino-src", default=os.environ.get("DINO_SRC"),
+                    help="a checkout of facebookresearch/dino (for the whole-pipeline fixture)")
     a = ap.parse_args()
     if not a.affcorrs_src:
         raise SystemExit("give --affcorrs-src PATH (a checkout of RPL-CS-UCL/UCL-AffCorrs)")
@@ -89,6 +91,8 @@ def main():
     save_file(out, os.path.join(OUT, "descriptor_kmeans.safetensors"))
     print({k: tuple(v.shape) for k, v in out.items()})
     matching(a.affcorrs_src)
+    if a.dino_src:
+        whole(a.affcorrs_src, a.dino_src)
 
 
 def matching(src):
@@ -118,7 +122,7 @@ def matching(src):
         captured.append(np.array(unary, dtype=np.float32))
         return np.zeros(nps, dtype=np.int64)
 
-    ac.CRF = fake_crf
+    real_crf, ac.CRF = ac.CRF, fake_crf
     torch.manual_seed(21)
     dim, (sh, sw), (th, tw) = 24, (12, 14), (20, 22)
     protos = torch.nn.functional.normalize(torch.randn(5, dim), dim=-1)
@@ -150,6 +154,7 @@ def matching(src):
     m.generate_source_clusters(N_Kq=4)
     m.generate_target_clusters(N_Kt=12, N_Kt_bg=6)
     m.find_part_correspondences()
+    ac.CRF = real_crf
     out = {
         "src": src, "tgt": tgt,
         "parts": torch.from_numpy(np.stack(parts).astype(np.uint8)),
@@ -160,6 +165,99 @@ def matching(src):
     }
     save_file({k: v.contiguous() for k, v in out.items()}, os.path.join(OUT, "matching.safetensors"))
     print({k: tuple(v.shape) for k, v in out.items()})
+
+
+
+def whole(src, dino_src, out_dir=OUT):
+    """The whole AffCorrs_V1 call as os_tog makes it (low_res_saliency_maps False)
+    on a tiny random DINO ViT (DINO's own VisionTransformer: patch 8, width 48,
+    12 blocks so block 11 and the saliency heads 0, 2, 4, 5 exist, 6 heads,
+    MLP 96), stride 4, load size 128, N_Kq 5, N_Kt 20, N_Kt_bg 10, target foreground from its mask, k-means
+    from the first k rows, pydensecrf for the CRF. Three reference/target
+    pairs: two synthetic, one from scikit-image's `coffee` photo (CC0).
+    Writes whole/{dino.safetensors, pair_<i>_{src,tgt}.png, pair_<i>_{part,tgt_mask}.png}
+    and whole/expected.safetensors (part_<i>: the reference's part mask at the
+    target's load size, uint8)."""
+    import functools
+    from PIL import Image
+    # AffCorrs resizes with Image.ANTIALIAS, which Pillow 10 removed; it was LANCZOS.
+    Image.ANTIALIAS = Image.LANCZOS
+    sys.path.insert(0, dino_src)
+    from vision_transformer import VisionTransformer
+    import models.aff_corrs as ac
+    from models.extractor import ViTExtractor
+    from pytorch_metric_learning import distances
+    import skimage.data
+
+    torch.manual_seed(31)
+    vit = VisionTransformer(patch_size=8, embed_dim=48, depth=12, num_heads=6, mlp_ratio=2.0, qkv_bias=True,
+                            norm_layer=functools.partial(torch.nn.LayerNorm, eps=1e-6))
+    with torch.no_grad():
+        for name, p in vit.named_parameters():
+            if "norm" in name and name.endswith("weight"):
+                p.copy_(1.0 + 0.2 * torch.randn_like(p))
+            elif name.endswith("bias"):
+                p.copy_(0.05 * torch.randn_like(p))
+            elif name in ("pos_embed", "cls_token"):
+                p.copy_(0.5 * torch.randn_like(p))
+            else:
+                p.copy_(torch.randn_like(p) / (p.shape[-1] ** 0.5 if p.ndim == 2 else 8.0))
+            p.copy_(p.half().float())  # stored as f16: both sides use these exact values
+    vit.eval()
+    d = os.path.join(out_dir, "whole")
+    os.makedirs(d, exist_ok=True)
+    save_file({k: v.half().contiguous() for k, v in vit.state_dict().items()}, os.path.join(d, "dino.safetensors"))
+
+    ext = ViTExtractor("dino_vits8", 4, model=vit, device="cpu")
+    m = ac.AffCorrs_V1.__new__(ac.AffCorrs_V1)
+    m.args = {"model_type": "dino_vits8", "stride": 4, "load_size": 128, "layer": 11, "facet": "key",
+              "bin": True, "elbow": 0.975, "low_res_saliency_maps": False}
+    m.device = "cpu"
+    m.model = ext
+    m.d_fn = distances.CosineSimilarity()
+    m.use_L9_corrs = False
+
+    rng = np.random.default_rng(8)
+
+    def synthetic(w, h, shift, flip):
+        img = rng.integers(90, 140, (h, w, 3)).astype(np.uint8)
+        ys, xs = np.mgrid[0:h, 0:w]
+        handle = (abs(ys - h // 2) < h // 10) & (xs > w // 5 + shift) & (xs < w // 2 + shift)
+        head = (abs(ys - h // 2) < h // 4) & (xs >= w // 2 + shift) & (xs < 3 * w // 4 + shift)
+        if flip:
+            handle, head = handle[:, ::-1], head[:, ::-1]
+        img[handle] = [200, 40, 40]
+        img[head] = [60, 60, 200]
+        img = np.clip(img.astype(np.int16) + rng.integers(-15, 16, img.shape), 0, 255).astype(np.uint8)
+        return Image.fromarray(img), head, handle | head
+
+    coffee = skimage.data.coffee()  # 400x600
+    c_src = Image.fromarray(coffee[20:300, 60:400])
+    c_tgt = Image.fromarray(coffee[80:380, 200:560])
+    yy, xx = np.mgrid[0:280, 0:340]
+    cup = ((yy - 150) / 95.0) ** 2 + ((xx - 185) / 130.0) ** 2 < 1.0
+    yy, xx = np.mgrid[0:300, 0:360]
+    cup_t = ((yy - 95) / 80.0) ** 2 + ((xx - 120) / 110.0) ** 2 < 1.0
+    pairs = [synthetic(160, 128, 0, False)[:2] + synthetic(150, 140, 8, True)[::2],
+             synthetic(136, 120, -6, False)[:2] + synthetic(170, 130, 4, False)[::2],
+             (c_src, cup, c_tgt, cup_t)]
+    exp = {}
+    for i, (s_img, s_part, t_img, t_mask) in enumerate(pairs):
+        s_img.save(os.path.join(d, f"pair_{i}_src.png"))
+        t_img.save(os.path.join(d, f"pair_{i}_tgt.png"))
+        Image.fromarray((s_part * 255).astype(np.uint8)).save(os.path.join(d, f"pair_{i}_part.png"))
+        Image.fromarray((t_mask * 255).astype(np.uint8)).save(os.path.join(d, f"pair_{i}_tgt_mask.png"))
+        m.set_source(s_img, [s_part])
+        m.generate_source_clusters(N_Kq=5)
+        # The target's foreground from its mask (set_target's tgt_mask): a random
+        # tiny DINO's saliency can leave too few patches for the clusters.
+        m.set_target(t_img, t_mask)
+        m.generate_target_clusters(N_Kt=20, N_Kt_bg=10)
+        segm = m.find_part_correspondences()
+        exp[f"part_{i}"] = torch.from_numpy(segm[0].astype(np.uint8))
+        exp[f"saliency_{i}"] = torch.from_numpy(np.asarray(m.tgt_saliency_mask).astype(np.uint8))
+        print(i, "part pixels", int(segm[0].sum()), "of", segm[0].size, "fg patches", int(np.asarray(m.tgt_saliency_mask).sum()))
+    save_file({k: v.contiguous() for k, v in exp.items()}, os.path.join(d, "expected.safetensors"))
 
 
 if __name__ == "__main__":

@@ -121,8 +121,8 @@ fn join(files: &[PathBuf]) -> String {
 
 /// Reads `files` (safetensors), builds a model with `build`, and reports what matched.
 ///
-/// Errors name every missing tensor (with the shape the model wanted) and
-/// every mis-shaped tensor (with its file and both shapes).
+/// Errors name the missing tensors (with the shape the model wanted) and the
+/// mis-shaped ones (with their file and both shapes), the first 12 of them.
 pub fn load_safetensors<M>(
     files: &[PathBuf],
     dtype: DType,
@@ -257,6 +257,15 @@ fn build_recorded<M>(
                 m.expected
             )
         }));
+        // A checkpoint of another model misses hundreds of tensors: name the first ones.
+        const LISTED: usize = 12;
+        let more = details.len().saturating_sub(LISTED);
+        details.truncate(LISTED);
+        if more > 0 {
+            details.push(format!(
+                "… and {more} more (is this the right checkpoint for this model?)"
+            ));
+        }
         return Err(WeightsError::Incompatible {
             files: join(files),
             details: details.join("; "),

@@ -7,7 +7,8 @@ use crate::error::{Result, WeightsError};
 pub enum WeightFormat {
     /// safetensors with transformers' key names.
     SafetensorsTransformers,
-    /// safetensors with torchvision's module names (timm's ResNets use the same).
+    /// safetensors with PyTorch module names (torchvision's, and timm's, which
+    /// match them for ResNet and DINO ViT).
     SafetensorsTorchvision,
 }
 
@@ -103,6 +104,18 @@ pub const MANIFEST: &[ModelEntry] = &[
     ModelEntry {
         id: "resnet50-tv-in1k",
         repo: "timm/resnet50.tv_in1k",
+        revision: "main",
+        weights: &["model.safetensors"],
+        extra: &[],
+        sha256: &[None],
+        format: WeightFormat::SafetensorsTorchvision,
+    },
+    // DINO ViT-S/8 (AffCorrs' backbone) as timm publishes it; its tensor
+    // names are torch-hub's `dino_deitsmall8_pretrain.pth` names, so a user's
+    // copy of that `.pth` loads too (`--dino-checkpoint`).
+    ModelEntry {
+        id: "dino-vits8",
+        repo: "timm/vit_small_patch8_224.dino",
         revision: "main",
         weights: &["model.safetensors"],
         extra: &[],

@@ -8,16 +8,20 @@
 //!   found in one place);
 //! - [`NNetRecognizer`] (OS-TOG's one-shot N-net) and [`ClassifierRecognizer`]
 //!   (Standard-TOG's ResNet-50 classifier): tog-resnet as
-//!   [`crate::stages::ObjectRecognizer`]s.
+//!   [`crate::stages::ObjectRecognizer`]s;
+//! - [`AffCorrsAffordance`]: tog-affcorrs (DINO ViT-S/8 + AffCorrs) as the
+//!   [`crate::stages::AffordanceRecognizer`].
 //!
 //! Both load their weights through [`tog_weights::Resolver`], which never
 //! downloads: a missing file is an error that names it and the
 //! `tog weights pull <id>` command that fetches it.
 
+pub mod affcorrs;
 pub mod resnet;
 pub mod sam;
 
 pub use crate::clip_recognizer::ClipRecognizer;
+pub use affcorrs::{AffCorrsAffordance, TargetForeground, AFFCORRS_NAME, DINO_WEIGHTS_ID};
 pub use resnet::{
     ClassifierRecognizer, NNetRecognizer, CLASSIFIER_NAME, NNET_IMAGENET_ID, NNET_IMAGENET_NAME,
     NNET_NAME,
@@ -25,6 +29,8 @@ pub use resnet::{
 pub use sam::{sam_image, sam_preset, SamSegmenter, SAM_SEGMENTER_NAME, SAM_WEIGHTS_IDS};
 
 use candle_core::{DType, Device};
+use std::path::PathBuf;
+
 use tog_weights::{LoadReport, ResolvedFiles};
 
 use crate::error::{EngineError, Result};
@@ -51,6 +57,17 @@ pub fn load_check(files: &ResolvedFiles) -> Result<LoadReport> {
                 tog_clip::ClipModel::new(&cfg, vb)
             })
             .map_err(|e| err(&e))?;
+        return Ok(report);
+    }
+    if id == DINO_WEIGHTS_ID {
+        let (_, report) = AffCorrsAffordance::load(
+            &tog_weights::Resolver {
+                weights_dir: None,
+                hub_cache: None,
+            },
+            files.weights().first().map(PathBuf::as_path),
+            &tog_weights::KeyMap::identity(),
+        )?;
         return Ok(report);
     }
     if id.starts_with("resnet50-") {

@@ -122,7 +122,7 @@ pub fn cls_saliency(
     heads: usize,
     heads_used: &[usize],
 ) -> Result<(Vec<f32>, bool)> {
-    if heads == 0 || cls_attention.len() % heads != 0 {
+    if heads == 0 || !cls_attention.len().is_multiple_of(heads) {
         return Err(AffCorrsError::Input(format!(
             "CLS attention of {} values does not split into {heads} heads",
             cls_attention.len()
@@ -151,7 +151,7 @@ pub fn cls_saliency(
         .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| {
             (a.min(*v), b.max(*v))
         });
-    if !(hi > lo) {
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         return Ok((vec![0.0; tokens], true));
     }
     Ok((mean.iter().map(|v| (v - lo) / (hi - lo)).collect(), false))

@@ -126,7 +126,7 @@ pub fn cosine_kmeans(
     cfg: &KMeansConfig,
     init: Option<&[f32]>,
 ) -> Result<KMeans> {
-    if dim == 0 || rows.len() % dim != 0 {
+    if dim == 0 || !rows.len().is_multiple_of(dim) {
         return Err(AffCorrsError::Input(format!(
             "k-means: {} values are not rows of {dim}",
             rows.len()

@@ -15,9 +15,12 @@
 
 #![warn(missing_docs)]
 
+pub mod crf;
 pub mod descriptor;
+pub mod dino;
 pub mod error;
 pub mod kmeans;
 pub mod matching;
+pub mod transfer;
 
 pub use error::{AffCorrsError, Result};

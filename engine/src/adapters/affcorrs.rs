@@ -1,0 +1,209 @@
+//! AffCorrs as the pipeline's [`AffordanceRecognizer`]: the reference's task
+//! region (after the pipeline's crop, pad and alignment rotation) is the one
+//! source part; the target is the chosen segment's crop.
+//!
+//! The target's foreground is AffCorrs' own saliency map by default, as
+//! os_tog runs it ([`TargetForeground::Saliency`]); [`TargetForeground::Segment`]
+//! uses the segment's crop mask instead. The part mask comes back at the
+//! target's load size (256 on the short side; the pipeline's 256² crops load
+//! as they are) and is resized to the crop by nearest neighbour; like os_tog,
+//! it is not clipped to the segment unless [`AffCorrsAffordance::clip_to_target`]
+//! is set.
+//!
+//! DINO features of a reference view are cached by content (the view is the
+//! rotated reference crop, so a knowledge-base entry has at most one view per
+//! alignment angle): repeated queries on the same entry reuse them.
+
+use std::collections::hash_map::DefaultHasher;
+use std::collections::HashMap;
+use std::hash::{Hash, Hasher};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use candle_core::{DType, Device};
+use tog_affcorrs::dino::{Dino, DinoConfig};
+use tog_affcorrs::transfer::{AffCorrs, AffCorrsConfig, ImageFeatures, Mask};
+use tog_kernels::BitMask;
+use tog_weights::{KeyMap, LoadReport, Resolver};
+
+use crate::error::{EngineError, Result};
+use crate::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop};
+
+/// Manifest id of DINO ViT-S/8.
+pub const DINO_WEIGHTS_ID: &str = "dino-vits8";
+/// Stage name.
+pub const AFFCORRS_NAME: &str = "affcorrs";
+
+/// Where the target's foreground comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TargetForeground {
+    /// AffCorrs' CLS-attention saliency (the reference, os_tog).
+    #[default]
+    Saliency,
+    /// The segment's mask.
+    Segment,
+}
+
+fn stage_err(e: impl std::fmt::Display) -> EngineError {
+    EngineError::Stage {
+        stage: AFFCORRS_NAME.to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Reference features by content hash.
+type FeatureCache = HashMap<u64, Arc<ImageFeatures>>;
+
+/// AffCorrs one-shot part transfer.
+#[derive(Debug)]
+pub struct AffCorrsAffordance {
+    affcorrs: AffCorrs,
+    /// Foreground source of the target.
+    pub foreground: TargetForeground,
+    /// Intersect the result with the target segment's crop mask.
+    pub clip_to_target: bool,
+    cache: Mutex<FeatureCache>,
+}
+
+fn bitmask_to_mask(m: &BitMask) -> Result<Mask> {
+    let (w, h) = m.dims();
+    let data = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .map(|(x, y)| m.get(x, y))
+        .collect();
+    Mask::new(w, h, data).map_err(stage_err)
+}
+
+impl AffCorrsAffordance {
+    /// Wraps a ready AffCorrs.
+    pub fn new(affcorrs: AffCorrs) -> Self {
+        Self {
+            affcorrs,
+            foreground: TargetForeground::default(),
+            clip_to_target: false,
+            cache: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// Loads DINO ViT-S/8 from `checkpoint` (safetensors or a torch-hub
+    /// `.pth`, timm / torch-hub names; `keys` renames), or from the manifest's
+    /// [`DINO_WEIGHTS_ID`] through `resolver`.
+    pub fn load(
+        resolver: &Resolver,
+        checkpoint: Option<&std::path::Path>,
+        keys: &KeyMap,
+    ) -> Result<(Self, LoadReport)> {
+        let files: Vec<PathBuf> = match checkpoint {
+            Some(p) => vec![p.to_path_buf()],
+            None => {
+                let entry = tog_weights::entry(DINO_WEIGHTS_ID).map_err(stage_err)?;
+                resolver.resolve(entry).map_err(stage_err)?.weights()
+            }
+        };
+        let cfg = DinoConfig::vit_small_patch8();
+        let (dino, report) =
+            tog_weights::load_checkpoint(&files, keys, DType::F32, &Device::Cpu, |vb| {
+                Dino::new(&cfg, vb)
+            })
+            .map_err(stage_err)?;
+        let affcorrs = AffCorrs::new(dino, AffCorrsConfig::default()).map_err(stage_err)?;
+        Ok((Self::new(affcorrs), report))
+    }
+
+    /// Whether `resolver` finds the [`DINO_WEIGHTS_ID`] weights and they are a
+    /// DINO checkpoint (its safetensors header names `cls_token` and the first
+    /// block's `attn.qkv`): a `--weights-dir` holding another model's
+    /// `model.safetensors` does not count.
+    pub fn weights_found(resolver: &Resolver) -> bool {
+        let Ok(entry) = tog_weights::entry(DINO_WEIGHTS_ID) else {
+            return false;
+        };
+        let Ok(files) = resolver.resolve(entry) else {
+            return false;
+        };
+        files.weights().iter().all(|f| {
+            super::sam::safetensors_names(f).is_ok_and(|names| {
+                names.iter().any(|n| n == "cls_token")
+                    && names.iter().any(|n| n == "blocks.0.attn.qkv.weight")
+            })
+        })
+    }
+
+    /// The wrapped algorithm.
+    pub fn affcorrs(&self) -> &AffCorrs {
+        &self.affcorrs
+    }
+
+    fn reference_features(&self, view: &ReferenceView<'_>) -> Result<Arc<ImageFeatures>> {
+        let mut h = DefaultHasher::new();
+        view.image.dimensions().hash(&mut h);
+        view.image.as_raw().hash(&mut h);
+        let key = h.finish();
+        let poisoned = || stage_err("feature cache lock poisoned");
+        if let Some(f) = self.cache.lock().map_err(|_| poisoned())?.get(&key) {
+            return Ok(f.clone());
+        }
+        let f = Arc::new(
+            self.affcorrs
+                .features(&view.image, false)
+                .map_err(stage_err)?,
+        );
+        self.cache
+            .lock()
+            .map_err(|_| poisoned())?
+            .insert(key, f.clone());
+        Ok(f)
+    }
+
+    /// Reference views whose features are cached.
+    pub fn cached_references(&self) -> usize {
+        self.cache.lock().map_or(0, |c| c.len())
+    }
+
+    /// Runs the transfer and returns the part mask in the crop frame with
+    /// AffCorrs' diagnostics.
+    pub fn transfer(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+    ) -> Result<(BitMask, Vec<String>)> {
+        let source = self.reference_features(reference)?;
+        let saliency = self.foreground == TargetForeground::Saliency;
+        let tgt = self
+            .affcorrs
+            .features(&target.image, saliency)
+            .map_err(stage_err)?;
+        let part = bitmask_to_mask(&reference.task_mask)?;
+        let seg = bitmask_to_mask(&target.mask)?;
+        let t = self
+            .affcorrs
+            .transfer(
+                &source,
+                std::slice::from_ref(&part),
+                &tgt,
+                (!saliency).then_some(&seg),
+            )
+            .map_err(stage_err)?;
+        let (w, h) = target.mask.dims();
+        let m = t
+            .parts
+            .first()
+            .ok_or_else(|| stage_err("no part mask returned"))?
+            .resize_nearest(w, h);
+        let mut out = BitMask::from_fn(w, h, |x, y| m.data[y * w + x]);
+        if self.clip_to_target {
+            out = out.and(&target.mask)?;
+        }
+        Ok((out, t.diagnostics))
+    }
+}
+
+impl AffordanceRecognizer for AffCorrsAffordance {
+    fn name(&self) -> &str {
+        AFFCORRS_NAME
+    }
+
+    fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask> {
+        Ok(self.transfer(reference, target)?.0)
+    }
+}

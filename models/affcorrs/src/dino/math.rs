@@ -1,0 +1,178 @@
+//! Vectorisable `exp`, exact-erf GELU and the softmax pieces of attention.
+//!
+//! libm's `expf`/`erff` are scalar calls the compiler cannot vectorise; at
+//! AffCorrs resolution one forward evaluates ~2·10⁹ exponentials (softmax
+//! over 5,293² scores × 6 heads × 12 blocks) and ~10⁸ erfs (GELU), which
+//! would cost seconds. The polynomial forms below are branch-free, so the
+//! `simd_dispatch!` builds turn them into AVX2 / AVX-512 code, and they are
+//! accurate to a few ulp (unit tests bound them against f64 references).
+
+/// `2^23 · 1.5`: adding it rounds an `f32` of magnitude < 2^22 to an integer.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+const LOG2_E: f32 = std::f32::consts::LOG2_E;
+// ln 2 split so that `n · LN2_HI` is exact for |n| < 2^9 (Cephes).
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+
+/// `e^x` for `x` in about `[-87.3, 88.7]` (clamped outside), Cephes' `expf`
+/// polynomial; relative error ≲ 2 ulp. Branch-free so that loops over it vectorise.
+#[inline(always)]
+pub(crate) fn exp(x: f32) -> f32 {
+    let x = x.clamp(-87.3, 88.7);
+    // n = round(x / ln 2) via the magic-number trick (no SSE4.1 `roundps` needed).
+    let t = x * LOG2_E + ROUND_MAGIC;
+    let n_bits = t.to_bits() as i32 - ROUND_MAGIC.to_bits() as i32;
+    let n = t - ROUND_MAGIC;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let mut p = 1.987_569_1e-4_f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 0.5;
+    let y = p * r * r + r + 1.0;
+    y * f32::from_bits(((n_bits + 127) << 23) as u32)
+}
+
+/// `erf(x)` as a rational function of `x` on `[-4, 4]` (clamped outside, where
+/// |1 − |erf|| < 2·10⁻⁸), the minimax form XLA and Eigen use for `f32`.
+#[inline(always)]
+pub(crate) fn erf(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = -2.726_142_3e-10_f32;
+    p = p * x2 + 2.770_681_4e-8;
+    p = p * x2 + -2.101_024e-6;
+    p = p * x2 + -5.692_506_4e-5;
+    p = p * x2 + -7.349_906_3e-4;
+    p = p * x2 + -2.954_600_5e-3;
+    p = p * x2 + -1.609_603_3e-2;
+    let mut q = -1.456_607_2e-5_f32;
+    q = q * x2 + -2.133_740_6e-4;
+    q = q * x2 + -1.682_827e-3;
+    q = q * x2 + -7.373_329e-3;
+    q = q * x2 + -1.426_474e-2;
+    x * p / q
+}
+
+#[inline(always)]
+fn gelu_impl(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = 0.5 * *v * (1.0 + erf(*v * std::f32::consts::FRAC_1_SQRT_2));
+    }
+}
+
+tog_nn::simd_dispatch! {
+    /// In place `x = x · ½(1 + erf(x/√2))`: PyTorch's exact `nn.GELU()`.
+    pub(crate) fn gelu => gelu_impl(x: &mut [f32])
+}
+
+/// `fold` of `x` into 16 interleaved lanes (element `i` into lane `i mod 16`),
+/// so the loop vectorises; the lanes are combined with the same `f`.
+#[inline(always)]
+fn lane_fold(x: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut acc = [init; 16];
+    let mut chunks = x.chunks_exact(16);
+    for ch in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(ch) {
+            *a = f(*a, v);
+        }
+    }
+    for (a, &v) in acc.iter_mut().zip(chunks.remainder()) {
+        *a = f(*a, v);
+    }
+    acc.iter().fold(init, |a, &v| f(a, v))
+}
+
+/// Row-wise `exp((s − max_row) · scale)` of a `rows × n` score block, in
+/// place; writes each row's `1 / Σ` into `inv_sums[row]`. Three simple
+/// passes (max, exp, sum) each vectorise fully; one fused loop did not.
+#[inline(always)]
+fn softmax_unnormalised_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums: &mut [f32]) {
+    for (row, inv) in scores.chunks_exact_mut(n).zip(inv_sums.iter_mut()) {
+        let max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
+        for v in row.iter_mut() {
+            *v = exp((*v - max) * scale);
+        }
+        *inv = 1.0 / lane_fold(row, 0.0, |a, v| a + v);
+    }
+}
+
+tog_nn::simd_dispatch! {
+    /// Row-wise unnormalised softmax of `scale · scores` (see [`softmax_unnormalised_impl`]).
+    pub(crate) fn softmax_unnormalised => softmax_unnormalised_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums: &mut [f32])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// erf by its Taylor series in f64 (|x| ≤ 4.5: cancellation costs < 8 of 16 digits).
+    fn erf_f64(x: f64) -> f64 {
+        let (mut term, mut sum, x2) = (x, x, x * x);
+        for n in 1..200 {
+            term *= -x2 / n as f64;
+            sum += term / (2 * n + 1) as f64;
+        }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
+    }
+
+    #[test]
+    fn exp_is_within_a_few_ulp() {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let x = -87.0 + i as f32 * (87.0 + 88.0) / 200_000.0;
+            let want = f64::from(x).exp();
+            let rel = ((f64::from(exp(x)) - want) / want).abs();
+            worst = worst.max(rel);
+        }
+        assert!(worst < 4e-7, "max relative error {worst}");
+        assert_eq!(exp(0.0), 1.0);
+        assert!(exp(-1000.0) >= 0.0 && exp(-1000.0) < 1e-37);
+    }
+
+    #[test]
+    fn erf_and_gelu_match_f64() {
+        let mut worst = 0.0f64;
+        for i in 0..20_000 {
+            let x = -4.5 + i as f32 * 9.0 / 20_000.0;
+            worst = worst.max((f64::from(erf(x)) - erf_f64(f64::from(x))).abs());
+        }
+        assert!(worst < 5e-7, "max |erf error| {worst}");
+        // |x| ≤ 6 keeps the Taylor oracle accurate (|x/√2| ≤ 4.3).
+        let mut x: Vec<f32> = (-222..=222).map(|i| i as f32 / 37.0).collect();
+        let want: Vec<f64> = x
+            .iter()
+            .map(|&v| 0.5 * f64::from(v) * (1.0 + erf_f64(f64::from(v) / 2f64.sqrt())))
+            .collect();
+        gelu(&mut x);
+        for (a, b) in x.iter().zip(&want) {
+            assert!(
+                (f64::from(*a) - b).abs() < 1e-6 * b.abs().max(1.0),
+                "{a} vs {b}"
+            );
+        }
+        let mut tails = [-30.0f32, -9.0, 9.0, 30.0];
+        gelu(&mut tails);
+        assert_eq!(tails, [-0.0, -0.0, 9.0, 30.0]);
+    }
+
+    #[test]
+    fn softmax_rows_sum_to_one() {
+        let n = 13;
+        let mut s: Vec<f32> = (0..3 * n).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
+        let orig = s.clone();
+        let mut inv = [0.0; 3];
+        softmax_unnormalised(&mut s, n, 0.5, &mut inv);
+        for r in 0..3 {
+            let row = &orig[r * n..(r + 1) * n];
+            let m = row.iter().cloned().fold(f32::MIN, f32::max);
+            let z: f64 = row.iter().map(|&v| (f64::from(v - m) * 0.5).exp()).sum();
+            for c in 0..n {
+                let want = (f64::from(row[c] - m) * 0.5).exp() / z;
+                let got = f64::from(s[r * n + c] * inv[r]);
+                assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+            }
+        }
+    }
+}
