@@ -95,7 +95,7 @@ impl ObjectRecognizer for ClipRecognizer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pipeline::crop::{CropConfig, CropGeometry};
+    use crate::pipeline::crop::CropConfig;
     use std::collections::BTreeMap;
     use std::path::PathBuf;
     use tog_kernels::BitMask;
@@ -139,12 +139,7 @@ mod tests {
         let mut crops = Vec::new();
         for m in &masks {
             let mask = BitMask::from_fn(w, h, |x, y| m[y][x] != 0);
-            let geometry = CropGeometry::for_mask(&mask, CropConfig::default()).unwrap();
-            crops.push(SegmentCrop {
-                image: geometry.crop_image(&scene, Some(&mask)).unwrap(),
-                mask: geometry.crop_mask(&mask).unwrap(),
-                geometry,
-            });
+            crops.push(SegmentCrop::from_mask(&scene, &mask, CropConfig::default()).unwrap());
             segments.push(Segment::new(mask, 1.0, "fixture"));
         }
         let features = rec.prepare(&scene, &segments, &crops).unwrap();

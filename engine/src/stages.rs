@@ -14,7 +14,7 @@ use tog_kernels::BitMask;
 
 use crate::error::Result;
 use crate::kb::KbEntry;
-use crate::pipeline::crop::CropGeometry;
+use crate::pipeline::crop::{CropConfig, CropGeometry};
 use crate::types::{Grasp, Segment};
 
 /// Proposes segments of a scene (e.g. SAM's automatic mask generator, Mask R-CNN).
@@ -34,6 +34,19 @@ pub struct SegmentCrop {
     pub mask: BitMask,
     /// How to map crop pixels back to the scene.
     pub geometry: CropGeometry,
+}
+
+impl SegmentCrop {
+    /// The crop of `mask` out of `image` (black outside the mask) with the
+    /// geometry `cfg` gives: what the pipeline hands the recognisers.
+    pub fn from_mask(image: &RgbImage, mask: &BitMask, cfg: CropConfig) -> Result<Self> {
+        let geometry = CropGeometry::for_mask(mask, cfg)?;
+        Ok(SegmentCrop {
+            image: geometry.crop_image(image, Some(mask))?,
+            mask: geometry.crop_mask(mask)?,
+            geometry,
+        })
+    }
 }
 
 /// Per-scene recognition features, computed once by [`ObjectRecognizer::prepare`].

@@ -37,16 +37,11 @@ fn paint(img: &mut RgbImage, m: &BitMask, c: [u8; 3]) {
 }
 
 fn affcorrs() -> AffCorrsAffordance {
-    let cfg = DinoConfig {
-        embed_dim: 48,
-        depth: 12,
-        num_heads: 6,
-        patch_size: 8,
-        mlp_dim: 96,
-        pos_grid: 28,
-        in_chans: 3,
-        layer_norm_eps: 1e-6,
-    };
+    let cfg = DinoConfig::from_json_file(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/fixtures/affcorrs/whole/config.json"),
+    )
+    .unwrap();
     let tensors = candle_core::safetensors::load(
         PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join("../tests/fixtures/affcorrs/whole/dino.safetensors"),
@@ -122,18 +117,14 @@ fn affcorrs_runs_as_the_affordance_stage_and_caches_reference_features() {
 
 #[test]
 fn cached_reference_features_are_reused() {
-    use tog_engine::pipeline::crop::{CropConfig, CropGeometry};
+    use tog_engine::pipeline::crop::CropConfig;
     use tog_engine::stages::{ReferenceView, SegmentCrop};
     let a = affcorrs();
     let obj = rect(40, 40, 200, 140);
     let mut img = RgbImage::from_pixel(W as u32, H as u32, Rgb([20, 20, 20]));
     paint(&mut img, &obj, [180, 90, 40]);
-    let g = CropGeometry::for_mask(&obj, CropConfig::default()).unwrap();
-    let crop = SegmentCrop {
-        image: g.crop_image(&img, Some(&obj)).unwrap(),
-        mask: g.crop_mask(&obj).unwrap(),
-        geometry: g,
-    };
+    let crop = SegmentCrop::from_mask(&img, &obj, CropConfig::default()).unwrap();
+    let g = crop.geometry;
     let entry = KbEntry {
         key: "box_01".into(),
         category: "box".into(),

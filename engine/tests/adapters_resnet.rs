@@ -14,7 +14,7 @@ use tog_engine::adapters::resnet::{load_resnet, read_class_list};
 use tog_engine::adapters::{ClassifierRecognizer, NNetRecognizer};
 use tog_engine::kb::{KbEntry, KbSource, KnowledgeBase};
 use tog_engine::pipeline::baseline::AlignedTransfer;
-use tog_engine::pipeline::crop::{CropConfig, CropGeometry};
+use tog_engine::pipeline::crop::CropConfig;
 use tog_engine::pipeline::testing::FixedSegmenter;
 use tog_engine::pipeline::{Pipeline, PipelineConfig};
 use tog_engine::proposer::AntipodalProposer;
@@ -75,12 +75,7 @@ fn scene() -> (RgbImage, Vec<Segment>, Vec<SegmentCrop>) {
     let mut crops = Vec::new();
     for m in &masks {
         let mask = BitMask::from_fn(w, h, |x, y| m[y][x] != 0);
-        let geometry = CropGeometry::for_mask(&mask, CropConfig::default()).unwrap();
-        crops.push(SegmentCrop {
-            image: geometry.crop_image(&image, Some(&mask)).unwrap(),
-            mask: geometry.crop_mask(&mask).unwrap(),
-            geometry,
-        });
+        crops.push(SegmentCrop::from_mask(&image, &mask, CropConfig::default()).unwrap());
         segments.push(Segment::new(mask, 1.0, "fixture"));
     }
     (image, segments, crops)

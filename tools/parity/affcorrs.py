@@ -207,6 +207,10 @@ def whole(src, dino_src, out_dir=OUT):
     d = os.path.join(out_dir, "whole")
     os.makedirs(d, exist_ok=True)
     save_file({k: v.half().contiguous() for k, v in vit.state_dict().items()}, os.path.join(d, "dino.safetensors"))
+    import json
+    with open(os.path.join(d, "config.json"), "w") as f:  # tog-affcorrs' DinoConfig fields
+        json.dump({"embed_dim": 48, "depth": 12, "num_heads": 6, "patch_size": 8, "mlp_dim": 96,
+                   "pos_grid": 28, "in_chans": 3, "layer_norm_eps": 1e-6}, f, indent=1)
 
     ext = ViTExtractor("dino_vits8", 4, model=vit, device="cpu")
     m = ac.AffCorrs_V1.__new__(ac.AffCorrs_V1)

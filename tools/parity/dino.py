@@ -4,8 +4,8 @@ Run from the repository root:  /work/venv/bin/python tools/parity/dino.py
 (add `--bench` to time the reference at AffCorrs resolution instead).
 
 The reference is the code AffCorrs runs, at pinned commits, read from git
-clones (defaults: the mirrors under /work/.mirror; override with
---dino-git / --affcorrs-git pointing at the `.git` directories):
+clones (--dino-git / --affcorrs-git, or $DINO_GIT / $AFFCORRS_GIT, pointing
+at the `.git` directories):
 
   facebookresearch/dino @ 7c446df  vision_transformer.py (the torch-hub model
                                     `dino_vits8` that AffCorrs loads), utils.py
@@ -218,11 +218,15 @@ def bench(args):
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
-    p.add_argument("--dino-git", default="/work/.mirror/facebookresearch+dino/repo")
-    p.add_argument("--affcorrs-git", default="/work/.mirror/RPL-CS-UCL+UCL-AffCorrs/repo")
+    p.add_argument("--dino-git", default=os.environ.get("DINO_GIT"),
+                   help="git directory of a facebookresearch/dino clone (or $DINO_GIT)")
+    p.add_argument("--affcorrs-git", default=os.environ.get("AFFCORRS_GIT"),
+                   help="git directory of a RPL-CS-UCL/UCL-AffCorrs clone (or $AFFCORRS_GIT)")
     p.add_argument("--bench", action="store_true")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--only", default="", help="comma list of bench cases: extractor,hub,timm_s4,timm_224")
     a = p.parse_args()
+    if not (a.dino_git and a.affcorrs_git):
+        raise SystemExit("give --dino-git and --affcorrs-git (git directories of the two reference clones)")
     bench(a) if a.bench else generate(a)

@@ -188,14 +188,7 @@ impl Pipeline {
         let segments: Vec<Segment> = kept.iter().map(|&i| raw[i].clone()).collect();
         let crops = segments
             .iter()
-            .map(|s| {
-                let geometry = CropGeometry::for_mask(&s.mask, self.config.crop)?;
-                Ok(SegmentCrop {
-                    image: geometry.crop_image(&image, Some(&s.mask))?,
-                    mask: geometry.crop_mask(&s.mask)?,
-                    geometry,
-                })
-            })
+            .map(|s| SegmentCrop::from_mask(&image, &s.mask, self.config.crop))
             .collect::<Result<Vec<_>>>()?;
         let features = if segments.is_empty() {
             SceneFeatures::default()

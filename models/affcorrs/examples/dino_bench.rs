@@ -4,35 +4,9 @@
 //! Compare with `tools/parity/dino.py --bench` at the same thread count.
 //! Prints one JSON line per case. Threads: rayon's pool (`RAYON_NUM_THREADS`).
 
-use candle_core::{DType, Device, Shape, Tensor};
-use candle_nn::var_builder::SimpleBackend;
-use candle_nn::{Init, VarBuilder};
+use candle_core::{Device, Tensor};
 use std::time::Instant;
 use tog_affcorrs::dino::{AttentionProbs, BlockTap, Dino, DinoConfig};
-
-/// Serves random N(0, 0.02) values for every tensor the model asks for.
-struct Random;
-
-impl SimpleBackend for Random {
-    fn get(
-        &self,
-        s: Shape,
-        _: &str,
-        _: Init,
-        dtype: DType,
-        dev: &Device,
-    ) -> candle_core::Result<Tensor> {
-        Tensor::randn(0f32, 0.02, s, dev)?.to_dtype(dtype)
-    }
-    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
-        Err(candle_core::Error::CannotFindTensor {
-            path: name.to_string(),
-        })
-    }
-    fn contains_tensor(&self, _: &str) -> bool {
-        true
-    }
-}
 
 /// (median, min) seconds of `runs` calls after one warm-up call.
 fn time(
@@ -64,7 +38,7 @@ fn peak_rss_mib() -> f64 {
 
 fn main() -> candle_core::Result<()> {
     tog_nn::alloc::reuse_freed_memory();
-    let vb = VarBuilder::from_backend(Box::new(Random), DType::F32, Device::Cpu);
+    let vb = tog_nn::testing::RandomWeights::var_builder();
     let dino = Dino::new(&DinoConfig::vit_small_patch8(), vb)?;
     let threads = rayon::current_num_threads();
     let runs: usize = std::env::var("BENCH_RUNS")

@@ -28,16 +28,7 @@ fn mask_png(rel: &str) -> Mask {
 }
 
 fn tiny() -> AffCorrs {
-    let cfg = DinoConfig {
-        embed_dim: 48,
-        depth: 12,
-        num_heads: 6,
-        patch_size: 8,
-        mlp_dim: 96,
-        pos_grid: 28,
-        in_chans: 3,
-        layer_norm_eps: 1e-6,
-    };
+    let cfg = DinoConfig::from_json_file(path("config.json")).unwrap();
     let vb = VarBuilder::from_tensors(
         load_fixture(path("dino.safetensors")),
         DType::F32,

@@ -2,35 +2,9 @@
 //! `tools/bench/clip_vs_torch.sh`. Prints one JSON line per case with the
 //! median seconds. Threads: rayon's pool (`RAYON_NUM_THREADS`).
 
-use candle_core::{DType, Device, Shape, Tensor};
-use candle_nn::var_builder::SimpleBackend;
-use candle_nn::{Init, VarBuilder};
+use candle_core::{Device, Tensor};
 use std::time::Instant;
 use tog_clip::{ClipConfig, ClipModel};
-
-/// Serves random N(0, 0.02) values for every tensor a model asks for.
-struct Random;
-
-impl SimpleBackend for Random {
-    fn get(
-        &self,
-        s: Shape,
-        _: &str,
-        _: Init,
-        dtype: DType,
-        dev: &Device,
-    ) -> candle_core::Result<Tensor> {
-        Tensor::randn(0f32, 0.02, s, dev)?.to_dtype(dtype)
-    }
-    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
-        Err(candle_core::Error::CannotFindTensor {
-            path: name.to_string(),
-        })
-    }
-    fn contains_tensor(&self, _: &str) -> bool {
-        true
-    }
-}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -61,7 +35,7 @@ fn report(case: &str, threads: usize, (median, min): (f64, f64)) {
 
 fn main() -> candle_core::Result<()> {
     let cfg = ClipConfig::vit_base_patch32();
-    let vb = VarBuilder::from_backend(Box::new(Random), DType::F32, Device::Cpu);
+    let vb = tog_nn::testing::RandomWeights::var_builder();
     let model = ClipModel::new(&cfg, vb)?;
     let threads = rayon::current_num_threads();
     let runs: usize = std::env::var("BENCH_RUNS")

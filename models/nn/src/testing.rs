@@ -4,6 +4,9 @@
 //! for single layers, `1e-4` absolute / `1e-3` relative for full encoders.
 //! A failure names the worst element (flat and multi-dimensional index, our
 //! value, the reference value) so a broken layer is easy to find.
+//!
+//! [`RandomWeights`] builds full-size models with random weights for the
+//! benchmarks (speed does not depend on the values).
 
 use candle_core::{DType, Device, Tensor};
 use std::collections::HashMap;
@@ -182,6 +185,43 @@ pub fn fixture_path(manifest_dir: &str, rel: &str) -> std::path::PathBuf {
         }
     }
     Path::new(manifest_dir).join("../tests/fixtures").join(rel)
+}
+
+/// A `VarBuilder` backend that hands out N(0, 0.02) values of whatever shape a
+/// model asks for, and ones for batch-norm variances (`*running_var`) so
+/// folded normalisations stay finite. For benchmarks of full-size models.
+pub struct RandomWeights;
+
+impl RandomWeights {
+    /// A `VarBuilder` over random weights (f32, CPU).
+    pub fn var_builder() -> candle_nn::VarBuilder<'static> {
+        candle_nn::VarBuilder::from_backend(Box::new(RandomWeights), DType::F32, Device::Cpu)
+    }
+}
+
+impl candle_nn::var_builder::SimpleBackend for RandomWeights {
+    fn get(
+        &self,
+        s: candle_core::Shape,
+        name: &str,
+        _: candle_nn::Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        if name.ends_with("running_var") {
+            Tensor::ones(s, dtype, dev)
+        } else {
+            Tensor::randn(0f32, 0.02, s, dev)?.to_dtype(dtype)
+        }
+    }
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        Err(candle_core::Error::CannotFindTensor {
+            path: name.to_string(),
+        })
+    }
+    fn contains_tensor(&self, _: &str) -> bool {
+        true
+    }
 }
 
 #[cfg(test)]

@@ -12,37 +12,9 @@ use std::collections::HashMap;
 use std::io::{BufRead, Write};
 use std::time::Instant;
 
-use candle_core::{DType, Device, Tensor};
-use candle_nn::VarBuilder;
+use candle_core::{Device, Tensor};
 use tog_nn::conv::FeatureMap;
 use tog_resnet::{ResNet, ResNetConfig};
-
-/// Hands out random tensors of whatever shape the model asks for
-/// (positive variances for the batch norms).
-struct Random;
-
-impl candle_nn::var_builder::SimpleBackend for Random {
-    fn get(
-        &self,
-        s: candle_core::Shape,
-        name: &str,
-        _: candle_nn::Init,
-        dtype: DType,
-        dev: &Device,
-    ) -> candle_core::Result<Tensor> {
-        if name.ends_with("running_var") || name.ends_with(".weight") && s.rank() == 1 {
-            Tensor::ones(s, dtype, dev)
-        } else {
-            Tensor::randn(0f32, 0.02, s, dev)?.to_dtype(dtype)
-        }
-    }
-    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
-        Err(candle_core::Error::CannotFindTensor { path: name.into() })
-    }
-    fn contains_tensor(&self, _: &str) -> bool {
-        true
-    }
-}
 
 fn simd_path() -> &'static str {
     #[cfg(target_arch = "x86_64")]
@@ -73,7 +45,7 @@ fn peak_rss_mib() -> f64 {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     tog_nn::alloc::reuse_freed_memory();
-    let vb = VarBuilder::from_backend(Box::new(Random), DType::F32, Device::Cpu);
+    let vb = tog_nn::testing::RandomWeights::var_builder();
     let net = ResNet::new(&ResNetConfig::resnet50(), vb)?;
     let mut inputs: HashMap<&str, FeatureMap> = HashMap::new();
     let make = |n: usize, h: usize, w: usize| -> Result<FeatureMap, Box<dyn std::error::Error>> {

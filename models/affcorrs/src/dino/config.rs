@@ -1,7 +1,7 @@
 //! DINO ViT hyper-parameters and presets.
 
 /// The shape of a DINO v1 ViT (timm `VisionTransformer`, torch-hub `dino_vit*`).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DinoConfig {
     /// Token width `D`.
     pub embed_dim: usize,
@@ -22,6 +22,15 @@ pub struct DinoConfig {
 }
 
 impl DinoConfig {
+    /// Reads a JSON config (this struct's fields).
+    pub fn from_json_file(path: impl AsRef<std::path::Path>) -> crate::Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| crate::AffCorrsError::Input(format!("{}: {e}", path.display())))?;
+        serde_json::from_str(&text)
+            .map_err(|e| crate::AffCorrsError::Input(format!("{}: {e}", path.display())))
+    }
+
     /// ViT-S/8: `timm/vit_small_patch8_224.dino`, torch-hub `dino_vits8`
     /// (`dino_deitsmall8_pretrain.pth`): D 384, 12 blocks, 6 heads, grid 28.
     pub fn vit_small_patch8() -> Self {

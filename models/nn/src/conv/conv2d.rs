@@ -317,6 +317,11 @@ impl Conv2d {
                 .try_for_each_init(Vec::new, |buf, (t, dst)| {
                     run_tile(buf, t, dst, Threads::Single)
                 })?;
+        } else if threads > 1 && n_out >= 2 * COLUMN_BLOCK_MIN {
+            // Few output pixels (late stages, batch 1): split the output
+            // channels instead, one column block per thread, each a
+            // single-threaded product over all rows.
+            self.forward_column_blocks(x, act, residual, &geometry, direct, m, &mut out.data)?;
         } else {
             let mut buf = Vec::new();
             for (t, dst) in out.data.chunks_mut(tile_rows * n_out).enumerate() {
@@ -325,7 +330,85 @@ impl Conv2d {
         }
         Ok(out)
     }
+
+    /// The whole output as `threads` blocks of output channels computed in
+    /// parallel (each into its own `m × block` buffer, then copied into place).
+    #[allow(clippy::too_many_arguments)]
+    fn forward_column_blocks(
+        &self,
+        x: &FeatureMap,
+        act: Activation,
+        residual: Option<&FeatureMap>,
+        geometry: &PatchGeometry,
+        direct: bool,
+        m: usize,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let k = self.spec.patch_len();
+        let n_out = self.spec.out_channels;
+        let patches;
+        let lhs_data: &[f32] = if direct {
+            &x.data[..m * k]
+        } else {
+            let mut p = vec![0.0; m * k];
+            geometry.fill(&x.data, 0, m, &mut p);
+            patches = p;
+            &patches
+        };
+        let threads = rayon::current_num_threads();
+        let block = n_out
+            .div_ceil(threads)
+            .next_multiple_of(16)
+            .max(COLUMN_BLOCK_MIN);
+        let starts: Vec<usize> = (0..n_out).step_by(block).collect();
+        let blocks: Vec<Result<(usize, Vec<f32>)>> = starts
+            .par_iter()
+            .map(|&c0| {
+                let nb = block.min(n_out - c0);
+                let mut dst = vec![0.0f32; m * nb];
+                for (r, d) in dst.chunks_exact_mut(nb).enumerate() {
+                    d.copy_from_slice(&self.bias[c0..c0 + nb]);
+                    if let Some(res) = residual {
+                        let o = r * n_out + c0;
+                        for (v, a) in d.iter_mut().zip(&res.data[o..o + nb]) {
+                            *v += a;
+                        }
+                    }
+                }
+                let rhs = MatRef {
+                    data: &self.weight[c0..],
+                    rows: k,
+                    cols: nb,
+                    row_stride: n_out,
+                    col_stride: 1,
+                };
+                matmul(
+                    &mut dst,
+                    nb,
+                    true,
+                    MatRef::row_major(lhs_data, m, k),
+                    rhs,
+                    Threads::Single,
+                )?;
+                if act == Activation::Relu {
+                    relu(&mut dst);
+                }
+                Ok((c0, dst))
+            })
+            .collect();
+        for b in blocks {
+            let (c0, dst) = b?;
+            let nb = dst.len() / m;
+            for (r, d) in dst.chunks_exact(nb).enumerate() {
+                out[r * n_out + c0..r * n_out + c0 + nb].copy_from_slice(d);
+            }
+        }
+        Ok(())
+    }
 }
+
+/// Narrowest column block worth a thread of its own.
+const COLUMN_BLOCK_MIN: usize = 32;
 
 crate::simd_dispatch!(
     /// `x = max(0, x)` in place.
@@ -521,6 +604,10 @@ mod tests {
         check(ConvSpec::new(4, 6, 3).padding(1), 1, 1, 1); // every tap but the centre is padding
                                                            // Many tiles: the parallel path (tiles >= 2 x threads).
         check(ConvSpec::new(8, 16, 3).padding(1), 2, 40, 37);
+        // Few pixels, many channels: the column-block path (with more than one thread).
+        check(ConvSpec::new(8, 70, 3).padding(1), 1, 6, 5);
+        check(ConvSpec::new(8, 96, 1), 1, 4, 4);
+        check(ConvSpec::new(8, 80, 1).stride(2), 2, 5, 6);
     }
 
     #[test]
