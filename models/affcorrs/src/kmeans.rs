@@ -18,6 +18,7 @@
 //! start (and stay) empty.
 
 use rayon::prelude::*;
+use tog_nn::gemm::{matmul, MatRef, Threads};
 
 use crate::error::{AffCorrsError, Result};
 
@@ -75,25 +76,49 @@ fn normalise_rows(x: &mut [f32], dim: usize) {
     }
 }
 
-/// The index of the most similar (cosine) normalised centroid for each normalised row.
-pub fn assign(rows: &[f32], centroids: &[f32], dim: usize) -> Vec<usize> {
-    let k = centroids.len() / dim.max(1);
-    rows.par_chunks_exact(dim.max(1))
-        .map(|r| {
-            let mut best = (0usize, f32::NEG_INFINITY);
-            for c in 0..k {
-                let s: f32 = r
-                    .iter()
-                    .zip(&centroids[c * dim..(c + 1) * dim])
-                    .map(|(a, b)| a * b)
-                    .sum();
-                if s > best.1 {
-                    best = (c, s);
-                }
-            }
-            best.0
+/// The index of the most similar (cosine) normalised centroid for each
+/// normalised row (first index on ties): similarities as one matrix product
+/// per block of rows, `rows · centroidsᵀ`.
+pub fn assign(rows: &[f32], centroids: &[f32], dim: usize) -> Result<Vec<usize>> {
+    const BLOCK: usize = 256;
+    let dim = dim.max(1);
+    let k = centroids.len() / dim;
+    if k == 0 {
+        return Ok(vec![0; rows.len() / dim]);
+    }
+    let ct = MatRef::row_major(centroids, k, dim).t();
+    let blocks: Vec<Result<Vec<usize>>> = rows
+        .par_chunks(BLOCK * dim)
+        .map(|block| {
+            let n = block.len() / dim;
+            let mut sims = vec![0.0f32; n * k];
+            matmul(
+                &mut sims,
+                k,
+                false,
+                MatRef::row_major(block, n, dim),
+                ct,
+                Threads::Single,
+            )?;
+            Ok(sims
+                .chunks_exact(k)
+                .map(|row| {
+                    let mut best = (0usize, f32::NEG_INFINITY);
+                    for (c, &v) in row.iter().enumerate() {
+                        if v > best.1 {
+                            best = (c, v);
+                        }
+                    }
+                    best.0
+                })
+                .collect())
         })
-        .collect()
+        .collect();
+    let mut out = Vec::with_capacity(rows.len() / dim);
+    for b in blocks {
+        out.extend(b?);
+    }
+    Ok(out)
 }
 
 /// SplitMix64 step (seeded, platform-independent).
@@ -165,8 +190,8 @@ pub fn cosine_kmeans(
         iterations += 1;
         let mut cn = c.clone();
         normalise_rows(&mut cn, dim);
-        let labels = assign(&x, &cn, dim);
-        let mut sums = vec![0.0f64; k * dim];
+        let labels = assign(&x, &cn, dim)?;
+        let mut sums = vec![0.0f32; k * dim];
         counts.iter_mut().for_each(|v| *v = 0);
         for (r, &l) in labels.iter().enumerate() {
             counts[l] += 1;
@@ -174,7 +199,7 @@ pub fn cosine_kmeans(
                 .iter_mut()
                 .zip(&x[r * dim..(r + 1) * dim])
             {
-                *s += f64::from(*v);
+                *s += v;
             }
         }
         let mut change = 0.0f64;
@@ -182,7 +207,7 @@ pub fn cosine_kmeans(
         for j in 0..k {
             for d in 0..dim {
                 let v = if counts[j] > 0 {
-                    (sums[j * dim + d] / counts[j] as f64) as f32
+                    sums[j * dim + d] / counts[j] as f32
                 } else {
                     0.0
                 };
@@ -197,7 +222,7 @@ pub fn cosine_kmeans(
         }
     }
     normalise_rows(&mut c, dim);
-    let labels = assign(&x, &c, dim);
+    let labels = assign(&x, &c, dim)?;
     let empty_clusters = c
         .chunks_exact(dim)
         .filter(|r| r.iter().all(|v| *v == 0.0))

@@ -20,6 +20,8 @@
 //! sides L2-normalised (eps 1e-12), so a zero (empty-cluster) centroid has
 //! similarity 0 with everything.
 
+use tog_nn::gemm::{matmul, MatRef, Threads};
+
 use crate::error::{AffCorrsError, Result};
 use crate::kmeans::{cosine_kmeans, KMeans, KMeansConfig};
 
@@ -133,6 +135,24 @@ fn normalised(v: &[f32]) -> Vec<f32> {
     v.iter().map(|x| x / d).collect()
 }
 
+/// `a · bᵀ` for row-major `a` (`n_a × dim`) and `b` (`n_b × dim`): the cosine
+/// similarities of already normalised rows, `n_a × n_b`.
+fn cosine_rows(a: &[f32], b: &[f32], dim: usize) -> Result<Vec<f32>> {
+    let (na, nb) = (a.len() / dim, b.len() / dim);
+    let mut out = vec![0.0f32; na * nb];
+    if na > 0 && nb > 0 {
+        matmul(
+            &mut out,
+            nb,
+            false,
+            MatRef::row_major(a, na, dim),
+            MatRef::row_major(b, nb, dim).t(),
+            Threads::Pool,
+        )?;
+    }
+    Ok(out)
+}
+
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
@@ -217,20 +237,22 @@ pub fn target_clusters(
         "target background",
         &mut diagnostics,
     )?;
-    let assignment = (0..foreground.len())
+    let n = foreground.len();
+    let t_norm: Vec<f32> = (0..n).flat_map(|i| normalised(target.row(i))).collect();
+    let fg_sims = cosine_rows(&t_norm, &foreground_km.centroids, dim)?;
+    let bg_sims = cosine_rows(&t_norm, &background_km.centroids, dim)?;
+    let (kf, kb) = (cfg.n_kt, background_km.centroids.len() / dim);
+    let assignment = (0..n)
         .map(|i| {
-            let d = normalised(target.row(i));
             let mut best = (0usize, f32::NEG_INFINITY);
-            for (j, c) in foreground_km.centroids.chunks_exact(dim).enumerate() {
-                let s = dot(&d, c);
+            for (j, &s) in fg_sims[i * kf..(i + 1) * kf].iter().enumerate() {
                 if s > best.1 {
                     best = (j, s);
                 }
             }
-            let bg_best = background_km
-                .centroids
-                .chunks_exact(dim)
-                .map(|c| dot(&d, c))
+            let bg_best = bg_sims[i * kb..(i + 1) * kb]
+                .iter()
+                .copied()
                 .fold(f32::NEG_INFINITY, f32::max);
             // torch's argmax over [fg…, bg] takes the first maximum: background only when strictly better.
             if bg_best > best.1 {
@@ -276,13 +298,14 @@ pub fn part_scores(
         )));
     }
     let n_src = source.rows * source.cols;
-    let src_norm: Vec<Vec<f32>> = (0..n_src).map(|i| normalised(source.row(i))).collect();
+    let src_norm: Vec<f32> = (0..n_src).flat_map(|i| normalised(source.row(i))).collect();
     // P_ts: one row per target cluster, softmax over source patches.
     let kt: Vec<&[f32]> = target.foreground.centroids.chunks_exact(dim).collect();
-    let p_ts: Vec<Vec<f32>> = kt
-        .iter()
-        .map(|c| {
-            let mut row: Vec<f32> = src_norm.iter().map(|s| dot(s, c)).collect();
+    let sims = cosine_rows(&target.foreground.centroids, &src_norm, dim)?;
+    let p_ts: Vec<Vec<f32>> = sims
+        .chunks_exact(n_src.max(1))
+        .map(|r| {
+            let mut row = r.to_vec();
             softmax_in_place(&mut row, cfg.temp_ts);
             row
         })
