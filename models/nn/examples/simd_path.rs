@@ -12,19 +12,13 @@ fn main() {
             }
         };
         println!(
-            "x86_64: {} {} {} → tog-nn loops use {}",
+            "x86_64: {} {} {} → tog-nn loops use the {} build",
             f("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
             f("avx2", std::arch::is_x86_feature_detected!("avx2")),
             f("fma", std::arch::is_x86_feature_detected!("fma")),
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                "AVX-512F"
-            } else if std::arch::is_x86_feature_detected!("avx2") {
-                "AVX2"
-            } else {
-                "the baseline (SSE2) build"
-            }
+            tog_nn::simd::path_name()
         );
     }
     #[cfg(not(target_arch = "x86_64"))]
-    println!("not x86_64: baseline builds");
+    println!("not x86_64: {} builds", tog_nn::simd::path_name());
 }

@@ -36,3 +36,18 @@ macro_rules! simd_dispatch {
         }
     };
 }
+
+/// The build [`simd_dispatch!`] functions take on this CPU: `"avx512f"`,
+/// `"avx2"` or `"baseline"` (for benchmark reports).
+pub fn path_name() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return "avx512f";
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return "avx2";
+        }
+    }
+    "baseline"
+}

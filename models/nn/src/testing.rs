@@ -187,6 +187,18 @@ pub fn fixture_path(manifest_dir: &str, rel: &str) -> std::path::PathBuf {
     Path::new(manifest_dir).join("../tests/fixtures").join(rel)
 }
 
+/// The process's peak resident set size in MiB (`VmHWM`; −1 where `/proc` has none), for benchmarks.
+pub fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(-1.0, |kib| kib / 1024.0)
+}
+
 /// A `VarBuilder` backend that hands out N(0, 0.02) values of whatever shape a
 /// model asks for, and ones for batch-norm variances (`*running_var`) so
 /// folded normalisations stay finite. For benchmarks of full-size models.

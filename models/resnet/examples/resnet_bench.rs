@@ -16,33 +16,6 @@ use candle_core::{Device, Tensor};
 use tog_nn::conv::FeatureMap;
 use tog_resnet::{ResNet, ResNetConfig};
 
-fn simd_path() -> &'static str {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return "avx512f";
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            return "avx2+fma";
-        }
-    }
-    "baseline"
-}
-
-fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
-                l.split_whitespace()
-                    .nth(1)
-                    .and_then(|v| v.parse::<f64>().ok())
-            })
-        })
-        .map_or(-1.0, |kib| kib / 1024.0)
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     tog_nn::alloc::reuse_freed_memory();
     let vb = tog_nn::testing::RandomWeights::var_builder();
@@ -65,10 +38,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "quit" => break,
             "info" => format!(
                 "{{\"impl\":\"tog\",\"simd\":\"{}\",\"threads\":{}}}",
-                simd_path(),
+                tog_nn::simd::path_name(),
                 rayon::current_num_threads()
             ),
-            "mem" => format!("{{\"peak_rss_mib\":{:.1}}}", peak_rss_mib()),
+            "mem" => format!(
+                "{{\"peak_rss_mib\":{:.1}}}",
+                tog_nn::testing::peak_rss_mib()
+            ),
             case => {
                 let x = inputs
                     .get(case)
