@@ -4,13 +4,12 @@
 
 mod common;
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
 use serde_json::json;
 
-use common::{ok_json, p, stdout_json, tog};
+use common::{ok_json, p, snapshot, stdout_json, tog};
 
 const W: u32 = 12;
 const H: u32 = 10;
@@ -26,25 +25,6 @@ fn rgb(path: &Path, w: u32, h: u32) -> PathBuf {
 fn mask(path: &Path, w: u32, h: u32, r: [u32; 4]) -> PathBuf {
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
     common::mask_png(path, w, h, &[r])
-}
-
-/// Every file and directory under `dir` with its bytes.
-fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let path = e.unwrap().path();
-            let rel = path.strip_prefix(dir).unwrap().to_path_buf();
-            if path.is_dir() {
-                out.insert(rel.join(""), Vec::new());
-                stack.push(path);
-            } else {
-                out.insert(rel, std::fs::read(&path).unwrap());
-            }
-        }
-    }
-    out
 }
 
 #[test]

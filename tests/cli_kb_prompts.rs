@@ -18,36 +18,10 @@ use tog_engine::kb::prompted::{segment_reference, Click, ClickPrompt, ObjectSour
 use tog_engine::kb::{KbSource, KnowledgeBase};
 use tog_kernels::BitMask;
 
-use common::{fixture_path, ok, ok_json, p, stderr, stdout_json, tog};
+use common::{fixture_path, inside, ok, ok_json, p, snapshot, stderr, stdout_json, tog};
 
 const W: u32 = 160;
 const H: u32 = 120;
-
-/// Every file and directory under `dir` with its bytes (empty when `dir` is absent).
-fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    if !dir.exists() {
-        return out;
-    }
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let path = e.unwrap().path();
-            let rel = path.strip_prefix(dir).unwrap().to_path_buf();
-            if path.is_dir() {
-                out.insert(rel.join(""), Vec::new());
-                stack.push(path);
-            } else {
-                out.insert(rel, std::fs::read(&path).unwrap());
-            }
-        }
-    }
-    out
-}
-
-fn inside(r: [u32; 4], x: u32, y: u32) -> bool {
-    x >= r[0] && x < r[2] && y >= r[1] && y < r[3]
-}
 
 const HANDLE: [u32; 4] = [20, 59, 80, 71];
 const HEAD: [u32; 4] = [80, 50, 92, 80];

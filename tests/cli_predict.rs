@@ -499,13 +499,12 @@ fn resnet_fixture(name: &str) -> String {
         .to_string()
 }
 
-#[test]
-fn nnet_runs_a_trained_checkpoint_with_os_tog_names() {
-    let f = fixture();
+/// `--recognizer nnet` on the tiny bottleneck N-net saved with os_tog's names.
+fn trained_nnet(f: &Fixture) -> Output {
     let ckpt = resnet_fixture("bottleneck_os_tog.pth");
     let arch = resnet_fixture("bottleneck.json");
-    let v = ok_json(&recognise_with(
-        &f,
+    recognise_with(
+        f,
         "nnet",
         &[
             "--nnet-checkpoint",
@@ -515,7 +514,15 @@ fn nnet_runs_a_trained_checkpoint_with_os_tog_names() {
             "--resnet-arch",
             &arch,
         ],
-    ));
+    )
+}
+
+#[test]
+fn nnet_runs_a_trained_checkpoint_with_os_tog_names() {
+    let f = fixture();
+    let ckpt = resnet_fixture("bottleneck_os_tog.pth");
+    let arch = resnet_fixture("bottleneck.json");
+    let v = ok_json(&trained_nnet(&f));
     assert_eq!(v["stages"]["recognizer"], "nnet");
     let scores = f64s(&v["summary"]["recognition"]["scores"]);
     assert_eq!(scores.len(), 2);
@@ -622,20 +629,7 @@ fn an_unreadable_reference_image_is_an_error_naming_it() {
     let image = f.kb.join("entries/hammer_01/image.png");
     assert!(image.is_file(), "kb layout changed");
     std::fs::write(&image, b"not a png").unwrap();
-    let ckpt = resnet_fixture("bottleneck_os_tog.pth");
-    let arch = resnet_fixture("bottleneck.json");
-    let out = recognise_with(
-        &f,
-        "nnet",
-        &[
-            "--nnet-checkpoint",
-            &ckpt,
-            "--key-map",
-            "os-tog",
-            "--resnet-arch",
-            &arch,
-        ],
-    );
+    let out = trained_nnet(&f);
     fails_with(&out, &["hammer_01"]);
     assert!(out.stdout.is_empty());
 }

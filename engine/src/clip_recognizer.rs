@@ -77,10 +77,7 @@ impl ObjectRecognizer for ClipRecognizer {
     ) -> Result<SceneFeatures> {
         let images: Vec<RgbImage> = crops.iter().map(|c| c.image.clone()).collect();
         let per_segment = self.inner.image_features(&images).map_err(stage_err)?;
-        Ok(SceneFeatures {
-            per_segment,
-            extra: None,
-        })
+        Ok(per_segment.into())
     }
 
     fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {

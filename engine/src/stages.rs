@@ -59,6 +59,16 @@ pub struct SceneFeatures {
     pub extra: Option<Arc<dyn Any + Send + Sync>>,
 }
 
+impl From<Vec<Vec<f32>>> for SceneFeatures {
+    /// Per-segment features with nothing extra.
+    fn from(per_segment: Vec<Vec<f32>>) -> Self {
+        SceneFeatures {
+            per_segment,
+            extra: None,
+        }
+    }
+}
+
 impl std::fmt::Debug for SceneFeatures {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("SceneFeatures")

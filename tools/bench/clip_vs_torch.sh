@@ -2,12 +2,12 @@
 # Benchmark (not a test): tog-clip vs PyTorch transformers on full-size CLIP
 # ViT-B/32 with random weights, same thread count, one run on this machine.
 # Usage: tools/bench/clip_vs_torch.sh [threads]   (default 2)
-# Needs the parity venv (PYTHON, default /work/venv/bin/python) with
+# Needs the parity venv (PYTHON, default .venv/bin/python) with
 # tools/parity/requirements.txt installed.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 THREADS="${1:-2}"
-PYTHON="${PYTHON:-/work/venv/bin/python}"
+PYTHON="${PYTHON:-.venv/bin/python}"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/tog-target}"
 cargo build --release -q -p tog-clip --example clip_bench
 TMP=$(mktemp -d)

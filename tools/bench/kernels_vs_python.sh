@@ -3,7 +3,7 @@
 #
 #   tools/bench/kernels_vs_python.sh [ROUNDS]    # from the repository root
 #
-# Python: $PYTHON, else /work/venv/bin/python, else python3 (needs numpy,
+# Python: $PYTHON, else .venv/bin/python, else python3 (needs numpy,
 # pycocotools, shapely: tools/parity/requirements.txt). Ours: the release
 # example kernels/examples/bench_kernels.rs. Both sides get the same thread
 # budget (2): OMP/OpenBLAS/MKL threads for numpy, RAYON_NUM_THREADS for ours;
@@ -16,7 +16,7 @@ ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 cd "$ROOT"
 PY="${PYTHON:-}"
 if [ -z "$PY" ]; then
-  if [ -x /work/venv/bin/python ]; then PY=/work/venv/bin/python; else PY=python3; fi
+  if [ -x .venv/bin/python ]; then PY=.venv/bin/python; else PY=python3; fi
 fi
 export OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 MKL_NUM_THREADS=2
 TMP="$(mktemp -d)"

@@ -5,7 +5,7 @@
 # differences of the low-res logits and the IoU predictions.
 # Usage (repo root): tools/bench/sam_decoder_parity.sh
 set -euo pipefail
-PY=${PY:-/work/venv/bin/python}
+PY=${PY:-.venv/bin/python}
 W=${SAM_BENCH_WEIGHTS:-/var/tmp/sam_vit_l_random.safetensors}
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/var/tmp/tog-target}
 [ -f "$W" ] || "$PY" tools/bench/sam_vs_torch.py "$W" make-weights

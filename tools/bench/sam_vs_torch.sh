@@ -6,7 +6,7 @@
 # Ours runs as the `tog` binary does, with tog_nn::alloc::reuse_freed_memory(); REF_TUNED=1 adds
 # a reference row with the same malloc settings (GLIBC_TUNABLES), for a like-for-like ratio.
 set -euo pipefail
-PY=${PY:-/work/venv/bin/python}
+PY=${PY:-.venv/bin/python}
 W=${SAM_BENCH_WEIGHTS:-/var/tmp/sam_vit_l_random.safetensors}
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/var/tmp/tog-target}
 MODES=${*:-encoder decoder amg16 amg32}

@@ -6,7 +6,7 @@ given with --affcorrs-src, default $AFFCORRS_SRC) and
 fast_pytorch_kmeans.KMeans(mode='cosine', max_iter=300) — AffCorrs'
 clustering — started from given centroids so the result is deterministic.
 
-  /work/venv/bin/python tools/parity/affcorrs.py --affcorrs-src PATH/TO/UCL-AffCorrs
+  .venv/bin/python tools/parity/affcorrs.py --affcorrs-src PATH/TO/UCL-AffCorrs
 
 Writes descriptor_kmeans.safetensors:
   facet (heads=3, tokens=5*7, head_dim=4), desc (35, 12) head-interleaved,

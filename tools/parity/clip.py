@@ -1,6 +1,6 @@
 """Generate the CLIP parity fixtures under tests/fixtures/clip/.
 
-Run from the repository root:  /work/venv/bin/python tools/parity/clip.py
+Run from the repository root:  .venv/bin/python tools/parity/clip.py
 
 Everything is built with the reference implementations (transformers' CLIPModel
 and CLIPTokenizer, PIL + torchvision's OpenAI transform) and seeded, so the

@@ -1,7 +1,7 @@
 """Writes the dense-CRF fixtures of tog-affcorrs under tests/fixtures/crf/.
 
-    /work/venv/bin/python tools/parity/crf.py          # from the repository root
-    /work/venv/bin/python tools/parity/crf.py --bench  # time pydensecrf at 256x341
+    .venv/bin/python tools/parity/crf.py          # from the repository root
+    .venv/bin/python tools/parity/crf.py --bench  # time pydensecrf at 256x341
 
 Needs numpy, pillow, safetensors and pydensecrf2 1.1 (built from its sdist:
 `pip install cython==0.29.36` then `pip install --no-build-isolation

@@ -1,6 +1,6 @@
 """Generate the DINO ViT parity fixtures under tests/fixtures/dino/.
 
-Run from the repository root:  /work/venv/bin/python tools/parity/dino.py
+Run from the repository root:  .venv/bin/python tools/parity/dino.py
 (add `--bench` to time the reference at AffCorrs resolution instead).
 
 The reference is the code AffCorrs runs, at pinned commits, read from git
@@ -169,7 +169,7 @@ def generate(args):
                 cases=[dict(name=n, size=list(s), stride=st, stored=wh) for n, s, st, wh in CASES],
                 reference=dict(dino=DINO_COMMIT, affcorrs=AFFCORRS_COMMIT, timm=__import__("timm").__version__,
                                torch=torch.__version__),
-                command="/work/venv/bin/python tools/parity/dino.py",
+                command=".venv/bin/python tools/parity/dino.py",
             ),
             f, indent=1,
         )

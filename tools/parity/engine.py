@@ -2,7 +2,7 @@
 
 Run from the repository root:
 
-    /work/venv/bin/python tools/parity/engine.py
+    .venv/bin/python tools/parity/engine.py
 
 Writes tests/fixtures/engine/pil_parity.json:
 

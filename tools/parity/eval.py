@@ -1,6 +1,6 @@
 """Writes the golden fixtures of tog-eval under tests/fixtures/eval/.
 
-    /work/venv/bin/python tools/parity/eval.py        # from the repository root
+    .venv/bin/python tools/parity/eval.py        # from the repository root
 
 Two seeded mini-datasets in TD-TOG annotation format (a *category* split with
 single- and multi-object scenes of KC-KSC / KC-USC / UC-USC objects, and a
@@ -17,7 +17,7 @@ and non-crowd ground truth) and the expected scores:
 
 Files: <name>.annotations.json, <name>.predictions.jsonl, <name>.expected.json.
 
-    /work/venv/bin/python tools/parity/eval.py --bench DIR
+    .venv/bin/python tools/parity/eval.py --bench DIR
 
 instead writes a TD-TOG-sized benchmark (225 scenes of 640x480, 1-5 objects,
 20-60 segments per scene) to DIR (not a fixture) and times pycocotools on it.

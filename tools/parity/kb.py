@@ -1,6 +1,6 @@
 """Writes a tiny TD-TOG-style reference split under tests/fixtures/kb/td_tog_mini/.
 
-    /work/venv/bin/python tools/parity/kb.py      # from the repository root
+    .venv/bin/python tools/parity/kb.py      # from the repository root
 
 The annotation JSON uses every segmentation form the loader accepts
 (polygons with several parts, compressed-string RLE, uncompressed counts);

@@ -3,7 +3,7 @@ rotation, connected components, small-region removal).
 
 Called by tools/parity/kernels.py (``generate(out_dir)``); runnable alone:
 
-    /work/venv/bin/python tools/parity/kernels_masks.py   # from the repo root
+    .venv/bin/python tools/parity/kernels_masks.py   # from the repo root
 
 References: numpy for the pairwise matrices and the paper's SSF loop, Pillow
 ``Image.rotate(..., resample=NEAREST)`` for rotation, OpenCV

@@ -1,6 +1,6 @@
 """Generate the ResNet parity fixtures under tests/fixtures/resnet/.
 
-Run from the repository root:  /work/venv/bin/python tools/parity/resnet.py
+Run from the repository root:  .venv/bin/python tools/parity/resnet.py
 
 The networks are torchvision's own `ResNet`, `Bottleneck` and `BasicBlock`
 (narrowed by a `_make_layer` override that divides every stage's `planes` by

@@ -3,7 +3,7 @@
 
 Run from the repository root:
 
-    /work/venv/bin/python tools/parity/sam.py [--steps N] [--reuse]
+    .venv/bin/python tools/parity/sam.py [--steps N] [--reuse]
 
 Builds a tiny SAM (ViT: img_size 256, patch 16, width 64, depth 2, 4 heads,
 window 5 with global attention at block 1; prompt/decoder width 64), trains it

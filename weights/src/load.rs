@@ -144,6 +144,78 @@ fn is_pickle(path: &Path) -> bool {
     )
 }
 
+/// Names and shapes of the tensors in a checkpoint file, without reading
+/// their data: the safetensors header (8-byte little-endian length, then
+/// JSON), or a `.pth`'s pickled tensor records (top level, or under
+/// `state_dict` / `model`, as [`read_checkpoint`] looks).
+pub fn tensor_shapes(path: &Path) -> Result<Vec<(String, Vec<usize>)>> {
+    let err = |message: String| WeightsError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    if is_pickle(path) {
+        for key in [None, Some("state_dict"), Some("model")] {
+            match candle_core::pickle::read_pth_tensor_info(path, false, key) {
+                Ok(t) if !t.is_empty() => {
+                    return Ok(t
+                        .into_iter()
+                        .map(|i| (i.name, i.layout.shape().dims().to_vec()))
+                        .collect())
+                }
+                Ok(_) => {}
+                Err(e) if key.is_none() => {
+                    return Err(err(format!("not a PyTorch zip checkpoint ({e})")))
+                }
+                Err(_) => {}
+            }
+        }
+        return Ok(Vec::new());
+    }
+    safetensors_shapes(path)
+}
+
+/// Names and shapes in a safetensors file's header, whatever the file's extension.
+pub fn safetensors_shapes(path: &Path) -> Result<Vec<(String, Vec<usize>)>> {
+    use std::io::Read;
+    let err = |message: String| WeightsError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let bad = |m: String| err(format!("not a safetensors file: {m}"));
+    let mut f = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len)
+        .map_err(|e| bad(format!("header length: {e}")))?;
+    let len = u64::from_le_bytes(len);
+    // The safetensors format caps its header at 100 MB.
+    if len > 100_000_000 {
+        return Err(bad(format!("header of {len} bytes")));
+    }
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header)
+        .map_err(|e| bad(format!("header: {e}")))?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| bad(format!("header JSON: {e}")))?;
+    let obj = v
+        .as_object()
+        .ok_or_else(|| bad("header is not a JSON object".to_string()))?;
+    Ok(obj
+        .iter()
+        .filter(|(k, _)| k.as_str() != "__metadata__")
+        .map(|(k, t)| {
+            let shape = t["shape"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|d| d.as_u64().map(|d| d as usize))
+                        .collect()
+                })
+                .unwrap_or_default();
+            (k.clone(), shape)
+        })
+        .collect())
+}
+
 /// The tensors of one checkpoint file, under their stored names.
 ///
 /// safetensors files are read whole; PyTorch `.pth`/`.pt` zip checkpoints

@@ -70,12 +70,14 @@ pub fn load_resnet(
 }
 
 /// The number of classes of a checkpoint's `fc` head (the rows of `fc.weight`
-/// after renaming), or `None` when it has no head.
+/// after renaming), or `None` when it has no head; reads only the header.
 pub fn checkpoint_classes(files: &[PathBuf], keys: &KeyMap) -> Result<Option<usize>> {
     for f in files {
-        for (name, t) in tog_weights::read_checkpoint(f).map_err(|e| stage_err("load resnet", e))? {
+        for (name, shape) in
+            tog_weights::tensor_shapes(f).map_err(|e| stage_err("load resnet", e))?
+        {
             if keys.apply(&name) == "fc.weight" {
-                return Ok(t.dims().first().copied());
+                return Ok(shape.first().copied());
             }
         }
     }
@@ -184,7 +186,7 @@ impl NNetRecognizer {
         let input = Self::reference_input(entry)?;
         let e = self
             .nnet
-            .embed(std::slice::from_ref(&input))
+            .embed(&[&input])
             .map_err(|e| stage_err(self.name, e))?
             .pop()
             .ok_or_else(|| stage_err(self.name, "no embedding returned"))?;
@@ -201,8 +203,8 @@ impl NNetRecognizer {
     }
 }
 
-fn crop_images(crops: &[SegmentCrop]) -> Vec<RgbImage> {
-    crops.iter().map(|c| c.image.clone()).collect()
+fn crop_images(crops: &[SegmentCrop]) -> Vec<&RgbImage> {
+    crops.iter().map(|c| &c.image).collect()
 }
 
 impl ObjectRecognizer for NNetRecognizer {
@@ -220,10 +222,7 @@ impl ObjectRecognizer for NNetRecognizer {
             .nnet
             .embed(&crop_images(crops))
             .map_err(|e| stage_err(self.name, e))?;
-        Ok(SceneFeatures {
-            per_segment,
-            extra: None,
-        })
+        Ok(per_segment.into())
     }
 
     fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {
@@ -344,10 +343,7 @@ impl ObjectRecognizer for ClassifierRecognizer {
             .classifier
             .probabilities(&crop_images(crops))
             .map_err(|e| stage_err(CLASSIFIER_NAME, e))?;
-        Ok(SceneFeatures {
-            per_segment,
-            extra: None,
-        })
+        Ok(per_segment.into())
     }
 
     fn not_applicable(&self, entry: &KbEntry) -> Option<String> {

@@ -8,7 +8,6 @@
 //! `sam-amg`). Size-subset filtering is not done here; the pipeline applies
 //! SSF to every segmenter's output.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device};
@@ -241,34 +240,14 @@ impl SamNaming {
     }
 }
 
-/// Tensor names in a safetensors file's header (8-byte little-endian length, then JSON).
+/// Tensor names in a safetensors file's header ([`tog_weights::safetensors_shapes`]).
 pub(crate) fn safetensors_names(path: &Path) -> Result<Vec<String>> {
-    let bad = |m: String| EngineError::format(path, format!("not a safetensors file: {m}"));
-    let mut f = std::fs::File::open(path).map_err(|e| EngineError::io(path, e))?;
-    let mut len = [0u8; 8];
-    f.read_exact(&mut len)
-        .map_err(|e| bad(format!("header length: {e}")))?;
-    let len = u64::from_le_bytes(len);
-    if len > MAX_HEADER_BYTES {
-        return Err(bad(format!("header of {len} bytes")));
-    }
-    let mut header = vec![0u8; len as usize];
-    f.read_exact(&mut header)
-        .map_err(|e| bad(format!("header: {e}")))?;
-    let v: serde_json::Value =
-        serde_json::from_slice(&header).map_err(|e| bad(format!("header JSON: {e}")))?;
-    let obj = v
-        .as_object()
-        .ok_or_else(|| bad("header is not a JSON object".to_string()))?;
-    Ok(obj
-        .keys()
-        .filter(|k| k.as_str() != "__metadata__")
-        .cloned()
+    Ok(tog_weights::safetensors_shapes(path)
+        .map_err(|e| EngineError::format(path, e.to_string()))?
+        .into_iter()
+        .map(|(n, _)| n)
         .collect())
 }
-
-/// The safetensors format caps its header at 100 MB.
-const MAX_HEADER_BYTES: u64 = 100_000_000;
 
 /// Manifest ids of SAM weights and their presets (`sam-vit-b`, `sam-vit-l`, `sam-vit-h`).
 pub const SAM_WEIGHTS_IDS: [&str; 3] = ["sam-vit-b", "sam-vit-l", "sam-vit-h"];

@@ -74,7 +74,7 @@ impl ObjectRecognizer for MeanColourRecognizer {
         segments: &[Segment],
         _crops: &[SegmentCrop],
     ) -> Result<SceneFeatures> {
-        let per_segment = segments
+        let per_segment: Vec<Vec<f32>> = segments
             .iter()
             .map(|s| {
                 mean_colour(image, &s.mask)
@@ -83,10 +83,7 @@ impl ObjectRecognizer for MeanColourRecognizer {
                     .collect()
             })
             .collect();
-        Ok(SceneFeatures {
-            per_segment,
-            extra: None,
-        })
+        Ok(per_segment.into())
     }
 
     fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {

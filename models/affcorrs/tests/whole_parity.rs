@@ -52,6 +52,17 @@ fn tiny() -> AffCorrs {
     .unwrap()
 }
 
+/// A 0/1 uint8 tensor as cells.
+fn bools(t: &candle_core::Tensor) -> Vec<bool> {
+    t.flatten_all()
+        .unwrap()
+        .to_vec1::<u8>()
+        .unwrap()
+        .iter()
+        .map(|v| *v != 0)
+        .collect()
+}
+
 fn iou(a: &[bool], b: &[bool]) -> f64 {
     let inter = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
     let union = a.iter().zip(b).filter(|(x, y)| **x || **y).count();
@@ -78,29 +89,14 @@ fn part_masks_match_the_reference_on_three_pairs() {
         let s = ac.features(&src, false).unwrap();
         let t = ac.features(&tgt, false).unwrap();
         let out = ac.transfer(&s, &[part], &t, Some(&tgt_mask)).unwrap();
-        let want = &expected[&format!("part_{i}")];
-        let (h, w) = want.dims2().unwrap();
-        let want: Vec<bool> = want
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<u8>()
-            .unwrap()
-            .iter()
-            .map(|v| *v != 0)
-            .collect();
+        let (h, w) = expected[&format!("part_{i}")].dims2().unwrap();
+        let want = bools(&expected[&format!("part_{i}")]);
         assert_eq!(
             (out.parts[0].width, out.parts[0].height),
             (w, h),
             "pair {i}: load size"
         );
-        let fg_want: Vec<bool> = expected[&format!("saliency_{i}")]
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<u8>()
-            .unwrap()
-            .iter()
-            .map(|v| *v != 0)
-            .collect();
+        let fg_want = bools(&expected[&format!("saliency_{i}")]);
         assert_eq!(
             out.foreground.data, fg_want,
             "pair {i}: target foreground on the patch grid"

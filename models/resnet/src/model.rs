@@ -164,38 +164,40 @@ impl ResNet {
         Ok(())
     }
 
-    /// Stem (`conv1`, `bn1`, ReLU, 3×3/2 max pool) then the stages up to
-    /// `stages` (1..=4), calling `tap(i, map)` with each stage's output.
-    fn run(
-        &self,
-        x: &FeatureMap,
-        stages: usize,
-        mut tap: impl FnMut(usize, &FeatureMap),
-    ) -> Result<FeatureMap> {
+    /// Stem (`conv1`, `bn1`, ReLU, 3×3/2 max pool) then the four stages; the
+    /// outputs of the stages from `keep_from` (0-based) on are returned, in
+    /// order (each map is moved out, never copied).
+    fn run(&self, x: &FeatureMap, keep_from: usize) -> Result<Vec<FeatureMap>> {
         self.check_input(x)?;
         let stem = self.stem.forward(x, Activation::Relu, None)?;
-        let mut h = max_pool2d(&stem, 3, 2, 1)?;
+        // The running map; `None` right after a stage output was moved into `kept`,
+        // which the next block then reads in place.
+        let mut running = Some(max_pool2d(&stem, 3, 2, 1)?);
         drop(stem);
-        for (s, blocks) in self.stages.iter().take(stages).enumerate() {
+        let mut kept = Vec::with_capacity(4);
+        for (s, blocks) in self.stages.iter().enumerate() {
             for b in blocks {
-                h = b.forward(&h)?;
+                let input = match &running {
+                    Some(m) => m,
+                    None => kept.last().ok_or_else(|| ResNetError::Input {
+                        message: "internal: no stage input".into(),
+                    })?,
+                };
+                running = Some(b.forward(input)?);
             }
-            tap(s, &h);
+            if s >= keep_from && s < 3 {
+                kept.extend(running.take());
+            }
         }
-        Ok(h)
+        kept.extend(running);
+        Ok(kept)
     }
 
     /// C2..C5 of a normalised batch `(N, H, W, 3)` (channels-last).
     pub fn pyramid(&self, x: &FeatureMap) -> Result<Pyramid> {
-        let mut kept: Vec<FeatureMap> = Vec::with_capacity(3);
-        let c5 = self.run(x, 4, |s, m| {
-            if s < 3 {
-                kept.push(m.clone());
-            }
-        })?;
-        let mut it = kept.into_iter();
-        match (it.next(), it.next(), it.next()) {
-            (Some(c2), Some(c3), Some(c4)) => Ok(Pyramid { c2, c3, c4, c5 }),
+        let mut it = self.run(x, 0)?.into_iter();
+        match (it.next(), it.next(), it.next(), it.next()) {
+            (Some(c2), Some(c3), Some(c4), Some(c5)) => Ok(Pyramid { c2, c3, c4, c5 }),
             _ => Err(ResNetError::Input {
                 message: "internal: a stage produced no output".into(),
             }),
@@ -205,8 +207,11 @@ impl ResNet {
     /// The global-average-pooled C5 of each image (torchvision's `avgpool` +
     /// `flatten`, before `fc`): `N` vectors of `embedding_dim` values.
     pub fn pooled(&self, x: &FeatureMap) -> Result<Vec<Vec<f32>>> {
-        let c5 = self.run(x, 4, |_, _| {})?;
-        Ok(global_avg_pool(&c5))
+        let maps = self.run(x, 3)?;
+        let c5 = maps.last().ok_or_else(|| ResNetError::Input {
+            message: "internal: no C5".into(),
+        })?;
+        Ok(global_avg_pool(c5))
     }
 
     /// The `fc` head applied to pooled features: `N` vectors of `num_classes` logits.

@@ -14,7 +14,7 @@ use crate::processor::{l2_normalise, normalise_imagenet};
 pub const BATCH: usize = 16;
 
 fn chunked(
-    images: &[RgbImage],
+    images: &[&RgbImage],
     mut f: impl FnMut(&tog_nn::conv::FeatureMap) -> Result<Vec<Vec<f32>>>,
 ) -> Result<Vec<Vec<f32>>> {
     let mut out = Vec::with_capacity(images.len());
@@ -26,8 +26,7 @@ fn chunked(
         while end < images.len() && end - start < BATCH && images[end].dimensions() == dims {
             end += 1;
         }
-        let refs: Vec<&RgbImage> = images[start..end].iter().collect();
-        out.extend(f(&normalise_imagenet(&refs)?)?);
+        out.extend(f(&normalise_imagenet(&images[start..end])?)?);
         start = end;
     }
     Ok(out)
@@ -52,7 +51,7 @@ impl NNet {
     }
 
     /// L2-normalised embeddings of RGB images (ImageNet-normalised inside).
-    pub fn embed(&self, images: &[RgbImage]) -> Result<Vec<Vec<f32>>> {
+    pub fn embed(&self, images: &[&RgbImage]) -> Result<Vec<Vec<f32>>> {
         let mut e = chunked(images, |x| self.net.pooled(x))?;
         for v in &mut e {
             l2_normalise(v);
@@ -108,7 +107,7 @@ impl Classifier {
     }
 
     /// Softmax probabilities over the classes for each image.
-    pub fn probabilities(&self, images: &[RgbImage]) -> Result<Vec<Vec<f32>>> {
+    pub fn probabilities(&self, images: &[&RgbImage]) -> Result<Vec<Vec<f32>>> {
         let logits = chunked(images, |x| self.net.logits(x))?;
         Ok(logits.iter().map(|l| softmax(l)).collect())
     }
