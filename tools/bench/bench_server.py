@@ -43,3 +43,27 @@ def cpu_model():
     import platform
     return platform.processor() or "unknown"
 
+
+
+def paired(server, case, ref_once, pairs):
+    """One warm-up each, then `pairs` pairs: ours (`server.ask(case)["s"]`),
+    then the reference (`ref_once()` returns seconds). Returns both sides'
+    medians and the per-pair ratio tog / reference: median, quartiles,
+    min and max, with the load average after the case."""
+    import statistics
+
+    server.ask(case)
+    ref_once()
+    t_ours, t_ref, ratios = [], [], []
+    for _ in range(pairs):
+        o = server.ask(case)["s"]
+        r = ref_once()
+        t_ours.append(o)
+        t_ref.append(r)
+        ratios.append(o / r)
+    q = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else [ratios[0]] * 3
+    return {
+        "case": case, "tog_median_s": statistics.median(t_ours), "ref_median_s": statistics.median(t_ref),
+        "ratio_median": statistics.median(ratios), "ratio_q1": q[0], "ratio_q3": q[2],
+        "ratio_min": min(ratios), "ratio_max": max(ratios), "load": " ".join(loadavg()),
+    }

@@ -1,7 +1,7 @@
 """Generate the DINO ViT parity fixtures under tests/fixtures/dino/.
 
 Run from the repository root:  .venv/bin/python tools/parity/dino.py
-(add `--bench` to time the reference at AffCorrs resolution instead).
+(timings against timm: tools/bench/dino_vs_timm.sh).
 
 The reference is the code AffCorrs runs, at pinned commits, read from git
 clones (--dino-git / --affcorrs-git, or $DINO_GIT / $AFFCORRS_GIT, pointing
@@ -35,9 +35,7 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 
-import numpy as np
 import torch
 from safetensors.torch import save_file
 
@@ -177,56 +175,13 @@ def generate(args):
         print(k, tuple(v.shape))
 
 
-def bench(args):
-    """Reference timing at AffCorrs resolution: full-size ViT-S/8, random weights, 256x341, stride 4."""
-    import timm.models.vision_transformer as tv
-
-    vt, ex = reference_modules(args.dino_git, args.affcorrs_git)
-    torch.set_num_threads(args.threads)
-    from functools import partial
-
-    dm = vt.VisionTransformer(patch_size=8, embed_dim=384, depth=12, num_heads=6, mlp_ratio=4, qkv_bias=True,
-                              norm_layer=partial(torch.nn.LayerNorm, eps=1e-6)).eval()
-    x = torch.randn(1, 3, 256, 341)
-    e = ex.ViTExtractor(model_type="dino_vits8", stride=4, model=dm, device="cpu")
-    t8 = tv.VisionTransformer(img_size=224, patch_size=8, embed_dim=384, depth=12, num_heads=6,
-                              num_classes=0).eval()
-    t4 = tv.VisionTransformer(img_size=224, patch_size=8, embed_dim=384, depth=12, num_heads=6, num_classes=0,
-                              dynamic_img_size=True).eval()
-    t4.patch_embed.proj.stride = (4, 4)
-    x224 = torch.randn(1, 3, 224, 224)
-    x344 = torch.randn(1, 3, 256, 344)
-    cases = [
-        ("extractor", "affcorrs extractor key + attn of layer 11 (two forwards, as AffCorrs calls it)", lambda: (
-            e._extract_features(x, [11], "key"), e._extract_features(x, [11], "attn"))),
-        ("hub", "dino hub model, one full forward, 256x341 stride 4", lambda: dm(x)),
-        # timm's PatchEmbed wants W divisible by 8: 256x344 (63x85 grid, 1% more tokens).
-        ("timm_s4", "timm forward_features (fused sdpa), 256x344 stride 4", lambda: t4.forward_features(x344)),
-        ("timm_224", "timm forward_features (fused sdpa), 224x224 stride 8", lambda: t8.forward_features(x224)),
-    ]
-    for key, label, fn in cases:
-        if args.only and key not in args.only.split(","):
-            continue
-        ts = []
-        with torch.no_grad():
-            for _ in range(args.reps):
-                t0 = time.perf_counter()
-                fn()
-                ts.append(time.perf_counter() - t0)
-        print(f"{label}: median {np.median(ts):.3f} s (threads {args.threads}, {args.reps} reps)")
-
-
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
     p.add_argument("--dino-git", default=os.environ.get("DINO_GIT"),
                    help="git directory of a facebookresearch/dino clone (or $DINO_GIT)")
     p.add_argument("--affcorrs-git", default=os.environ.get("AFFCORRS_GIT"),
                    help="git directory of a RPL-CS-UCL/UCL-AffCorrs clone (or $AFFCORRS_GIT)")
-    p.add_argument("--bench", action="store_true")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--reps", type=int, default=3)
-    p.add_argument("--only", default="", help="comma list of bench cases: extractor,hub,timm_s4,timm_224")
     a = p.parse_args()
     if not (a.dino_git and a.affcorrs_git):
         raise SystemExit("give --dino-git and --affcorrs-git (git directories of the two reference clones)")
-    bench(a) if a.bench else generate(a)
+    generate(a)

@@ -137,6 +137,21 @@ pub const MANIFEST: &[ModelEntry] = &[
         format: WeightFormat::SafetensorsTorchvision,
         url: None,
     },
+    // The same DINO ViT-S/8 as DINO's authors publish it for torch hub (the
+    // file AffCorrs' extractor loads through `torch.hub.load`): a `torch.save`
+    // state dict with the same tensor names as the timm copy. Not on the hub:
+    // fetched from DINO's download server; no digest is published with it, so
+    // `tog weights verify` checks that it loads, not its bytes.
+    ModelEntry {
+        id: "dino-vits8-hub",
+        repo: "facebookresearch/dino",
+        revision: "main",
+        weights: &["dino_deitsmall8_pretrain.pth"],
+        extra: &[],
+        sha256: &[None],
+        format: WeightFormat::TorchPickle,
+        url: Some("https://dl.fbaipublicfiles.com/dino/dino_deitsmall8_pretrain"),
+    },
     // torchvision's COCO Mask R-CNN (`MaskRCNN_ResNet50_FPN_Weights.COCO_V1`):
     // not on the hub, fetched from torchvision's server; "bf2d0c1e" in its
     // name is the start of its SHA-256, which `tog weights verify` checks.

@@ -29,8 +29,11 @@ use tog_weights::{KeyMap, LoadReport, Resolver};
 use crate::error::{EngineError, Result};
 use crate::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop};
 
-/// Manifest id of DINO ViT-S/8.
+/// Manifest id of DINO ViT-S/8 (timm's safetensors copy).
 pub const DINO_WEIGHTS_ID: &str = "dino-vits8";
+/// Manifest id of the same weights as DINO's torch-hub `.pth`, used when
+/// [`DINO_WEIGHTS_ID`] is not found.
+pub const DINO_HUB_WEIGHTS_ID: &str = "dino-vits8-hub";
 /// Stage name.
 pub const AFFCORRS_NAME: &str = "affcorrs";
 
@@ -49,6 +52,45 @@ fn stage_err(e: impl std::fmt::Display) -> EngineError {
         stage: AFFCORRS_NAME.to_string(),
         message: e.to_string(),
     }
+}
+
+/// The DINO checkpoint files the manifest ids resolve to, in preference
+/// order ([`DINO_WEIGHTS_ID`], then [`DINO_HUB_WEIGHTS_ID`]), taking the first
+/// whose files are found and hold DINO's tensor names. The error names both
+/// ids and how to get either.
+fn resolve_dino(resolver: &Resolver) -> Result<Vec<PathBuf>> {
+    let mut why = Vec::new();
+    for id in [DINO_WEIGHTS_ID, DINO_HUB_WEIGHTS_ID] {
+        let entry = tog_weights::entry(id).map_err(stage_err)?;
+        match resolver.resolve(entry) {
+            Ok(files) => {
+                let files = files.weights();
+                let is_dino = files.iter().all(|f| {
+                    tog_weights::tensor_shapes(f).is_ok_and(|t| {
+                        t.iter().any(|(n, _)| n == "cls_token")
+                            && t.iter().any(|(n, _)| n == "blocks.0.attn.qkv.weight")
+                    })
+                });
+                if is_dino {
+                    return Ok(files);
+                }
+                why.push(format!(
+                    "`{id}`: {} is not a DINO ViT checkpoint (no `cls_token` / `blocks.0.attn.qkv.weight`)",
+                    files
+                        .iter()
+                        .map(|f| f.display().to_string())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+            }
+            Err(e) => why.push(e.to_string()),
+        }
+    }
+    Err(stage_err(format!(
+        "no DINO ViT-S/8 weights: run `tog weights pull {DINO_WEIGHTS_ID}` (or `tog weights pull \
+         {DINO_HUB_WEIGHTS_ID}`), or pass --dino-checkpoint FILE ({})",
+        why.join("; ")
+    )))
 }
 
 /// Reference features by content hash.
@@ -95,10 +137,7 @@ impl AffCorrsAffordance {
     ) -> Result<(Self, LoadReport)> {
         let files: Vec<PathBuf> = match checkpoint {
             Some(p) => vec![p.to_path_buf()],
-            None => {
-                let entry = tog_weights::entry(DINO_WEIGHTS_ID).map_err(stage_err)?;
-                resolver.resolve(entry).map_err(stage_err)?.weights()
-            }
+            None => resolve_dino(resolver)?,
         };
         let cfg = DinoConfig::vit_small_patch8();
         let (dino, report) =
@@ -110,23 +149,12 @@ impl AffCorrsAffordance {
         Ok((Self::new(affcorrs), report))
     }
 
-    /// Whether `resolver` finds the [`DINO_WEIGHTS_ID`] weights and they are a
-    /// DINO checkpoint (its safetensors header names `cls_token` and the first
-    /// block's `attn.qkv`): a `--weights-dir` holding another model's
-    /// `model.safetensors` does not count.
+    /// Whether `resolver` finds DINO weights ([`DINO_WEIGHTS_ID`], else
+    /// [`DINO_HUB_WEIGHTS_ID`]) and they are a DINO checkpoint (the tensor
+    /// names include `cls_token` and the first block's `attn.qkv`): a
+    /// `--weights-dir` holding another model's `model.safetensors` does not count.
     pub fn weights_found(resolver: &Resolver) -> bool {
-        let Ok(entry) = tog_weights::entry(DINO_WEIGHTS_ID) else {
-            return false;
-        };
-        let Ok(files) = resolver.resolve(entry) else {
-            return false;
-        };
-        files.weights().iter().all(|f| {
-            super::sam::safetensors_names(f).is_ok_and(|names| {
-                names.iter().any(|n| n == "cls_token")
-                    && names.iter().any(|n| n == "blocks.0.attn.qkv.weight")
-            })
-        })
+        resolve_dino(resolver).is_ok()
     }
 
     /// The wrapped algorithm.
@@ -205,5 +233,55 @@ impl AffordanceRecognizer for AffCorrsAffordance {
 
     fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask> {
         Ok(self.transfer(reference, target)?.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dino_fixture(file: &str) -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/fixtures/dino")
+            .join(file)
+    }
+
+    fn resolver(dir: &std::path::Path) -> Resolver {
+        Resolver {
+            weights_dir: Some(dir.to_path_buf()),
+            hub_cache: None,
+        }
+    }
+
+    #[test]
+    fn torch_hub_pth_is_found_when_the_timm_copy_is_not() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(!AffCorrsAffordance::weights_found(&resolver(dir.path())));
+        let err = resolve_dino(&resolver(dir.path())).unwrap_err().to_string();
+        assert!(err.contains("tog weights pull dino-vits8"), "{err}");
+        assert!(err.contains("dino_deitsmall8_pretrain.pth"), "{err}");
+
+        let pth = dir.path().join("dino_deitsmall8_pretrain.pth");
+        std::fs::copy(dino_fixture("model.pth"), &pth).unwrap();
+        assert_eq!(resolve_dino(&resolver(dir.path())).unwrap(), vec![pth]);
+        assert!(AffCorrsAffordance::weights_found(&resolver(dir.path())));
+    }
+
+    #[test]
+    fn the_timm_copy_wins_and_a_foreign_model_safetensors_does_not_count() {
+        let dir = tempfile::tempdir().unwrap();
+        let st = dir.path().join("model.safetensors");
+        // Another model's file under the same name: not DINO, so the hub .pth is used.
+        std::fs::copy(
+            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("../tests/fixtures/affcorrs/matching.safetensors"),
+            &st,
+        )
+        .unwrap();
+        let pth = dir.path().join("dino_deitsmall8_pretrain.pth");
+        std::fs::copy(dino_fixture("model.pth"), &pth).unwrap();
+        assert_eq!(resolve_dino(&resolver(dir.path())).unwrap(), vec![pth]);
+        std::fs::copy(dino_fixture("model.safetensors"), &st).unwrap();
+        assert_eq!(resolve_dino(&resolver(dir.path())).unwrap(), vec![st]);
     }
 }

@@ -26,7 +26,9 @@ pub mod resnet;
 pub mod s2anet;
 pub mod sam;
 
-pub use affcorrs::{AffCorrsAffordance, TargetForeground, AFFCORRS_NAME, DINO_WEIGHTS_ID};
+pub use affcorrs::{
+    AffCorrsAffordance, TargetForeground, AFFCORRS_NAME, DINO_HUB_WEIGHTS_ID, DINO_WEIGHTS_ID,
+};
 pub use clip::ClipRecognizer;
 pub use maskrcnn::{
     MaskRcnnAffordance, MaskRcnnModel, MaskRcnnSegmenter, MASKRCNN_NAME, MASKRCNN_WEIGHTS_ID,
@@ -69,7 +71,7 @@ pub fn load_check(files: &ResolvedFiles) -> Result<LoadReport> {
             .map_err(|e| err(&e))?;
         return Ok(report);
     }
-    if id == DINO_WEIGHTS_ID {
+    if id == DINO_WEIGHTS_ID || id == DINO_HUB_WEIGHTS_ID {
         let (_, report) = AffCorrsAffordance::load(
             &tog_weights::Resolver {
                 weights_dir: None,

@@ -1,61 +1,86 @@
-//! Times full-size DINO ViT-S/8 (random weights) on the CPU as AffCorrs runs
-//! it: a 256×341 image at stride 4 (63×84 grid, 5,293 tokens), keys and the
-//! CLS attention row of block 11; plus the stock 224² stride-8 forward.
-//! Compare with `tools/parity/dino.py --bench` at the same thread count.
-//! Prints one JSON line per case. Threads: rayon's pool (`RAYON_NUM_THREADS`).
+//! Benchmark server for tools/bench/dino_vs_timm.py (not a test): full-size
+//! DINO ViT-S/8 answering one command per stdin line, so the driver can
+//! alternate ours and timm's runs pair by pair on the same machine state.
+//!
+//! Usage: `dino_bench [WEIGHTS.safetensors INPUTS.safetensors]`. With the two
+//! files (the driver writes them: timm's randomly initialised state dict and
+//! its input images) both sides run the same weights on the same pixels, so
+//! `dump` can show the outputs agree; without them the weights and inputs are
+//! random.
+//!
+//! Commands: `info`; `s8_224` (`forward_features` of 1×3×224×224 at stride 8,
+//! the model's own), `s4_256x344` (the same at stride 4 on 256×344, the
+//! AffCorrs regime: 63×85 grid, 5,356 tokens), `affcorrs_key_cls` (what
+//! AffCorrs taps: block 11's keys and CLS attention row, 256×344, stride 4)
+//! → one timed run, `{"case", "s"}`; `dump CASE PATH` → the case's output
+//! written to PATH as safetensors (`out`); `mem` → peak RSS so far.
 
-use candle_core::{Device, Tensor};
+use std::collections::HashMap;
 use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
 use tog_affcorrs::dino::{AttentionProbs, BlockTap, Dino, DinoConfig};
 
-/// (median, min) seconds of `runs` calls after one warm-up call.
-fn time(
-    runs: usize,
-    mut f: impl FnMut() -> candle_core::Result<()>,
-) -> candle_core::Result<(f64, f64)> {
-    f()?;
-    let mut t = Vec::new();
-    for _ in 0..runs {
-        let s = Instant::now();
-        f()?;
-        t.push(s.elapsed().as_secs_f64());
-    }
-    t.sort_by(f64::total_cmp);
-    Ok((t[t.len() / 2], t[0]))
-}
+type BoxResult<T> = Result<T, Box<dyn std::error::Error>>;
 
-/// Peak resident set size so far, MiB (Linux; 0 elsewhere).
-fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map_or(0.0, |kb| kb / 1024.0)
-}
-
-fn main() -> candle_core::Result<()> {
+fn main() -> BoxResult<()> {
     tog_nn::alloc::reuse_freed_memory();
-    let vb = tog_nn::testing::RandomWeights::var_builder();
-    let dino = Dino::new(&DinoConfig::vit_small_patch8(), vb)?;
-    let threads = rayon::current_num_threads();
-    let runs: usize = std::env::var("BENCH_RUNS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3);
-    let x = Tensor::randn(0f32, 1.0, (1, 3, 256, 341), &Device::Cpu)?;
-    let tap = [BlockTap::new(11).key().attention(AttentionProbs::ClsRow)];
-    let (med, min) = time(runs, || dino.forward_taps(&x, 4, &tap).map(|_| ()))?;
-    println!(
-        "{{\"impl\":\"tog\",\"case\":\"affcorrs_256x341_s4_key_cls\",\"threads\":{threads},\"median_s\":{med:.4},\"min_s\":{min:.4},\"peak_rss_mib\":{:.0}}}",
-        peak_rss_mib()
-    );
-    let x = Tensor::randn(0f32, 1.0, (1, 3, 224, 224), &Device::Cpu)?;
-    let (med, min) = time(runs, || dino.forward_features(&x, 8).map(|_| ()))?;
-    println!(
-        "{{\"impl\":\"tog\",\"case\":\"features_224_s8\",\"threads\":{threads},\"median_s\":{med:.4},\"min_s\":{min:.4}}}"
-    );
-    Ok(())
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let cfg = DinoConfig::vit_small_patch8();
+    let (dino, inputs) = match args.as_slice() {
+        [weights, inputs] => {
+            let w = candle_core::safetensors::load(weights, &Device::Cpu)?;
+            let vb = candle_nn::VarBuilder::from_tensors(w, DType::F32, &Device::Cpu);
+            (
+                Dino::new(&cfg, vb)?,
+                candle_core::safetensors::load(inputs, &Device::Cpu)?,
+            )
+        }
+        [] => {
+            let vb = tog_nn::testing::RandomWeights::var_builder();
+            let mut inputs = HashMap::new();
+            inputs.insert(
+                "x224".to_string(),
+                Tensor::randn(0f32, 1.0, (1, 3, 224, 224), &Device::Cpu)?,
+            );
+            inputs.insert(
+                "x344".to_string(),
+                Tensor::randn(0f32, 1.0, (1, 3, 256, 344), &Device::Cpu)?,
+            );
+            (Dino::new(&cfg, vb)?, inputs)
+        }
+        _ => return Err("usage: dino_bench [WEIGHTS.safetensors INPUTS.safetensors]".into()),
+    };
+    let input = |name: &str| -> BoxResult<&Tensor> {
+        inputs
+            .get(name)
+            .ok_or_else(|| format!("inputs file has no tensor {name:?}").into())
+    };
+    let run = |case: &str| -> BoxResult<Tensor> {
+        Ok(match case {
+            "s8_224" => dino.forward_features(input("x224")?, 8)?,
+            "s4_256x344" => dino.forward_features(input("x344")?, 4)?,
+            "affcorrs_key_cls" => {
+                let tap = [BlockTap::new(11).key().attention(AttentionProbs::ClsRow)];
+                let f = dino.forward_taps(input("x344")?, 4, &tap)?;
+                let b = f.block(11).ok_or("no block-11 features")?;
+                b.key.clone().ok_or("no keys")?
+            }
+            other => return Err(format!("unknown case {other:?}").into()),
+        })
+    };
+    tog_nn::testing::bench_server(",\"model\":\"vit_small_patch8\"", |line| {
+        if let Some(rest) = line.strip_prefix("dump ") {
+            let (case, path) = rest.split_once(' ').ok_or("usage: dump CASE PATH")?;
+            let out = run(case)?;
+            candle_core::safetensors::save(&HashMap::from([("out", out)]), path)?;
+            return Ok(format!("{{\"case\":\"{case}\",\"dumped\":\"{path}\"}}"));
+        }
+        let t = Instant::now();
+        std::hint::black_box(run(line)?);
+        Ok(format!(
+            "{{\"case\":\"{line}\",\"s\":{:.6}}}",
+            t.elapsed().as_secs_f64()
+        ))
+    })
 }

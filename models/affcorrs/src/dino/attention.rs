@@ -27,8 +27,23 @@ pub enum AttentionProbs {
     Full,
 }
 
-/// Query rows per task; fewer when that would leave cores idle.
+/// Query rows per task at most; fewer when that would leave cores idle.
 const ROW_BLOCK: usize = 256;
+
+/// Bytes of one task's score block that stay in a core's L2 cache with
+/// room for its K/V panels (the development machine has 2 MiB per core): the
+/// block is written by `q kᵀ`, rewritten by the softmax and read by `p v`, so
+/// a block that spills to L3 pays all three passes there. At AffCorrs
+/// resolution (5,293 keys) this gives 64-row blocks, which ran ~20% faster
+/// than 256-row ones (1 thread, whole ViT-S/8 forward at stride 4).
+const SCORE_BLOCK_BYTES: usize = 3 << 19;
+
+/// Query rows per task for `n` keys: the score block within
+/// [`SCORE_BLOCK_BYTES`], a multiple of 16, between 32 and [`ROW_BLOCK`].
+fn row_block(n: usize) -> usize {
+    let fit = SCORE_BLOCK_BYTES / (4 * n.max(1));
+    (fit / 16 * 16).clamp(32, ROW_BLOCK)
+}
 
 /// Where a task puts its probabilities.
 enum Sink<'a> {
@@ -88,7 +103,7 @@ pub(crate) fn attention(
         .collect();
 
     let threads = rayon::current_num_threads().max(1);
-    let mut rb = ROW_BLOCK.min(n);
+    let mut rb = row_block(n).min(n);
     while rb > 32 && bh_count * n.div_ceil(rb) < 4 * threads {
         rb /= 2;
     }
@@ -235,6 +250,20 @@ mod tests {
             }
         }
         (out, p)
+    }
+
+    #[test]
+    fn row_blocks_keep_the_score_block_in_l2() {
+        assert_eq!(row_block(5_293), 64); // AffCorrs: 256x341 at stride 4
+        assert_eq!(row_block(785), ROW_BLOCK); // 224² at stride 8
+        assert_eq!(row_block(1_000_000), 32);
+        for n in [1, 300, 5_293, 20_000] {
+            let rb = row_block(n);
+            assert!(
+                rb.is_multiple_of(16) && (32..=ROW_BLOCK).contains(&rb),
+                "{n}: {rb}"
+            );
+        }
     }
 
     #[test]
