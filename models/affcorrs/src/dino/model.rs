@@ -16,7 +16,7 @@ use crate::dino::pos_embed::interpolate_patch_pos_embed;
 use candle_core::{bail, DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
-use tog_nn::dense::{add_assign, to_vec, LayerNorm, Linear};
+use tog_nn::dense::{add_bias_assign, to_vec, LayerNorm, Linear};
 
 /// What to return from one block (builder: `BlockTap::new(11).key().cls_attention()`).
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -152,13 +152,26 @@ impl Block {
         self.qkv.forward_into(&t.h, rows, &mut t.qkv)?;
         let probs_kind = tap.map_or(AttentionProbs::None, |tp| tp.attention);
         let probs = attention(&t.qkv, shape, probs_kind, &mut t.attn)?;
-        self.proj.forward_into(&t.attn, rows, &mut t.proj)?;
-        add_assign(x, &t.proj)?;
+        // proj, fc1 and fc2 add their bias in the pass that follows them
+        // (residual sum, GELU) rather than in a fill of their output.
+        self.proj
+            .forward_into_unbiased(&t.attn, rows, &mut t.proj)?;
+        add_bias_assign(x, &t.proj, self.proj.bias())?;
         self.norm2.forward_into(x, &mut t.h)?;
-        self.fc1.forward_into(&t.h, rows, &mut t.mlp)?;
-        t.mlp.par_chunks_mut(1 << 14).for_each(gelu);
-        self.fc2.forward_into(&t.mlp, rows, &mut t.proj)?;
-        add_assign(x, &t.proj)?;
+        self.fc1.forward_into_unbiased(&t.h, rows, &mut t.mlp)?;
+        let (hidden, b1) = (self.fc1.out_dim(), self.fc1.bias());
+        t.mlp
+            .par_chunks_mut(hidden * (1usize << 14).div_ceil(hidden))
+            .for_each(|c| {
+                if let Some(b) = b1 {
+                    for r in c.chunks_exact_mut(hidden) {
+                        r.iter_mut().zip(b).for_each(|(v, &bv)| *v += bv);
+                    }
+                }
+                gelu(c)
+            });
+        self.fc2.forward_into_unbiased(&t.mlp, rows, &mut t.proj)?;
+        add_bias_assign(x, &t.proj, self.fc2.bias())?;
         let Some(tap) = tap else { return Ok(None) };
         let (b, n, hh, hd) = (shape.batch, shape.seq, shape.heads, shape.head_dim);
         let facet = |which: usize| -> Result<Tensor> {

@@ -109,9 +109,32 @@ impl Linear {
         Ok(out)
     }
 
+    /// The bias, if the layer has one.
+    pub fn bias(&self) -> Option<&[f32]> {
+        self.bias.as_deref()
+    }
+
     /// As [`Self::forward`], writing into `out` (resized; its allocation is reused, which
     /// spares the page faults of a fresh multi-MB buffer per layer).
     pub fn forward_into(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) -> Result<()> {
+        self.product_into(x, rows, out, true)
+    }
+
+    /// `x Wᵀ` without the bias, for a caller that adds [`Self::bias`] in a
+    /// pass it makes anyway (the activation, the residual sum: see
+    /// [`super::add_bias_assign`]) instead of filling `out` with it first.
+    /// `(x Wᵀ) + b` then rounds exactly as `b + x Wᵀ` does.
+    pub fn forward_into_unbiased(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) -> Result<()> {
+        self.product_into(x, rows, out, false)
+    }
+
+    fn product_into(
+        &self,
+        x: &[f32],
+        rows: usize,
+        out: &mut Vec<f32>,
+        with_bias: bool,
+    ) -> Result<()> {
         if x.len() != rows * self.in_dim {
             bail!(
                 "linear: input has {} values, expected {rows} x {}",
@@ -119,20 +142,17 @@ impl Linear {
                 self.in_dim
             );
         }
-        out.clear();
-        match &self.bias {
-            Some(b) => {
-                for _ in 0..rows {
-                    out.extend_from_slice(b);
-                }
-            }
-            None => out.resize(rows * self.out_dim, 0.0),
+        // With a bias the product accumulates onto it; without, it overwrites.
+        let bias = self.bias.as_deref().filter(|_| with_bias);
+        match bias {
+            Some(b) => super::fill_rows(out, b, rows),
+            None => super::size_for_overwrite(out, rows * self.out_dim),
         }
         let w = MatRef::row_major(&self.weight_t, self.in_dim, self.out_dim);
         matmul(
             out,
             self.out_dim,
-            self.bias.is_some(),
+            bias.is_some(),
             MatRef::row_major(x, rows, self.in_dim),
             w,
             Threads::Pool,

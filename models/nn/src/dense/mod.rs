@@ -20,6 +20,37 @@ use rayon::prelude::*;
 /// Rows × columns below which elementwise passes stay on one thread.
 const PAR_MIN: usize = 1 << 15;
 
+/// Makes `out` hold `n` values that the caller overwrites in full: a buffer
+/// already of that length (the reused activations of the next layer) is left
+/// as it is; otherwise it is zero-filled, in parallel when large (a serial
+/// fill of a multi-MB buffer, page faults included, held up every core).
+pub(crate) fn size_for_overwrite(out: &mut Vec<f32>, n: usize) {
+    if out.len() == n {
+        return;
+    }
+    out.clear();
+    if n >= PAR_MIN {
+        out.par_extend(rayon::iter::repeat_n(0.0f32, n));
+    } else {
+        out.resize(n, 0.0);
+    }
+}
+
+/// Sets `out` to `rows` copies of `row` (a bias before an accumulating product).
+pub(crate) fn fill_rows(out: &mut Vec<f32>, row: &[f32], rows: usize) {
+    size_for_overwrite(out, rows * row.len());
+    if row.is_empty() {
+        return;
+    }
+    if out.len() >= PAR_MIN {
+        out.par_chunks_mut(row.len())
+            .for_each(|r| r.copy_from_slice(row));
+    } else {
+        out.chunks_exact_mut(row.len())
+            .for_each(|r| r.copy_from_slice(row));
+    }
+}
+
 /// Copies a tensor's values out as a flat `f32` vector (row-major).
 pub fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
     t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()
@@ -51,6 +82,38 @@ pub fn add_assign(x: &mut [f32], y: &[f32]) -> Result<()> {
     Ok(())
 }
 
+/// In place `x += y + bias` with `bias` broadcast over `dim`-wide rows: a
+/// residual connection onto a product made without its bias
+/// ([`Linear::forward_into_unbiased`]). `y + bias` is rounded first, as the
+/// biased product followed by [`add_assign`] rounds. Errors on a length mismatch.
+pub fn add_bias_assign(x: &mut [f32], y: &[f32], bias: Option<&[f32]>) -> Result<()> {
+    let Some(b) = bias else {
+        return add_assign(x, y);
+    };
+    if x.len() != y.len() || b.is_empty() || !x.len().is_multiple_of(b.len()) {
+        bail!(
+            "add_bias_assign: lengths {} and {} differ or are not rows of {}",
+            x.len(),
+            y.len(),
+            b.len()
+        );
+    }
+    let row = |(xr, yr): (&mut [f32], &[f32])| {
+        for ((a, &v), &c) in xr.iter_mut().zip(yr).zip(b) {
+            *a += v + c;
+        }
+    };
+    let rows_per_task = (4096 / b.len()).max(1) * b.len();
+    if x.len() >= PAR_MIN {
+        x.par_chunks_mut(rows_per_task)
+            .zip(y.par_chunks(rows_per_task))
+            .for_each(|(xs, ys)| xs.chunks_mut(b.len()).zip(ys.chunks(b.len())).for_each(row));
+    } else {
+        x.chunks_mut(b.len()).zip(y.chunks(b.len())).for_each(row);
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -66,6 +129,50 @@ mod tests {
         for (a, b) in x.iter().zip(&want) {
             assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "{a} vs {b}");
         }
+    }
+
+    #[test]
+    fn fill_rows_and_sizing_give_the_requested_contents() {
+        for rows in [0, 3, PAR_MIN / 4 + 1] {
+            let mut out = vec![7.0; 5];
+            fill_rows(&mut out, &[1.0, -2.0, 3.0, 0.5], rows);
+            assert_eq!(out.len(), rows * 4);
+            assert!(out.chunks(4).all(|r| r == [1.0, -2.0, 3.0, 0.5]));
+        }
+        let mut out = vec![7.0; 6];
+        size_for_overwrite(&mut out, 6);
+        assert_eq!(
+            out,
+            vec![7.0; 6],
+            "same length: left for the caller to overwrite"
+        );
+        size_for_overwrite(&mut out, PAR_MIN + 3);
+        assert!(out.len() == PAR_MIN + 3 && out.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn unbiased_product_plus_bias_rounds_as_the_biased_one() {
+        let (k, o, rows) = (7, 5, PAR_MIN / 5 + 3);
+        let w: Vec<f32> = (0..o * k)
+            .map(|i| ((i * 13) % 17) as f32 / 9.0 - 0.9)
+            .collect();
+        let b: Vec<f32> = (0..o).map(|i| i as f32 * 0.37 - 0.6).collect();
+        let lin = Linear::from_parts(w, Some(b.clone()), k, o).unwrap();
+        let x: Vec<f32> = (0..rows * k)
+            .map(|i| ((i * 7) % 23) as f32 / 11.0 - 1.0)
+            .collect();
+        let res: Vec<f32> = (0..rows * o).map(|i| ((i * 3) % 19) as f32 / 5.0).collect();
+        let mut biased = Vec::new();
+        lin.forward_into(&x, rows, &mut biased).unwrap();
+        let mut want = res.clone();
+        add_assign(&mut want, &biased).unwrap();
+        let mut plain = Vec::new();
+        lin.forward_into_unbiased(&x, rows, &mut plain).unwrap();
+        let mut got = res.clone();
+        add_bias_assign(&mut got, &plain, lin.bias()).unwrap();
+        assert_eq!(got, want);
+        assert!(add_bias_assign(&mut got, &plain[1..], lin.bias()).is_err());
+        assert!(add_bias_assign(&mut got[1..], &plain[1..], lin.bias()).is_err());
     }
 
     #[test]

@@ -44,14 +44,19 @@ impl LayerNorm {
 
     /// As [`Self::forward`], writing into `out` (resized, allocation reused).
     pub fn forward_into(&self, x: &[f32], out: &mut Vec<f32>) -> Result<()> {
-        out.clear();
-        out.extend_from_slice(x);
         self.check(x.len())?;
         if x.len() >= PAR_MIN {
             let dim = self.weight.len();
+            super::size_for_overwrite(out, x.len());
             out.par_chunks_mut(dim)
-                .for_each(|r| normalize_rows(r, &self.weight, &self.bias, self.eps));
+                .zip(x.par_chunks(dim))
+                .for_each(|(r, src)| {
+                    r.copy_from_slice(src);
+                    normalize_rows(r, &self.weight, &self.bias, self.eps)
+                });
         } else {
+            out.clear();
+            out.extend_from_slice(x);
             normalize_rows(out, &self.weight, &self.bias, self.eps);
         }
         Ok(())
