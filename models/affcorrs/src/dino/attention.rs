@@ -10,7 +10,7 @@
 //! of the `rows × seq` probabilities (same value, fewer multiplies), except
 //! where probabilities are returned.
 
-use crate::dino::math::softmax_unnormalised;
+use crate::dino::math::{softmax_chunk_online, softmax_unnormalised};
 use candle_core::{bail, Result};
 use rayon::prelude::*;
 use tog_nn::gemm::{matmul, MatRef, Threads};
@@ -29,6 +29,15 @@ pub enum AttentionProbs {
 
 /// Query rows per task at most; fewer when that would leave cores idle.
 const ROW_BLOCK: usize = 256;
+
+/// Keys per chunk of the streaming softmax. Without full probabilities to
+/// return, a task of [`ROW_BLOCK`] query rows walks the keys in chunks of
+/// this many, keeping a running row maximum and sum (the online softmax of
+/// flash attention): the `rows × KEY_CHUNK` score tile (512 KiB) stays in
+/// L2 however long the sequence, and `gemm` packs each key and value chunk
+/// once per 256 query rows. Sequences up to this length run in one chunk,
+/// which is the plain softmax exactly.
+const KEY_CHUNK: usize = 512;
 
 /// Bytes of one task's score block that stay in a core's L2 cache with
 /// room for its K/V panels (the development machine has 2 MiB per core): the
@@ -103,7 +112,8 @@ pub(crate) fn attention(
         .collect();
 
     let threads = rayon::current_num_threads().max(1);
-    let mut rb = row_block(n).min(n);
+    let streaming = probs != AttentionProbs::Full && n > KEY_CHUNK;
+    let mut rb = if streaming { ROW_BLOCK } else { row_block(n) }.min(n);
     while rb > 32 && bh_count * n.div_ceil(rb) < 4 * threads {
         rb /= 2;
     }
@@ -149,6 +159,27 @@ pub(crate) fn attention(
                     row_stride: 3 * w,
                     col_stride: 1,
                 };
+                if streaming {
+                    let o = streamed_rows(q, kt, v, n, hd, scale, scratch)?;
+                    if let Sink::Row0(dst) = sink {
+                        // The CLS row's probabilities over all keys, exactly as returned
+                        // by the unchunked path.
+                        let q0 = MatRef { rows: 1, ..q };
+                        matmul(
+                            dst,
+                            n,
+                            false,
+                            q0,
+                            MatRef::row_major(kt, hd, n),
+                            Threads::Single,
+                        )?;
+                        inv.resize(1, 0.0);
+                        softmax_unnormalised(dst, n, scale, inv);
+                        let z = inv[0];
+                        dst.iter_mut().for_each(|p| *p *= z);
+                    }
+                    return Ok((bh, r0, o));
+                }
                 let mut sink = sink;
                 let scores: &mut [f32] = match &mut sink {
                     Sink::Block(blk) => blk,
@@ -212,6 +243,57 @@ pub(crate) fn attention(
     })
 }
 
+/// `softmax(q kᵀ · scale) v` for the rows of `q`, streaming over the keys in
+/// [`KEY_CHUNK`]s (online softmax); `kt` is `hd × n`, `v` is `n × hd`.
+fn streamed_rows(
+    q: MatRef<'_>,
+    kt: &[f32],
+    v: &[f32],
+    n: usize,
+    hd: usize,
+    scale: f32,
+    tile: &mut Vec<f32>,
+) -> Result<Vec<f32>> {
+    let rows = q.rows;
+    let mut maxes = vec![f32::NEG_INFINITY; rows];
+    let mut sums = vec![0.0f32; rows];
+    let mut o = vec![0.0f32; rows * hd];
+    for c0 in (0..n).step_by(KEY_CHUNK) {
+        let bc = KEY_CHUNK.min(n - c0);
+        tile.resize(rows * bc, 0.0);
+        let keys = MatRef {
+            data: &kt[c0..],
+            rows: hd,
+            cols: bc,
+            row_stride: n,
+            col_stride: 1,
+        };
+        matmul(&mut tile[..rows * bc], bc, false, q, keys, Threads::Single)?;
+        softmax_chunk_online(
+            &mut tile[..rows * bc],
+            bc,
+            scale,
+            &mut maxes,
+            &mut sums,
+            &mut o,
+            hd,
+        );
+        matmul(
+            &mut o,
+            hd,
+            true,
+            MatRef::row_major(&tile[..rows * bc], rows, bc),
+            MatRef::row_major(&v[c0 * hd..(c0 + bc) * hd], bc, hd),
+            Threads::Single,
+        )?;
+    }
+    for (r, &l) in o.chunks_exact_mut(hd).zip(&sums) {
+        let z = 1.0 / l;
+        r.iter_mut().for_each(|x| *x *= z);
+    }
+    Ok(o)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -263,6 +345,41 @@ mod tests {
                 rb.is_multiple_of(16) && (32..=ROW_BLOCK).contains(&rb),
                 "{n}: {rb}"
             );
+        }
+    }
+
+    #[test]
+    fn streamed_attention_over_key_chunks_matches_naive() {
+        // 1,100 keys: two full chunks and a ragged third, 5 row blocks (last ragged).
+        let s = Shape {
+            batch: 1,
+            seq: 2 * KEY_CHUNK + 76,
+            heads: 2,
+            head_dim: 8,
+        };
+        let w = 16;
+        let qkv: Vec<f32> = (0..s.seq * 3 * w)
+            .map(|i| (((i * 53) % 97) as f32 - 48.0) / 16.0)
+            .collect();
+        let (want, want_p) = naive(&qkv, s);
+        for mode in [AttentionProbs::None, AttentionProbs::ClsRow] {
+            let mut out = Vec::new();
+            let p = attention(&qkv, s, mode, &mut out).unwrap();
+            let worst = out
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (f64::from(*a) - b).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 2e-5, "max |Δ| {worst} ({mode:?})");
+            if mode == AttentionProbs::ClsRow {
+                let p = p.unwrap();
+                for (bh, row) in p.chunks(s.seq).enumerate() {
+                    for (j, &v) in row.iter().enumerate() {
+                        let r = want_p[bh * s.seq * s.seq + j];
+                        assert!((f64::from(v) - r).abs() < 1e-6, "{v} vs {r}");
+                    }
+                }
+            }
         }
     }
 

@@ -103,6 +103,51 @@ tog_nn::simd_dispatch! {
     pub(crate) fn softmax_unnormalised => softmax_unnormalised_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums: &mut [f32])
 }
 
+/// One key chunk of an online (streaming) softmax, for `rows` query rows:
+/// `scores` is the `rows × n` chunk of raw scores `q kᵀ`, `maxes` / `sums`
+/// the running row maxima and `Σ exp`, `out` the running `rows × hd`
+/// unnormalised outputs. Raises each row's maximum to cover the chunk,
+/// rescales that row's sum and output by `exp((old − new) · scale)`, and
+/// turns the chunk into `exp((s − max) · scale)` in place, added into the
+/// sums. `out` then takes `+= chunk · v` and, after the last chunk,
+/// `/= sums`.
+#[inline(always)]
+fn softmax_chunk_online_impl(
+    scores: &mut [f32],
+    n: usize,
+    scale: f32,
+    maxes: &mut [f32],
+    sums: &mut [f32],
+    out: &mut [f32],
+    hd: usize,
+) {
+    for (((row, m), l), o) in scores
+        .chunks_exact_mut(n)
+        .zip(maxes.iter_mut())
+        .zip(sums.iter_mut())
+        .zip(out.chunks_exact_mut(hd))
+    {
+        let chunk_max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
+        let new_max = if chunk_max > *m { chunk_max } else { *m };
+        if new_max > *m {
+            // exp clamps its argument, so the first chunk (old max −∞) gives 0.
+            let alpha = exp((*m - new_max) * scale);
+            *l *= alpha;
+            o.iter_mut().for_each(|x| *x *= alpha);
+            *m = new_max;
+        }
+        for v in row.iter_mut() {
+            *v = exp((*v - new_max) * scale);
+        }
+        *l += lane_fold(row, 0.0, |a, v| a + v);
+    }
+}
+
+tog_nn::simd_dispatch! {
+    /// One key chunk of the streaming softmax (see [`softmax_chunk_online_impl`]).
+    pub(crate) fn softmax_chunk_online => softmax_chunk_online_impl(scores: &mut [f32], n: usize, scale: f32, maxes: &mut [f32], sums: &mut [f32], out: &mut [f32], hd: usize)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
