@@ -107,23 +107,32 @@ fn run(
     cache: &mut HashMap<String, Vec<BitMask>>,
 ) -> Res<Vec<String>> {
     let mut out = vec![];
-    // Read once per process: re-reading a 38 MB file before every timed
-    // run would also evict the caches the reference keeps warm.
-    let mut masks_of = |n: &str| -> Res<Vec<BitMask>> {
+    // Read once per process and lent, not copied, to every timed run:
+    // re-reading a 38 MB file, or cloning it, before each run would evict
+    // the caches and churn the allocator the reference keeps warm.
+    let mask_set = op
+        .strip_prefix("iou_")
+        .or_else(|| op.strip_prefix("ssf_"))
+        .or_else(|| op.ends_with("_300").then_some("300"));
+    if let Some(n) = mask_set {
         if !cache.contains_key(n) {
             let m = read_masks(&dir.join(format!("masks_{n}.bin")))?;
             cache.insert(n.to_string(), m);
         }
-        Ok(cache.get(n).cloned().unwrap_or_default())
+    }
+    let masks_of = |n: &str| -> Res<&Vec<BitMask>> {
+        cache
+            .get(n)
+            .ok_or_else(|| format!("masks_{n}.bin not loaded").into())
     };
     if let Some(n) = op.strip_prefix("iou_") {
         let masks = masks_of(n)?;
-        let (t, m) = timed(reps, || iou_matrix(&masks));
+        let (t, m) = timed(reps, || iou_matrix(masks));
         out.push(format!("\"{op}\":{}", list(&t)));
         out.push(format!("\"{op}_sum\":{}", m?.iter().sum::<f64>()));
     } else if let Some(n) = op.strip_prefix("ssf_") {
         let masks = masks_of(n)?;
-        let (t, keep) = timed(reps, || size_subset_filter(&masks, 400, 50_000, 0.75));
+        let (t, keep) = timed(reps, || size_subset_filter(masks, 400, 50_000, 0.75));
         out.push(format!("\"{op}\":{}", list(&t)));
         out.push(format!("\"{op}_keep\":{}", list(&keep?)));
     } else if op == "encode_300" || op == "decode_300" {
@@ -142,7 +151,7 @@ fn run(
             let (t, dec) = timed(reps, || {
                 rles.iter().map(Rle::decode).collect::<Result<Vec<_>, _>>()
             });
-            if dec?.iter().zip(&masks).any(|(a, b)| a != b) {
+            if dec?.iter().zip(masks.iter()).any(|(a, b)| a != b) {
                 return Err("decode(encode(m)) != m".into());
             }
             out.push(format!("\"{op}\":{}", list(&t)));

@@ -53,7 +53,19 @@ pub struct Kernels {
     /// Set bits of `a & b` summed over a [`Window`]; rows falling outside
     /// either buffer end the sum (they count as empty).
     pub and_popcount_window: fn(&[u64], &[u64], Window) -> u64,
+    /// The pairwise matrices' scan (`pairwise::columns::scan`) compiled
+    /// for this path, its popcounts inline.
+    pub(crate) pair_scan: PairScan,
 }
+
+/// See [`Kernels::pair_scan`].
+pub(crate) type PairScan = fn(
+    &crate::pairwise::columns::Columns,
+    &crate::pairwise::columns::Columns,
+    bool,
+    std::ops::Range<usize>,
+    &mut Vec<crate::pairwise::columns::Hit>,
+);
 
 /// Visits the row slices of a window that lie inside both buffers.
 #[inline(always)]
@@ -110,6 +122,7 @@ pub fn scalar() -> Kernels {
         and_popcount: and_popcount_scalar,
         and_not_popcount: and_not_popcount_scalar,
         and_popcount_window: and_popcount_window_scalar,
+        pair_scan: crate::pairwise::columns::scan_scalar,
     }
 }
 

@@ -188,6 +188,27 @@ proptest! {
     }
 
     #[test]
+    fn cross_matrices_equal_per_pixel_definitions_on_every_path(a in blobs_of(200, 70, 8), b in blobs_of(200, 70, 8)) {
+        // A × B takes its own partner window (boxes that start left of a
+        // mask but reach it), unlike A × A.
+        let (n, m) = (a.len(), b.len());
+        let iou = pairwise::iou_matrix_between(&a, &b).unwrap();
+        prop_assert_eq!(iou.len(), n * m);
+        for k in popcount::available() {
+            let got = pairwise::intersection_matrix_between_with(&k, &a, &b).unwrap();
+            prop_assert_eq!(got.len(), n * m);
+            for i in 0..n {
+                for j in 0..m {
+                    let want = naive_inter(&a[i], &b[j]);
+                    prop_assert_eq!(got[i * m + j], want, "{:?} ({}, {})", k.path, i, j);
+                    let u = a[i].area() + b[j].area() - want;
+                    prop_assert_eq!(iou[i * m + j], if u == 0 { 0.0 } else { want as f64 / u as f64 });
+                }
+            }
+        }
+    }
+
+    #[test]
     fn pairwise_matrices_equal_per_pixel_definitions(ms in masks_of(130, 21, 7), extra in masks_of(130, 21, 4)) {
         let n = ms.len();
         let inter = pairwise::intersection_matrix(&ms).unwrap();

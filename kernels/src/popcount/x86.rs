@@ -6,7 +6,9 @@
 //! feature the function enables.
 
 use super::{Kernels, Path, Window};
+use crate::pairwise::columns::{scan, AndAcc, Columns, Hit, ScalarAcc};
 use std::arch::x86_64::*;
+use std::ops::Range;
 
 /// Start and end of row `r` of a window, if it lies inside `len` words.
 #[inline(always)]
@@ -51,6 +53,12 @@ fn window_popcnt(a: &[u64], b: &[u64], w: Window) -> u64 {
     t
 }
 
+/// The pair scan with `u64::count_ones` compiled to `POPCNT`.
+#[target_feature(enable = "popcnt")]
+fn scan_popcnt(a: &Columns, b: &Columns, upper: bool, rows: Range<usize>, hits: &mut Vec<Hit>) {
+    scan::<ScalarAcc>(a, b, upper, rows, hits)
+}
+
 pub(super) fn popcnt_kernels() -> Kernels {
     // SAFETY (all four wrappers): this constructor is only called by
     // `popcount::popcnt()`/`avx2()`/`avx512()` after detecting "popcnt".
@@ -60,6 +68,7 @@ pub(super) fn popcnt_kernels() -> Kernels {
         and_popcount: |a, b| unsafe { and_popcnt(a, b) },
         and_not_popcount: |a, b| unsafe { andnot_popcnt(a, b) },
         and_popcount_window: |a, b, w| unsafe { window_popcnt(a, b, w) },
+        pair_scan: |a, b, u, r, h| unsafe { scan_popcnt(a, b, u, r, h) },
     }
 }
 
@@ -160,6 +169,52 @@ fn window_avx2(a: &[u64], b: &[u64], w: Window) -> u64 {
     t
 }
 
+/// AVX2 pair-scan accumulator: 4-word chunks through [`popcnt256`] into
+/// a vector, the last 0–3 words with `POPCNT`.
+///
+/// Only built inside [`scan_avx2`], which runs only where AVX2 and POPCNT
+/// were detected: that is what makes the `unsafe` intrinsic calls of its
+/// (always inlined) methods sound.
+#[derive(Clone, Copy)]
+struct Avx2Acc(__m256i, u64);
+
+impl AndAcc for Avx2Acc {
+    #[inline(always)]
+    fn zero() -> Self {
+        // SAFETY: see the type's comment (AVX2 detected).
+        Avx2Acc(unsafe { _mm256_setzero_si256() }, 0)
+    }
+    #[inline(always)]
+    fn add(self, a: &[u64], b: &[u64]) -> Self {
+        let n = a.len().min(b.len());
+        let (a, b) = (&a[..n], &b[..n]);
+        let Avx2Acc(mut v, mut t) = self;
+        let mut i = 0;
+        while i + 4 <= n {
+            // SAFETY: see the type's comment (AVX2 detected); `load256`
+            // reads `i..i + 4`, inside both slices.
+            v = unsafe {
+                _mm256_add_epi64(v, popcnt256(_mm256_and_si256(load256(a, i), load256(b, i))))
+            };
+            i += 4;
+        }
+        for (x, y) in a[i..].iter().zip(&b[i..]) {
+            t += (x & y).count_ones() as u64;
+        }
+        Avx2Acc(v, t)
+    }
+    #[inline(always)]
+    fn total(self) -> u64 {
+        // SAFETY: see the type's comment (AVX2 detected).
+        unsafe { hsum256(self.0) }.wrapping_add(self.1)
+    }
+}
+
+#[target_feature(enable = "avx2,popcnt")]
+fn scan_avx2(a: &Columns, b: &Columns, upper: bool, rows: Range<usize>, hits: &mut Vec<Hit>) {
+    scan::<Avx2Acc>(a, b, upper, rows, hits)
+}
+
 pub(super) fn avx2_kernels() -> Kernels {
     // SAFETY (all four wrappers): only called by `popcount::avx2()` after
     // detecting "avx2" and "popcnt".
@@ -169,6 +224,7 @@ pub(super) fn avx2_kernels() -> Kernels {
         and_popcount: |a, b| unsafe { count_avx2::<1>(a, b) },
         and_not_popcount: |a, b| unsafe { count_avx2::<2>(a, b) },
         and_popcount_window: |a, b, w| unsafe { window_avx2(a, b, w) },
+        pair_scan: |a, b, u, r, h| unsafe { scan_avx2(a, b, u, r, h) },
     }
 }
 
@@ -309,6 +365,59 @@ fn window_avx512(a: &[u64], b: &[u64], w: Window) -> u64 {
     _mm512_reduce_add_epi64(acc) as u64
 }
 
+/// AVX-512 pair-scan accumulator: 8 words per `vpopcntq`, the last 1–7
+/// words through one masked load, summed in a vector that is reduced once
+/// per pair.
+///
+/// Only built inside [`scan_avx512`], which runs only where AVX-512F,
+/// VPOPCNTDQ and POPCNT were detected: that is what makes the `unsafe`
+/// intrinsic calls of its (always inlined) methods sound.
+#[derive(Clone, Copy)]
+struct Avx512Acc(__m512i);
+
+impl AndAcc for Avx512Acc {
+    #[inline(always)]
+    fn zero() -> Self {
+        // SAFETY: see the type's comment (AVX-512F detected).
+        Avx512Acc(unsafe { _mm512_setzero_si512() })
+    }
+    #[inline(always)]
+    fn add(self, a: &[u64], b: &[u64]) -> Self {
+        let n = a.len().min(b.len());
+        let (a, b) = (&a[..n], &b[..n]);
+        let mut v = self.0;
+        let mut i = 0;
+        while i + 8 <= n {
+            // SAFETY: see the type's comment (features detected);
+            // `load512` reads `i..i + 8`, inside both slices.
+            v = unsafe {
+                _mm512_add_epi64(
+                    v,
+                    _mm512_popcnt_epi64(_mm512_and_si512(load512(a, i), load512(b, i))),
+                )
+            };
+            i += 8;
+        }
+        if i < n {
+            let k: __mmask8 = ((1u16 << (n - i)) - 1) as u8;
+            // SAFETY: see the type's comment; `n - i` < 8 words remain in
+            // both slices and `k` enables exactly those lanes.
+            v = unsafe { masked_and_acc(v, &a[i..], &b[i..], k) };
+        }
+        Avx512Acc(v)
+    }
+    #[inline(always)]
+    fn total(self) -> u64 {
+        // SAFETY: see the type's comment (AVX-512F detected).
+        unsafe { _mm512_reduce_add_epi64(self.0) as u64 }
+    }
+}
+
+#[target_feature(enable = "avx512f,avx512vpopcntdq,popcnt")]
+fn scan_avx512(a: &Columns, b: &Columns, upper: bool, rows: Range<usize>, hits: &mut Vec<Hit>) {
+    scan::<Avx512Acc>(a, b, upper, rows, hits)
+}
+
 pub(super) fn avx512_kernels() -> Kernels {
     // SAFETY (all four wrappers): only called by `popcount::avx512()` after
     // detecting "avx512f", "avx512vpopcntdq" and "popcnt".
@@ -318,5 +427,6 @@ pub(super) fn avx512_kernels() -> Kernels {
         and_popcount: |a, b| unsafe { count_avx512::<1>(a, b) },
         and_not_popcount: |a, b| unsafe { count_avx512::<2>(a, b) },
         and_popcount_window: |a, b, w| unsafe { window_avx512(a, b, w) },
+        pair_scan: |a, b, u, r, h| unsafe { scan_avx512(a, b, u, r, h) },
     }
 }

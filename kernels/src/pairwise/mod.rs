@@ -1,0 +1,407 @@
+//! Pairwise mask statistics: intersections, IoU and subset-ratio matrices,
+//! and the paper's size-subset filter (SSF).
+//!
+//! Every pair is first pruned by bounding boxes: only the rows and words
+//! where both boxes overlap are counted, and disjoint boxes cost nothing.
+//! The matrices pack each mask column-major once and sort the masks by the
+//! left edge of their boxes ([`columns`]), so each mask meets only the
+//! window of masks whose boxes can overlap it, and a pair's overlap is
+//! counted as a few long contiguous runs, the empty corners of the boxes
+//! skipped. Only the non-zero pairs are written (to both halves of a
+//! symmetric matrix: no mirror pass). Large matrices are counted in
+//! parallel with rayon, small ones on the calling thread. Matrices are
+//! row-major `Vec`s (`m[i * n + j]`).
+
+use crate::bitmask::BitMask;
+use crate::error::Result;
+use crate::popcount::{self, Kernels, Window};
+use columns::{Columns, Hit};
+use rayon::prelude::*;
+
+pub(crate) mod columns;
+
+/// `|a ∧ b|` for two masks of the same size, restricted to the rows and
+/// words where both bounding boxes overlap, with the fastest popcount.
+pub(crate) fn intersection_unchecked(a: &BitMask, b: &BitMask) -> u64 {
+    intersection_window(popcount::best(), a, b)
+}
+
+/// The word window of `a`'s and `b`'s buffers where both boxes overlap
+/// (`None` when the boxes are disjoint or either mask is empty).
+fn overlap_window(a: &BitMask, b: &BitMask) -> Option<Window> {
+    let (ba, bb) = (a.bbox()?, b.bbox()?);
+    if !ba.overlaps(&bb) {
+        return None;
+    }
+    let y0 = ba.y0.max(bb.y0) as usize;
+    let y1 = ba.y1.min(bb.y1) as usize;
+    let w0 = (ba.x0.max(bb.x0) / 64) as usize;
+    let w1 = (ba.x1.min(bb.x1) as usize).div_ceil(64);
+    let stride = a.words_per_row();
+    Some(Window {
+        start: y0 * stride + w0,
+        stride,
+        len: w1 - w0,
+        rows: y1 - y0,
+    })
+}
+
+/// Pixel count of the overlap of the two bounding boxes (0 if disjoint):
+/// an upper bound of the intersection.
+fn overlap_box_area(a: &BitMask, b: &BitMask) -> u64 {
+    match (a.bbox(), b.bbox()) {
+        (Some(ba), Some(bb)) if ba.overlaps(&bb) => {
+            let w = (ba.x1.min(bb.x1) - ba.x0.max(bb.x0)) as u64;
+            let h = (ba.y1.min(bb.y1) - ba.y0.max(bb.y0)) as u64;
+            w * h
+        }
+        _ => 0,
+    }
+}
+
+fn intersection_window(k: &Kernels, a: &BitMask, b: &BitMask) -> u64 {
+    match overlap_window(a, b) {
+        Some(w) => (k.and_popcount_window)(a.words(), b.words(), w),
+        None => 0,
+    }
+}
+
+/// `|a ∧ b|` counted with a chosen popcount implementation (for benches and
+/// tests comparing paths); same bounding-box pruning as
+/// [`BitMask::intersection`].
+pub fn intersection_with(kernels: &Kernels, a: &BitMask, b: &BitMask) -> Result<u64> {
+    a.check_same_size(b)?;
+    Ok(intersection_window(kernels, a, b))
+}
+
+/// Fails with `SizeMismatch` unless every mask has the size of the first.
+fn check_sizes<'a>(mut masks: impl Iterator<Item = &'a BitMask>) -> Result<()> {
+    let Some(first) = masks.next() else {
+        return Ok(());
+    };
+    masks.try_for_each(|m| first.check_same_size(m))
+}
+
+/// Intersection over union from counts; 0 when the union is empty.
+fn iou_of(i: u64, a: u64, b: u64) -> f64 {
+    let u = a + b - i;
+    if u == 0 {
+        0.0
+    } else {
+        i as f64 / u as f64
+    }
+}
+
+/// Below this many mask pairs a matrix is computed on the calling thread:
+/// handing the work to the pool and waiting for it costs two cross-thread
+/// wake-ups, which on a loaded machine can exceed the whole count.
+const PARALLEL_MIN_PAIRS: usize = 1 << 15;
+
+/// Whether a matrix over `pairs` mask pairs is worth the thread pool.
+fn worth_parallel(pairs: usize) -> bool {
+    pairs >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1
+}
+
+/// The non-zero intersections of `a × b` (`b` `None`: `a × a`, pairs
+/// `i < j` only), as hits with indices into the lists.
+fn hits(k: &Kernels, a: &[BitMask], b: Option<&[BitMask]>, parallel: bool) -> Vec<Vec<Hit>> {
+    let ca = Columns::new(a, parallel);
+    let cb_owned;
+    let (cb, upper) = match b {
+        Some(b) => {
+            cb_owned = Columns::new(b, parallel);
+            (&cb_owned, false)
+        }
+        None => (&ca, true),
+    };
+    let m = ca.len();
+    if !parallel {
+        let mut h = Vec::new();
+        (k.pair_scan)(&ca, cb, upper, 0..m, &mut h);
+        return vec![h];
+    }
+    // Rows in sorted order meet a similar number of partners, so equal
+    // chunks balance; several per thread absorb the rest.
+    let chunk = m.div_ceil(8 * rayon::current_num_threads()).max(1);
+    (0..m.div_ceil(chunk))
+        .into_par_iter()
+        .map(|c| {
+            let mut h = Vec::new();
+            (k.pair_scan)(&ca, cb, upper, c * chunk..((c + 1) * chunk).min(m), &mut h);
+            h
+        })
+        .collect()
+}
+
+/// The row-major `|a|×|b|` matrix holding `f(i, j, |a_i ∧ b_j|)` wherever
+/// that intersection is non-zero and `zero` elsewhere; with `b` `None`
+/// (`a × a`) each pair is counted once and written to both `(i, j)` and
+/// `(j, i)`, and the diagonal is `zero` (the caller's to set).
+///
+/// The values are bucketed by row first, so the matrix is written once, in
+/// order, with no separate zeroing pass: a matrix of a thousand masks is
+/// 8 MB, past the private caches, and writing its entries where they fall
+/// (the transposed half especially) misses the cache on most of them.
+fn fill<T: Copy>(
+    k: &Kernels,
+    a: &[BitMask],
+    b: Option<&[BitMask]>,
+    zero: T,
+    f: impl Fn(usize, usize, u64) -> T,
+) -> Vec<T> {
+    let (n, m) = (a.len(), b.map_or(a.len(), <[BitMask]>::len));
+    let sym = b.is_none();
+    let pairs = n.saturating_mul(m) / if sym { 2 } else { 1 };
+    let hits = if worth_parallel(pairs) {
+        // One hand-over to the pool for the whole count (each parallel
+        // iterator started from outside it would be one more).
+        rayon::scope(|_| hits(k, a, b, true))
+    } else {
+        hits(k, a, b, false)
+    };
+    // Counting sort of the entries by row.
+    let mut start = vec![0usize; n + 1];
+    let mut count = |r: usize| {
+        if let Some(s) = start.get_mut(r + 1) {
+            *s += 1;
+        }
+    };
+    for &(i, j, _) in hits.iter().flatten() {
+        count(i);
+        if sym {
+            count(j);
+        }
+    }
+    for r in 0..n {
+        start[r + 1] += start[r];
+    }
+    let mut ent = vec![(0usize, zero); start[n]];
+    let mut pos = start.clone();
+    for &(i, j, c) in hits.iter().flatten() {
+        let v = f(i, j, c);
+        let mut put = |r: usize, col: usize| {
+            if let Some(p) = pos.get_mut(r) {
+                if let Some(e) = ent.get_mut(*p) {
+                    *e = (col, v);
+                }
+                *p += 1;
+            }
+        };
+        put(i, j);
+        if sym {
+            put(j, i);
+        }
+    }
+    let mut out = Vec::with_capacity(n * m);
+    for r in 0..n {
+        let base = out.len();
+        out.resize(base + m, zero);
+        if let Some(row) = out.get_mut(base..) {
+            for &(c, v) in ent.get(start[r]..start[r + 1]).unwrap_or(&[]) {
+                if let Some(o) = row.get_mut(c) {
+                    *o = v;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `N×N` matrix of `|m_i ∧ m_j|` (diagonal: the areas). Symmetric; only the
+/// upper triangle is counted.
+pub fn intersection_matrix(masks: &[BitMask]) -> Result<Vec<u64>> {
+    intersection_matrix_with(popcount::best(), masks)
+}
+
+/// [`intersection_matrix`] counted with a chosen popcount implementation
+/// (for benches and tests comparing paths).
+pub fn intersection_matrix_with(kernels: &Kernels, masks: &[BitMask]) -> Result<Vec<u64>> {
+    check_sizes(masks.iter())?;
+    let n = masks.len();
+    let mut out = fill(kernels, masks, None, 0, |_, _, c| c);
+    for (i, m) in masks.iter().enumerate() {
+        out[i * n + i] = m.area();
+    }
+    Ok(out)
+}
+
+/// `N×N` IoU matrix: symmetric, diagonal 1 for non-empty masks and 0 for
+/// empty ones (IoU of two empty masks is defined as 0).
+pub fn iou_matrix(masks: &[BitMask]) -> Result<Vec<f64>> {
+    check_sizes(masks.iter())?;
+    let n = masks.len();
+    let mut out = fill(popcount::best(), masks, None, 0.0, |i, j, c| {
+        iou_of(c, masks[i].area(), masks[j].area())
+    });
+    for (i, m) in masks.iter().enumerate() {
+        let a = m.area();
+        out[i * n + i] = iou_of(a, a, a);
+    }
+    Ok(out)
+}
+
+/// `N×N` subset-ratio matrix `s[i][j] = |m_i ∧ m_j| / |m_i|` (0 when
+/// `|m_i| = 0`): the share of mask `i` covered by mask `j`. Not symmetric.
+pub fn subset_matrix(masks: &[BitMask]) -> Result<Vec<f64>> {
+    let inter = intersection_matrix(masks)?;
+    let n = masks.len();
+    Ok(inter
+        .iter()
+        .enumerate()
+        .map(|(ij, &c)| {
+            let a = masks.get(ij / n.max(1)).map_or(0, BitMask::area);
+            if a == 0 {
+                0.0
+            } else {
+                c as f64 / a as f64
+            }
+        })
+        .collect())
+}
+
+/// `|A|×|B|` matrix of `|a_i ∧ b_j|`, row-major over `a`. Every mask of
+/// both lists must have the same size.
+pub fn intersection_matrix_between(a: &[BitMask], b: &[BitMask]) -> Result<Vec<u64>> {
+    intersection_matrix_between_with(popcount::best(), a, b)
+}
+
+/// [`intersection_matrix_between`] counted with a chosen popcount
+/// implementation (for benches and tests comparing paths).
+pub fn intersection_matrix_between_with(
+    kernels: &Kernels,
+    a: &[BitMask],
+    b: &[BitMask],
+) -> Result<Vec<u64>> {
+    check_sizes(a.iter().chain(b))?;
+    Ok(fill(kernels, a, Some(b), 0, |_, _, c| c))
+}
+
+/// `|A|×|B|` IoU matrix, row-major over `a` (e.g. predictions × ground
+/// truth); 0 where both masks are empty.
+pub fn iou_matrix_between(a: &[BitMask], b: &[BitMask]) -> Result<Vec<f64>> {
+    check_sizes(a.iter().chain(b))?;
+    Ok(fill(popcount::best(), a, Some(b), 0.0, |i, j, c| {
+        iou_of(c, a[i].area(), b[j].area())
+    }))
+}
+
+/// The paper's size-subset filter (Algorithm 1), returning the kept indices
+/// into `masks`, ascending.
+///
+/// 1. Keep masks whose area `s` satisfies `min_area_exclusive < s <
+///    max_area_exclusive` (the paper uses 400 and 50 000).
+/// 2. Among those survivors, in input order, drop survivor `i` if some later
+///    survivor `j` has `|S_i ∧ S_j| / |S_i| > tau` (the paper uses 0.75),
+///    the ratio computed in `f64` as numpy does. Drops do not affect the
+///    tests of other masks.
+///
+/// Pairs whose bound `min(|S_i|, |S_j|, box overlap) / |S_i|` is not above
+/// `tau` are skipped without counting, and each `i` stops at its first hit.
+/// A NaN `tau` drops nothing in step 2. Masks of different sizes are a
+/// `SizeMismatch` error.
+pub fn size_subset_filter(
+    masks: &[BitMask],
+    min_area_exclusive: u64,
+    max_area_exclusive: u64,
+    tau: f64,
+) -> Result<Vec<usize>> {
+    check_sizes(masks.iter())?;
+    let surv: Vec<usize> = (0..masks.len())
+        .filter(|&i| {
+            let s = masks[i].area();
+            min_area_exclusive < s && s < max_area_exclusive
+        })
+        .collect();
+    let keep: Vec<bool> = surv
+        .par_iter()
+        .enumerate()
+        .map(|(si, &i)| {
+            let a = &masks[i];
+            // area > min_area_exclusive >= 0, so ai >= 1.
+            let ai = a.area() as f64;
+            !surv[si + 1..].iter().any(|&j| {
+                let b = &masks[j];
+                let bound = a.area().min(b.area()).min(overlap_box_area(a, b));
+                // Short-circuit: count only when the bound can exceed tau.
+                bound as f64 / ai > tau && intersection_unchecked(a, b) as f64 / ai > tau
+            })
+        })
+        .collect();
+    Ok(surv
+        .into_iter()
+        .zip(keep)
+        .filter_map(|(i, k)| k.then_some(i))
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Ellipses on a 300×90 canvas (5 words a row), some wider than a word
+    /// column, some touching the edges.
+    fn blobs(spec: &[(f64, f64, f64, f64)]) -> Vec<BitMask> {
+        spec.iter()
+            .map(|&(cx, cy, rx, ry)| {
+                BitMask::from_fn(300, 90, |x, y| {
+                    ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2) <= 1.0
+                })
+            })
+            .collect()
+    }
+
+    /// Every non-zero `|a_i ∧ b_j|` (`i < j` without `b`), ascending, from
+    /// whole-mask ANDs: no boxes, extents or sorting involved.
+    fn want(a: &[BitMask], b: Option<&[BitMask]>) -> Vec<Hit> {
+        let mut v = Vec::new();
+        for (i, x) in a.iter().enumerate() {
+            let (from, bs) = match b {
+                Some(bs) => (0, bs),
+                None => (i + 1, a),
+            };
+            for (j, y) in bs.iter().enumerate().skip(from) {
+                let c = x.and(y).unwrap().area();
+                if c != 0 {
+                    v.push((i, j, c));
+                }
+            }
+        }
+        v
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// The pool's path (packing split into parts, rows into chunks) and
+        /// the calling thread's find the same pairs, on every popcount path,
+        /// for `a × a` and `a × b`; small matrices never take the pool's
+        /// path through the public functions, so it is checked here.
+        #[test]
+        fn parallel_and_sequential_scans_find_the_same_pairs(
+            spec in prop::collection::vec((0.0..300.0f64, 0.0..90.0f64, 1.0..140.0f64, 1.0..60.0f64), 0..40),
+            split in 0usize..40,
+        ) {
+            let masks = blobs(&spec);
+            let (a, b) = masks.split_at(split.min(masks.len()));
+            for k in popcount::available() {
+                for (a, b) in [(&masks[..], None), (a, Some(b))] {
+                    let expected = want(a, b);
+                    for parallel in [false, true] {
+                        let mut got = hits(&k, a, b, parallel).concat();
+                        if b.is_none() {
+                            // `a × a` pairs come in sorted order, either way round.
+                            for h in &mut got {
+                                *h = (h.0.min(h.1), h.0.max(h.1), h.2);
+                            }
+                        }
+                        got.sort_unstable();
+                        prop_assert_eq!(&got, &expected, "{:?}, parallel {}", k.path, parallel);
+                    }
+                }
+            }
+        }
+    }
+}
