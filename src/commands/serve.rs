@@ -113,13 +113,14 @@ pub fn run(args: ServeArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let framework = args.framework.build(&config, kb, global)?;
     let stages = framework.stages();
     eprintln!(
-        "tog serve: framework {} ({} → {} → {} → {}) loaded in {:.2} s",
+        "tog serve: framework {} ({} → {} → {} → {}) loaded in {:.2} s (SIMD kernels: {})",
         framework.name(),
         stages.segmenter,
         stages.recognizer,
         stages.affordance,
         stages.proposer,
-        t.elapsed().as_secs_f64()
+        t.elapsed().as_secs_f64(),
+        tog_nn::simd::path_name()
     );
     let mut handler = Handler::new(&framework, &args.framework, args.cache_scenes);
     match args.listen {

@@ -1,7 +1,8 @@
-"""Shared by the paired benches (resnet, maskrcnn, s2anet …_vs_torch.py): the
-Rust side runs as a server answering one command per stdin line with one JSON
-line, so each pair (ours, then the reference's) runs back to back on the same
-machine state; and the load average printed with every result."""
+"""Shared by the paired benches (tools/bench/*_vs_*.py): the Rust side (and
+where it helps, the reference too) runs as a server answering one command per
+stdin line with one JSON line, so each pair (ours, then the reference's) runs
+back to back on the same machine state; the load average printed with every
+result, and the CPU's model."""
 import json
 import os
 import subprocess
@@ -12,11 +13,13 @@ def loadavg():
 
 
 class Server:
-    """A Rust bench server started as `argv` with RAYON_NUM_THREADS=threads."""
+    """A bench server started as `argv` with RAYON_NUM_THREADS=threads (and
+    the variables in `env` set on top)."""
 
-    def __init__(self, argv, threads):
-        env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
-        self.p = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    def __init__(self, argv, threads, env=None):
+        full = dict(os.environ, RAYON_NUM_THREADS=str(threads))
+        full.update(env or {})
+        self.p = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=full)
 
     def ask(self, cmd):
         self.p.stdin.write(cmd + "\n")

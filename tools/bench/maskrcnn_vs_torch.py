@@ -30,7 +30,7 @@ from safetensors.torch import save_file
 from torchvision.models.detection import maskrcnn_resnet50_fpn
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_server import Server, loadavg  # noqa: E402
+from bench_server import Server, cpu_model, loadavg  # noqa: E402
 
 STAGES = ["transform", "backbone", "rpn", "box_head", "mask_head", "postprocess"]
 
@@ -97,11 +97,14 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--pairs", type=int, default=5)
     a = ap.parse_args()
+    if a.pairs < 5:
+        print(f"note: {a.pairs} pairs; the issue's standard is at least 5", file=sys.stderr)
     torch.set_num_threads(a.threads)
     tmp = tempfile.mkdtemp(prefix="tog-maskrcnn-bench-")
     image_path = os.path.join(tmp, "image.png")
     x = make_image(image_path)
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, load average at start: {loadavg()}")
+    print(f"cpu: {cpu_model()} ({os.cpu_count()} cores); torch {torch.__version__}, threads "
+          f"{torch.get_num_threads()}, load average at start: {loadavg()}")
     rows = []
     for case in ["random"]:
         torch.manual_seed(0)
@@ -139,6 +142,7 @@ def main():
             "torch": {k: med(t_runs, k) for k in ["whole"] + STAGES},
             "tog_peak_rss_mib": ours.ask("mem")["peak_rss_mib"],
             "torch_peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "load": " ".join(loadavg()),
         }
         ours.close()
         rows.append(row)
@@ -151,7 +155,8 @@ def main():
               f"{r['ratio_median']:.3f} (IQR {r['ratio_q1']:.3f}-{r['ratio_q3']:.3f}, range {r['ratio_min']:.3f}-{r['ratio_max']:.3f})")
         print("  stages (median s, tog / torch): " + ", ".join(
             f"{k} {r['tog'][k]:.3f}/{r['torch'][k]:.3f}" for k in STAGES))
-        print(f"  peak RSS MiB: tog {r['tog_peak_rss_mib']:.0f}, torch {r['torch_peak_rss_mib']:.0f}")
+        print(f"  peak RSS MiB: tog {r['tog_peak_rss_mib']:.0f}, torch {r['torch_peak_rss_mib']:.0f}; "
+              f"load average after the case: {r['load']}")
     print(f"ratio = tog / torch per pair (< 1: tog is faster); {a.pairs} pairs after one warm-up each; "
           f"load average at end: {loadavg()}")
 

@@ -23,7 +23,7 @@ import torch
 import torchvision
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_server import Server, loadavg  # noqa: E402
+from bench_server import Server, cpu_model, loadavg  # noqa: E402
 
 CASES = [("b1_224", 1, 224, 224), ("b1_256", 1, 256, 256), ("b16_256", 16, 256, 256),
          ("pyramid_800x1088", 1, 800, 1088)]
@@ -36,6 +36,8 @@ def main():
     ap.add_argument("--pairs", type=int, default=9)
     ap.add_argument("--cases", default=",".join(c[0] for c in CASES))
     a = ap.parse_args()
+    if a.pairs < 5:
+        print(f"note: {a.pairs} pairs; the issue's standard is at least 5", file=sys.stderr)
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     net = torchvision.models.resnet50().eval()
@@ -57,7 +59,7 @@ def main():
     info = ours.ask("info")
     print(f"tog simd path: {info['simd']}, threads: tog {info['threads']}, torch {torch.get_num_threads()} "
           f"(torch {torch.__version__}, mkldnn {torch.backends.mkldnn.is_available()})")
-    print(f"load average at start: {loadavg()}")
+    print(f"cpu: {cpu_model()} ({os.cpu_count()} cores); load average at start: {loadavg()}")
     wanted = a.cases.split(",")
     rows = []
     with torch.inference_mode():
@@ -88,16 +90,17 @@ def main():
                 "ratio_min": min(ratios), "ratio_max": max(ratios),
                 "tog_peak_rss_mib": ours.ask("mem")["peak_rss_mib"],
                 "torch_peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                "load": " ".join(loadavg()),
             })
             print(json.dumps(rows[-1]), flush=True)
     ours.close()
     print()
     print(f"{'case':<18}{'tog med s':>10}{'torch med s':>12}{'ratio med':>10}{'IQR':>14}{'min..max':>14}"
-          f"{'tog MiB':>9}{'torch MiB':>10}")
+          f"{'tog MiB':>9}{'torch MiB':>10}  load")
     for r in rows:
         print(f"{r['case']:<18}{r['tog_median_s']:>10.4f}{r['torch_median_s']:>12.4f}{r['ratio_median']:>10.3f}"
               f"{r['ratio_q1']:>7.3f}-{r['ratio_q3']:<6.3f}{r['ratio_min']:>7.3f}-{r['ratio_max']:<6.3f}"
-              f"{r['tog_peak_rss_mib']:>9.0f}{r['torch_peak_rss_mib']:>10.0f}")
+              f"{r['tog_peak_rss_mib']:>9.0f}{r['torch_peak_rss_mib']:>10.0f}  {r['load']}")
     print(f"ratio = tog / torch per pair (< 1: tog is faster); {a.pairs} pairs after one warm-up each; "
           f"load average at end: {loadavg()}")
 

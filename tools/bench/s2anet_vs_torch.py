@@ -40,7 +40,7 @@ import torch
 from safetensors.torch import save_file
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_server import Server, loadavg  # noqa: E402
+from bench_server import Server, cpu_model, loadavg  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 spec = importlib.util.spec_from_file_location("s2anet_ref", os.path.join(HERE, "..", "parity", "s2anet.py"))
@@ -88,6 +88,8 @@ def main():
     ap.add_argument("--cls-bias", type=float, default=-4.0)
     ap.add_argument("--workdir", default=None)
     a = ap.parse_args()
+    if a.pairs < 5:
+        print(f"note: {a.pairs} pairs; the issue's standard is at least 5", file=sys.stderr)
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     ref.nms_rotated = nms_rotated_vectorised  # multiclass_nms_rotated looks it up at call time
@@ -115,7 +117,7 @@ def main():
     info = ours.ask("info")
     print(f"tog simd path: {info['simd']}, threads: tog {info['threads']}, torch {torch.get_num_threads()} "
           f"(torch {torch.__version__}); input {info['input']} from {image.shape[1]}x{image.shape[0]}")
-    print(f"load average at start: {loadavg()}")
+    print(f"cpu: {cpu_model()} ({os.cpu_count()} cores); load average at start: {loadavg()}")
 
     with torch.inference_mode():
         feats = model.backbone_features(x)

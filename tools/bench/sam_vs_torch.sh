@@ -1,32 +1,34 @@
 #!/usr/bin/env bash
-# SAM ViT-L, ours (tog-sam, release) vs segment-anything (PyTorch CPU, 2 threads),
-# same random weights, same machine, one run. Peak RSS from /usr/bin/time -v.
-# Usage (repo root): tools/bench/sam_vs_torch.sh [MODES...]   (default: encoder decoder amg16 amg32)
-# decN / decallN time the generator on a saved embedding of the test image (decoding only).
-# Ours runs as the `tog` binary does, with tog_nn::alloc::reuse_freed_memory(); REF_TUNED=1 adds
-# a reference row with the same malloc settings (GLIBC_TUNABLES), for a like-for-like ratio.
+# Benchmark (not a test): tog-sam vs segment-anything (PyTorch CPU), the same
+# random weights, same thread count, runs alternating pair by pair after a
+# warm-up (see sam_vs_torch.py).
+# Usage: tools/bench/sam_vs_torch.sh [threads] [pairs] [modes]
+#   threads default 2, pairs default 5, modes comma-separated (encoder,
+#   decoder, amgN, amgallN, decN, decallN; default encoder,decoder,amg16,amg32)
+# REF_TUNED=1 adds a reference server with our malloc settings (GLIBC_TUNABLES),
+# the like-for-like row. SAM_MODEL: vit_b, vit_l (default) or vit_h.
+# The random weights (made by segment-anything, seeded) and the test image's
+# embedding (for decN) are written once to SAM_BENCH_WEIGHTS (default
+# $CARGO_TARGET_DIR/bench/sam_<model>_random.safetensors) and its _emb twin.
+# Needs the parity venv (PYTHON, default .venv/bin/python) with
+# tools/parity/requirements.txt installed; builds into $CARGO_TARGET_DIR
+# (default target/). ViT-L's encoder takes ~35 s a run per side: for a quick
+# check of the script use SAM_MODEL=vit_b with 1 pair and small modes.
 set -euo pipefail
-PY=${PY:-.venv/bin/python}
-W=${SAM_BENCH_WEIGHTS:-/var/tmp/sam_vit_l_random.safetensors}
-export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/var/tmp/tog-target}
-MODES=${*:-encoder decoder amg16 amg32}
-[ -f "$W" ] || "$PY" tools/bench/sam_vs_torch.py "$W" make-weights
-EMB=${W%.safetensors}_emb.safetensors
-case "$MODES" in *dec*) [ -f "$EMB" ] || "$PY" tools/bench/sam_vs_torch.py "$W" embed "$EMB" >/dev/null ;; esac
-cargo build --release -p tog-sam --example bench
-BIN="$CARGO_TARGET_DIR/release/examples/bench"
-run() { # label cmd...
-  local log; log=$(mktemp)
-  local out; out=$(/usr/bin/time -v "${@:2}" 2>"$log" | tail -1)
-  local rss; rss=$(grep "Maximum resident" "$log" | awk '{print $6}')
-  printf '%-10s %s peak_rss_gib=%.2f\n' "$1" "$out" "$(echo "$rss / 1048576" | bc -l)"
-  rm -f "$log"
-}
-for m in $MODES; do
-  run "torch" "$PY" tools/bench/sam_vs_torch.py "$W" "$m" "$EMB"
-  if [ "${REF_TUNED:-0}" = 1 ]; then
-    run "torch-tm" env GLIBC_TUNABLES=glibc.malloc.mmap_threshold=1073741824:glibc.malloc.trim_threshold=1073741824 \
-      "$PY" tools/bench/sam_vs_torch.py "$W" "$m" "$EMB"
-  fi
-  run "tog-sam" "$BIN" "$W" "$m" "$EMB"
-done
+cd "$(dirname "$0")/../.."
+THREADS="${1:-2}"
+PAIRS="${2:-5}"
+MODES="${3:-encoder,decoder,amg16,amg32}"
+PYTHON="${PYTHON:-.venv/bin/python}"
+MODEL="${SAM_MODEL:-vit_l}"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}"
+W="${SAM_BENCH_WEIGHTS:-$CARGO_TARGET_DIR/bench/sam_${MODEL}_random.safetensors}"
+EMB="${W%.safetensors}_emb.safetensors"
+[ -f "$W" ] || "$PYTHON" tools/bench/sam_vs_torch.py make-weights "$MODEL" "$W"
+[ -f "$EMB" ] || OMP_NUM_THREADS="$THREADS" "$PYTHON" tools/bench/sam_vs_torch.py embed "$MODEL" "$W" "$EMB"
+cargo build --release -q -p tog-sam --example sam_bench
+TUNED=()
+[ "${REF_TUNED:-0}" = 1 ] && TUNED=(--ref-tuned)
+OMP_NUM_THREADS="$THREADS" "$PYTHON" tools/bench/sam_vs_torch.py bench \
+    "$CARGO_TARGET_DIR/release/examples/sam_bench" "$MODEL" "$W" "$EMB" \
+    --threads "$THREADS" --pairs "$PAIRS" --modes "$MODES" ${TUNED[@]+"${TUNED[@]}"}
