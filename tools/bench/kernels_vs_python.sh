@@ -10,7 +10,8 @@
 # Python: $PYTHON, else .venv/bin/python, else python3 (needs numpy,
 # pycocotools, shapely: tools/parity/requirements.txt). Ours: the release
 # example kernels/examples/bench_kernels.rs, built into $CARGO_TARGET_DIR
-# (default target/). Both sides get the same thread budget (2):
+# (default target/), or the binary in $KERNELS_BENCH_BIN as it is (to time
+# another build of it). Both sides get the same thread budget (2):
 # OMP/OpenBLAS/MKL threads for numpy, RAYON_NUM_THREADS for ours;
 # pycocotools and shapely are single-threaded by design, so ours is also
 # reported with 1 thread. Conversions (mask -> RLE, mask -> float32, rects ->
@@ -30,9 +31,13 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}"
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 
-echo "== building ours (release)"
-cargo build --release -q -p tog-kernels --example bench_kernels
-BIN="$CARGO_TARGET_DIR/release/examples/bench_kernels"
+if [ -n "${KERNELS_BENCH_BIN:-}" ]; then
+  BIN="$KERNELS_BENCH_BIN"
+else
+  echo "== building ours (release)"
+  cargo build --release -q -p tog-kernels --example bench_kernels
+  BIN="$CARGO_TARGET_DIR/release/examples/bench_kernels"
+fi
 case "$BIN" in /*) ;; *) BIN="$ROOT/$BIN" ;; esac
 
 echo "== generating data in $TMP"

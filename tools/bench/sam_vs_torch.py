@@ -176,7 +176,7 @@ def bench(a):
     print(f"load average at start: {' '.join(loadavg())}", flush=True)
     rows = []
     for mode in a.modes.split(","):
-        key = "decode_seconds" if mode.startswith("dec") else "seconds"
+        key = "decode_seconds" if mode.startswith("dec") and mode != "decoder" else "seconds"
         for s in sides.values():  # warm-up
             s.ask(mode)
         runs = {k: [] for k in sides}
