@@ -14,7 +14,7 @@ and its spread, both medians, peak RSS of both processes after the run, load
 average and the threads.
 
 Usage (tools/bench/affcorrs_vs_reference.sh builds the server and calls this):
-  python tools/bench/affcorrs_vs_reference.py SERVER --affcorrs-src DIR --dino-src DIR [--threads 2] [--pairs 3] [--whole-pairs 2]
+  python tools/bench/affcorrs_vs_reference.py SERVER --affcorrs-src DIR --dino-src DIR [--threads 2] [--pairs 5] [--whole-pairs 5]
 """
 import argparse
 import json
@@ -32,8 +32,8 @@ from PIL import Image
 from safetensors.torch import save_file
 
 
-def loadavg():
-    return open("/proc/loadavg").read().split()[:3]
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_server import cpu_model, loadavg  # noqa: E402
 
 
 def images(d):
@@ -62,8 +62,8 @@ def main():
     ap.add_argument("--affcorrs-src", required=True)
     ap.add_argument("--dino-src", required=True)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--pairs", type=int, default=3)
-    ap.add_argument("--whole-pairs", type=int, default=2)
+    ap.add_argument("--pairs", type=int, default=5)
+    ap.add_argument("--whole-pairs", type=int, default=5)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     Image.ANTIALIAS = Image.LANCZOS  # removed in Pillow 10; AffCorrs calls it
@@ -143,9 +143,12 @@ def main():
     cases = [("dino", r_dino, a.pairs), ("descriptors", r_desc, a.pairs), ("kmeans", r_kmeans, a.pairs),
              ("crf", r_crf, a.pairs), ("whole", r_whole, a.whole_pairs)]
     info = ask("info")
-    print(f"tog simd path: {info['simd']}, threads: tog {info['threads']}, reference {torch.get_num_threads()}")
+    if min(a.pairs, a.whole_pairs) < 5:
+        print(f"note: {min(a.pairs, a.whole_pairs)} pairs; the project's standard is at least 5", file=sys.stderr)
+    print(f"cpu: {cpu_model()} ({os.cpu_count()} cores); tog simd path: {info['simd']}, threads: tog "
+          f"{info['threads']}, reference {torch.get_num_threads()}")
     print(f"threads {a.threads}, torch {torch.__version__}; target grid {nps}, fg {len(fg)} patches; "
-          f"load average at start {loadavg()}", flush=True)
+          f"load average at start {' '.join(loadavg())}", flush=True)
     rows = []
     devnull = open(os.devnull, "w")
     with torch.no_grad():
@@ -168,18 +171,19 @@ def main():
                     sys.stdout = stdout
                 to.append(o), tr.append(r), ratio.append(o / r)
             rows.append((name, statistics.median(to), statistics.median(tr), statistics.median(ratio),
-                         min(ratio), max(ratio)))
-            print(json.dumps({"case": name, "tog_s": rows[-1][1], "ref_s": rows[-1][2], "ratio": rows[-1][3]}),
+                         min(ratio), max(ratio), " ".join(loadavg())))
+            print(json.dumps({"case": name, "tog_s": rows[-1][1], "ref_s": rows[-1][2], "ratio": rows[-1][3],
+                              "ratio_min": rows[-1][4], "ratio_max": rows[-1][5], "load": rows[-1][6]}),
                   flush=True)
     mem = ask("mem")["peak_rss_mib"]
     ours.stdin.write("quit\n")
     ours.stdin.flush()
     ours.wait()
-    print(f"\n{'case':<13}{'tog med s':>10}{'ref med s':>11}{'ratio med':>10}{'min..max':>16}")
-    for n, o, r, q, lo, hi in rows:
-        print(f"{n:<13}{o:>10.3f}{r:>11.3f}{q:>10.3f}{lo:>8.3f}-{hi:<7.3f}")
+    print(f"\n{'case':<13}{'tog med s':>10}{'ref med s':>11}{'ratio med':>10}{'min..max':>16}  load")
+    for n, o, r, q, lo, hi, ld in rows:
+        print(f"{n:<13}{o:>10.3f}{r:>11.3f}{q:>10.3f}{lo:>8.3f}-{hi:<7.3f}  {ld}")
     print(f"peak RSS: tog {mem:.0f} MiB, reference {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB "
-          f"(whole process, all rows); ratio = tog / reference; load average at end {loadavg()}")
+          f"(whole process, all rows); ratio = tog / reference; load average at end {' '.join(loadavg())}")
 
 
 if __name__ == "__main__":

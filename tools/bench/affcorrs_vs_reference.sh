@@ -12,4 +12,4 @@ PYTHON="${PYTHON:-.venv/bin/python}"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}"
 cargo build --release -q -p tog-affcorrs --example affcorrs_server
 OMP_NUM_THREADS="${3:-2}" "$PYTHON" tools/bench/affcorrs_vs_reference.py "$CARGO_TARGET_DIR/release/examples/affcorrs_server" \
-    --affcorrs-src "$1" --dino-src "$2" --threads "${3:-2}" --pairs "${4:-3}" --whole-pairs "${5:-2}"
+    --affcorrs-src "$1" --dino-src "$2" --threads "${3:-2}" --pairs "${4:-5}" --whole-pairs "${5:-5}"
