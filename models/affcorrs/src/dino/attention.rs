@@ -33,11 +33,11 @@ const ROW_BLOCK: usize = 256;
 /// Keys per chunk of the streaming softmax. Without full probabilities to
 /// return, a task of [`ROW_BLOCK`] query rows walks the keys in chunks of
 /// this many, keeping a running row maximum and sum (the online softmax of
-/// flash attention): the `rows × KEY_CHUNK` score tile (512 KiB) stays in
+/// flash attention): the `rows × KEY_CHUNK` score tile (1 MiB) stays in
 /// L2 however long the sequence, and `gemm` packs each key and value chunk
 /// once per 256 query rows. Sequences up to this length run in one chunk,
 /// which is the plain softmax exactly.
-const KEY_CHUNK: usize = 512;
+const KEY_CHUNK: usize = 1024;
 
 /// Bytes of one task's score block that stay in a core's L2 cache with
 /// room for its K/V panels (the development machine has 2 MiB per core): the
