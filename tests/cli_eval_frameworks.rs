@@ -34,6 +34,29 @@ fn fx(rel: &str) -> String {
     fixture_path(rel).display().to_string()
 }
 
+/// AffCorrs on the tiny DINO of `tests/fixtures/affcorrs/whole` (12 blocks
+/// and 6 heads of width 8, as AffCorrs' block 11 and saliency heads need),
+/// at load size 128 with fewer clusters so that a run takes seconds
+/// (`scratch` holds the settings file).
+fn affcorrs_flags(scratch: &Path) -> Vec<String> {
+    let settings = scratch.join("affcorrs.json");
+    std::fs::write(
+        &settings,
+        r#"{"load_size": 128, "matching": {"n_kq": 5, "n_kt": 20, "n_kt_bg": 10}}"#,
+    )
+    .unwrap();
+    vec![
+        "--affordance".into(),
+        "affcorrs".into(),
+        "--dino-checkpoint".into(),
+        fx("affcorrs/whole/dino.safetensors"),
+        "--dino-config".into(),
+        fx("affcorrs/whole/config.json"),
+        "--affcorrs-config".into(),
+        p(&settings).into(),
+    ]
+}
+
 /// The stage flags of `framework` with the tiny checkpoints (`scratch` holds class lists).
 fn framework_flags(framework: &str, scratch: &Path) -> Vec<String> {
     let mut f: Vec<String> = vec![
@@ -48,23 +71,21 @@ fn framework_flags(framework: &str, scratch: &Path) -> Vec<String> {
     ];
     let arch = fx("resnet/bottleneck.json");
     match framework {
-        "binary-tog" => f.extend([
-            "--weights-dir".into(),
-            fx("clip/tiny"),
-            // The tiny DINO fixture is not ViT-S/8, which the framework's AffCorrs loads.
-            "--affordance".into(),
-            "aligned-transfer".into(),
-        ]),
-        "os-tog" => f.extend([
-            "--nnet-checkpoint".into(),
-            fx("resnet/bottleneck_os_tog.pth"),
-            "--key-map".into(),
-            "os-tog".into(),
-            "--resnet-arch".into(),
-            arch,
-            "--affordance".into(),
-            "aligned-transfer".into(),
-        ]),
+        "binary-tog" => {
+            f.extend(["--weights-dir".into(), fx("clip/tiny")]);
+            f.extend(affcorrs_flags(scratch));
+        }
+        "os-tog" => {
+            f.extend([
+                "--nnet-checkpoint".into(),
+                fx("resnet/bottleneck_os_tog.pth"),
+                "--key-map".into(),
+                "os-tog".into(),
+                "--resnet-arch".into(),
+                arch,
+            ]);
+            f.extend(affcorrs_flags(scratch));
+        }
         "standard-tog" => {
             // Five classes for the five outputs of the tiny classifier: the
             // mini dataset's other categories are unknown to it.
@@ -198,7 +219,27 @@ fn check_framework(framework: &str, stages: [&str; 4]) -> (Vec<Value>, Value) {
     }
     let about = read_json_file(&run1.join("framework.json"));
     assert_eq!(about["framework"], framework);
-    assert_eq!(about["stages"]["segmenter"], stages[0]);
+    for (k, want) in ["segmenter", "recognizer", "affordance", "proposer"]
+        .iter()
+        .zip(stages)
+    {
+        assert_eq!(about["stages"][k], want, "{framework}: {about}");
+    }
+    if stages[2] == "affcorrs" {
+        // The tiny DINO was read, every tensor of it, and no note says
+        // that a baseline stood in for AffCorrs.
+        let dino = fx("affcorrs/whole/dino.safetensors");
+        let w = about["weights"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|w| w["id"] == dino.as_str())
+            .unwrap_or_else(|| panic!("{framework}: no DINO in {about}"));
+        assert!(w["tensors_used"].as_u64().unwrap() > 0, "{w}");
+        assert_eq!(w["tensors_unused"], serde_json::json!([]), "{w}");
+        let notes = about["stage_notes"].to_string();
+        assert!(!notes.contains("aligned-transfer"), "{notes}");
+    }
     // Per-stage timings per trial; the scene's work is done once, so its
     // cost is the same number in every trial of a scene.
     let timings = lines(&run1.join("timings.jsonl"));
@@ -243,7 +284,7 @@ fn check_framework(framework: &str, stages: [&str; 4]) -> (Vec<Value>, Value) {
 fn binary_tog_runs_end_to_end_and_resumes_to_the_same_report() {
     let (records, _) = check_framework(
         "binary-tog",
-        ["sam-amg", "clip-zero-shot", "aligned-transfer", "antipodal"],
+        ["sam-amg", "clip-zero-shot", "affcorrs", "antipodal"],
     );
     assert!(records.iter().all(|r| r.get("not_applicable").is_none()));
 
@@ -279,10 +320,7 @@ fn binary_tog_runs_end_to_end_and_resumes_to_the_same_report() {
 
 #[test]
 fn os_tog_runs_end_to_end() {
-    check_framework(
-        "os-tog",
-        ["sam-amg", "nnet", "aligned-transfer", "antipodal"],
-    );
+    check_framework("os-tog", ["sam-amg", "nnet", "affcorrs", "antipodal"]);
 }
 
 #[test]
@@ -409,4 +447,59 @@ fn two_shards_merged_equal_one_unsharded_run() {
         &eval(d, &d.join("bad"), "os-tog", &["--shard", "3/2"]),
         &["--shard", "K/N"],
     );
+}
+
+#[test]
+fn affcorrs_on_a_dino_that_is_not_vit_s8_needs_a_fitting_config() {
+    let data = tempfile::tempdir().unwrap();
+    mini(data.path());
+    let d = data.path();
+    let base = |extra: &[&str]| {
+        let split = d.join("test_category");
+        let kb = d.join("reference/annotations.json");
+        // OS-TOG's tiny stages but its AffCorrs flags, which come last.
+        let mut flags = framework_flags("os-tog", d);
+        let cut = flags.iter().position(|a| a == "--affordance").unwrap();
+        flags.truncate(cut);
+        let out = d.join("out");
+        let mut args = vec![
+            "eval",
+            "--split",
+            p(&split),
+            "--kb-td-tog",
+            p(&kb),
+            "--out",
+            p(&out),
+            "--affordance",
+            "affcorrs",
+        ];
+        args.extend(flags.iter().map(String::as_str));
+        args.extend_from_slice(extra);
+        tog(&args)
+    };
+    let dino = fx("affcorrs/whole/dino.safetensors");
+    // The tiny checkpoint read as ViT-S/8: the error says which shape was
+    // assumed and which flag gives another.
+    fails_with(
+        &base(&["--dino-checkpoint", &dino]),
+        &["ViT-S/8", "--dino-config", &dino],
+    );
+    // A 4-block DINO cannot give AffCorrs its block 11.
+    let four = d.join("four_blocks.json");
+    std::fs::write(
+        &four,
+        r#"{"embed_dim": 32, "depth": 4, "num_heads": 4, "patch_size": 8, "mlp_dim": 128,
+            "pos_grid": 28, "in_chans": 3, "layer_norm_eps": 1e-6}"#,
+    )
+    .unwrap();
+    fails_with(
+        &base(&[
+            "--dino-checkpoint",
+            &fx("dino/model.safetensors"),
+            "--dino-config",
+            p(&four),
+        ]),
+        &["layer 11 of a 4-block DINO", "four_blocks.json"],
+    );
+    assert!(!d.join("out/predictions.jsonl").exists());
 }

@@ -41,6 +41,16 @@ pub struct AffordanceArgs {
     /// torch hub's dino_deitsmall8_pretrain.pth); default: the `dino-vits8` weights.
     #[arg(long, value_name = "FILE")]
     pub dino_checkpoint: Option<PathBuf>,
+    /// DINO hyper-parameters (JSON, the fields of tog-affcorrs' DinoConfig) for a
+    /// --dino-checkpoint that is not ViT-S/8, e.g. tests/fixtures/affcorrs/whole/config.json
+    /// (AffCorrs reads block 11 and heads 0, 2, 4, 5: at least 12 blocks, 6 heads); default: ViT-S/8.
+    #[arg(long, value_name = "FILE")]
+    pub dino_config: Option<PathBuf>,
+    /// AffCorrs settings (JSON, the fields of tog-affcorrs' AffCorrsConfig; absent ones keep
+    /// the reference's), e.g. {"load_size": 128, "matching": {"n_kq": 5, "n_kt": 20, "n_kt_bg": 10}}
+    /// for a faster, coarser transfer; default: the reference's (load size 256, 10/80/80 clusters).
+    #[arg(long, value_name = "FILE")]
+    pub affcorrs_config: Option<PathBuf>,
     /// AffCorrs' target foreground (default: saliency).
     #[arg(long, value_enum)]
     pub affcorrs_foreground: Option<ForegroundArg>,
@@ -60,6 +70,8 @@ impl AffordanceArgs {
         };
         let settings = AffCorrsSpec {
             dino_checkpoint: self.dino_checkpoint.clone().or(base.dino_checkpoint),
+            dino_config: self.dino_config.clone().or(base.dino_config),
+            affcorrs_config: self.affcorrs_config.clone().or(base.affcorrs_config),
             foreground: match self.affcorrs_foreground {
                 None => base.foreground,
                 Some(ForegroundArg::Saliency) => Foreground::Saliency,

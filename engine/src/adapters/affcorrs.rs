@@ -85,13 +85,17 @@ impl AffCorrsAffordance {
         }
     }
 
-    /// Loads DINO ViT-S/8 from `checkpoint` (safetensors or a torch-hub
-    /// `.pth`, timm / torch-hub names; `keys` renames), or from the manifest's
-    /// [`DINO_WEIGHTS_ID`] through `resolver`.
+    /// Loads a DINO of shape `cfg` (ViT-S/8 for the manifest's weights:
+    /// [`DinoConfig::vit_small_patch8`]) from `checkpoint` (safetensors or a
+    /// torch-hub `.pth`, timm / torch-hub names; `keys` renames), or from the
+    /// manifest's [`DINO_WEIGHTS_ID`] through `resolver`, and runs AffCorrs
+    /// with `settings` (the reference's: [`AffCorrsConfig::default`]).
     pub fn load(
         resolver: &Resolver,
         checkpoint: Option<&std::path::Path>,
         keys: &KeyMap,
+        cfg: &DinoConfig,
+        settings: AffCorrsConfig,
     ) -> Result<(Self, LoadReport)> {
         let files: Vec<PathBuf> = match checkpoint {
             Some(p) => vec![p.to_path_buf()],
@@ -100,13 +104,12 @@ impl AffCorrsAffordance {
                 resolver.resolve(entry).map_err(stage_err)?.weights()
             }
         };
-        let cfg = DinoConfig::vit_small_patch8();
         let (dino, report) =
             tog_weights::load_checkpoint(&files, keys, DType::F32, &Device::Cpu, |vb| {
-                Dino::new(&cfg, vb)
+                Dino::new(cfg, vb)
             })
             .map_err(stage_err)?;
-        let affcorrs = AffCorrs::new(dino, AffCorrsConfig::default()).map_err(stage_err)?;
+        let affcorrs = AffCorrs::new(dino, settings).map_err(stage_err)?;
         Ok((Self::new(affcorrs), report))
     }
 

@@ -77,6 +77,8 @@ pub fn load_check(files: &ResolvedFiles) -> Result<LoadReport> {
             },
             files.weights().first().map(PathBuf::as_path),
             &tog_weights::KeyMap::identity(),
+            &tog_affcorrs::dino::DinoConfig::vit_small_patch8(),
+            tog_affcorrs::transfer::AffCorrsConfig::default(),
         )?;
         return Ok(report);
     }

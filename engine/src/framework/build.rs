@@ -4,6 +4,8 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use tog_affcorrs::dino::DinoConfig;
+use tog_affcorrs::transfer::AffCorrsConfig;
 use tog_resnet::ResNetConfig;
 use tog_weights::{KeyMap, LoadReport, Resolver};
 
@@ -240,13 +242,37 @@ fn affcorrs(
     resolver: &Resolver,
     loaded: &mut Loaded,
 ) -> Result<Box<dyn AffordanceRecognizer>> {
+    let cfg = match &spec.dino_config {
+        None => DinoConfig::vit_small_patch8(),
+        Some(p) => DinoConfig::from_json_file(p).map_err(|e| {
+            EngineError::Input(format!(
+                "the DINO configuration (--dino-config): {e} (a JSON object with tog-affcorrs' DinoConfig fields: \
+                 embed_dim, depth, num_heads, patch_size, mlp_dim, pos_grid, in_chans, layer_norm_eps)"
+            ))
+        })?,
+    };
+    let settings = match &spec.affcorrs_config {
+        None => AffCorrsConfig::default(),
+        Some(p) => AffCorrsConfig::from_json_file(p).map_err(|e| {
+            EngineError::Input(format!(
+                "the AffCorrs configuration (--affcorrs-config): {e} (a JSON object with tog-affcorrs' AffCorrsConfig fields, \
+                 e.g. {{\"load_size\": 128, \"matching\": {{\"n_kq\": 5, \"n_kt\": 20, \"n_kt_bg\": 10}}}})"
+            ))
+        })?,
+    };
     let ckpt = spec.dino_checkpoint.as_deref();
-    let what = ckpt.map_or_else(
-        || format!("AffCorrs' DINO ViT-S/8 (`{DINO_WEIGHTS_ID}`: run `tog weights pull {DINO_WEIGHTS_ID}` or pass --dino-checkpoint FILE)"),
-        |p| format!("AffCorrs' DINO ViT-S/8 ({})", p.display()),
-    );
-    let (mut stage, report) = AffCorrsAffordance::load(resolver, ckpt, &KeyMap::identity())
-        .map_err(|e| EngineError::load(what, e))?;
+    let what = match (ckpt, &spec.dino_config) {
+        (None, None) => format!("AffCorrs' DINO ViT-S/8 (`{DINO_WEIGHTS_ID}`: run `tog weights pull {DINO_WEIGHTS_ID}` or pass --dino-checkpoint FILE)"),
+        (None, Some(c)) => format!("AffCorrs' DINO shaped by {} from `{DINO_WEIGHTS_ID}`", c.display()),
+        (Some(p), None) => format!(
+            "AffCorrs' DINO ViT-S/8 ({}; a checkpoint of another shape needs --dino-config FILE)",
+            p.display()
+        ),
+        (Some(p), Some(c)) => format!("AffCorrs' DINO shaped by {} ({})", c.display(), p.display()),
+    };
+    let (mut stage, report) =
+        AffCorrsAffordance::load(resolver, ckpt, &KeyMap::identity(), &cfg, settings)
+            .map_err(|e| EngineError::load(what, e))?;
     stage.foreground = match spec.foreground {
         Foreground::Saliency => TargetForeground::Saliency,
         Foreground::Segment => TargetForeground::Segment,

@@ -215,6 +215,19 @@ pub enum Foreground {
 pub struct AffCorrsSpec {
     /// A DINO ViT-S/8 checkpoint instead of the manifest's `dino-vits8`.
     pub dino_checkpoint: Option<PathBuf>,
+    /// A JSON file of tog-affcorrs' `DinoConfig` (`embed_dim`, `depth`,
+    /// `num_heads`, `patch_size`, `mlp_dim`, `pos_grid`, `in_chans`,
+    /// `layer_norm_eps`) for a checkpoint that is not ViT-S/8, e.g. the
+    /// tests' tiny DINO. AffCorrs reads block 11 and saliency heads 0, 2, 4
+    /// and 5, so the model needs at least 12 blocks and 6 heads. Default:
+    /// ViT-S/8.
+    pub dino_config: Option<PathBuf>,
+    /// A JSON file of tog-affcorrs' `AffCorrsConfig` (`load_size`, `stride`,
+    /// `layer`, `saliency_heads`, `saliency_thresh`, `matching` with `n_kq`,
+    /// `n_kt`, `n_kt_bg`, …, `crf_iterations`; absent fields keep the
+    /// reference's values). Default: the reference's settings (load size
+    /// 256, stride 4, block 11, 10 / 80 / 80 clusters).
+    pub affcorrs_config: Option<PathBuf>,
     /// The target's foreground.
     pub foreground: Foreground,
 }

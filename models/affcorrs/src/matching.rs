@@ -26,7 +26,8 @@ use crate::error::{AffCorrsError, Result};
 use crate::kmeans::{cosine_kmeans, KMeans, KMeansConfig};
 
 /// The reference's parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MatchConfig {
     /// Clusters per source part (`N_Kq`, 10).
     pub n_kq: usize,

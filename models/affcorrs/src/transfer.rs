@@ -32,7 +32,12 @@ const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 const STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// AffCorrs' settings (`config/default_config.yaml` as os_tog overrides it).
-#[derive(Debug, Clone, PartialEq)]
+///
+/// Also readable from JSON ([`AffCorrsConfig::from_json_file`]); every field
+/// may be left out (its default is used), e.g. `{"load_size": 128,
+/// "matching": {"n_kq": 5, "n_kt": 20, "n_kt_bg": 10}}`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct AffCorrsConfig {
     /// Short side images are loaded at (256).
     pub load_size: u32,
@@ -48,6 +53,17 @@ pub struct AffCorrsConfig {
     pub matching: MatchConfig,
     /// Mean-field iterations (10).
     pub crf_iterations: usize,
+}
+
+impl AffCorrsConfig {
+    /// Reads a JSON config (this struct's fields; absent ones keep their defaults).
+    pub fn from_json_file(path: impl AsRef<std::path::Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| AffCorrsError::Input(format!("{}: {e}", path.display())))?;
+        serde_json::from_str(&text)
+            .map_err(|e| AffCorrsError::Input(format!("{}: {e}", path.display())))
+    }
 }
 
 impl Default for AffCorrsConfig {
