@@ -6,7 +6,8 @@
 //! [`tog_engine::pipeline::Pipeline::query`]. The trace maps onto a record:
 //! `object_mask` → `chosen_segment`, `task_region` → `task_region`,
 //! `grasp` → `grasp`, and the segments SSF kept (with their scores) →
-//! `segments` (the paper's "SAM + SSF" segmentation row).
+//! `segments` (the paper's "SAM + SSF" segmentation row), and the segmenter's
+//! output before SSF → `segments_before_ssf` (its "SAM" row).
 
 use std::path::PathBuf;
 
@@ -140,22 +141,25 @@ impl Pipeline for EnginePipeline {
                 .transpose()
                 .map_err(EvalError::from)
         };
-        let segments = prepared
-            .segments()
-            .iter()
-            .map(|s| {
-                Ok(PredSegment {
-                    mask: Rle::encode(&s.mask)?,
-                    score: s.score,
-                    category_id: None,
+        let encode = |segs: &[Segment]| -> Result<Vec<PredSegment>> {
+            segs.iter()
+                .map(|s| {
+                    Ok(PredSegment {
+                        mask: Rle::encode(&s.mask)?,
+                        score: s.score,
+                        category_id: None,
+                    })
                 })
-            })
-            .collect::<Result<Vec<_>>>()?;
+                .collect()
+        };
+        let segments = encode(prepared.segments())?;
+        let segments_before_ssf = encode(prepared.raw_segments())?;
         Ok(TrialPrediction {
             chosen_segment: rle(&trace.object_mask)?,
             task_region: rle(&trace.task_region)?,
             grasp: trace.grasp,
             segments: Some(segments),
+            segments_before_ssf: Some(segments_before_ssf),
             // Standard-TOG on a category its classifier does not know:
             // reported, not scored as a failure.
             not_applicable: trace

@@ -221,6 +221,7 @@ pub fn run_timed(
     let existing = predictions::read(predictions_path, ds, true)?;
     let mut done: HashSet<TrialKey> = HashSet::new();
     let mut scenes_with_segments: HashSet<i64> = HashSet::new();
+    let mut scenes_with_raw_segments: HashSet<i64> = HashSet::new();
     for r in &existing.records {
         done.insert(TrialKey {
             image_id: r.image_id,
@@ -229,6 +230,9 @@ pub fn run_timed(
         });
         if r.prediction.segments.is_some() {
             scenes_with_segments.insert(r.image_id);
+        }
+        if r.prediction.segments_before_ssf.is_some() {
+            scenes_with_raw_segments.insert(r.image_id);
         }
     }
     let already_done = trials.iter().filter(|t| done.contains(&t.key())).count();
@@ -268,17 +272,29 @@ pub fn run_timed(
                 });
             }
         }
-        if let Some(s) = p.segments.iter().flatten().find(|s| !s.score.is_finite()) {
+        if let Some(s) = p
+            .segments
+            .iter()
+            .chain(p.segments_before_ssf.iter())
+            .flatten()
+            .find(|s| !s.score.is_finite())
+        {
             return Err(EvalError::Pipeline {
                 pipeline: pipeline.name().to_string(),
                 trial: t.describe(),
                 message: format!("a segment has a non-finite score {}", s.score),
             });
         }
+        // A scene's segments go into its first record only (see `predictions`).
         if scenes_with_segments.contains(&t.image_id) {
             p.segments = None;
         } else if p.segments.is_some() {
             scenes_with_segments.insert(t.image_id);
+        }
+        if scenes_with_raw_segments.contains(&t.image_id) {
+            p.segments_before_ssf = None;
+        } else if p.segments_before_ssf.is_some() {
+            scenes_with_raw_segments.insert(t.image_id);
         }
         let line = predictions::to_json_line(
             t.image_id,

@@ -9,6 +9,7 @@
 //!  "task_region": RLE | null,           // predicted task region Q̂ (scene-sized)
 //!  "grasp": {"cx","cy","w","h","theta_rad","score"} | [cx,cy,w,h,θ] | null,
 //!  "segments": [{"segmentation": RLE, "score": 0.93, "category_id": 3?}, …],
+//!  "segments_before_ssf": [… as segments …],   // optional: the segmenter's raw output
 //!  "not_applicable": true,            // optional: the pipeline cannot answer by design
 //!  "pipeline": "oracle", "diagnostics": [...]}   // free-form, ignored
 //! ```
@@ -17,7 +18,9 @@
 //! must have the image's size. `theta_rad` is radians. `segments` are the
 //! scene's segmentation hypotheses for AP: they belong to the *image*, so
 //! only the first record of an image that has the field is used (writers
-//! may omit it on the other trials of the scene). *`annotation_id` may be
+//! may omit it on the other trials of the scene). `segments_before_ssf`, the
+//! same for the segmenter's output before size-subset filtering, gives the
+//! paper's "SAM" row beside "SAM + SSF" (`segments`). *`annotation_id` may be
 //! omitted when `object` names exactly one object of the image.
 //!
 //! Reading tolerates one thing only: a last line without a newline that is
@@ -56,6 +59,9 @@ pub struct TrialPrediction {
     pub grasp: Option<Grasp>,
     /// The scene's segments (for AP), when the writer includes them.
     pub segments: Option<Vec<PredSegment>>,
+    /// The segmenter's raw output before SSF (for the "without SSF" AP), when
+    /// the writer includes it.
+    pub segments_before_ssf: Option<Vec<PredSegment>>,
     /// The pipeline cannot answer this trial by design (Standard-TOG's
     /// classifier does not know the target's category): the record says
     /// `"not_applicable": true` and scoring reports the trial apart instead
@@ -249,36 +255,8 @@ fn parse_record(v: &Value, path: &Path, line: usize, ds: &Dataset) -> Result<Pre
             ))
         }
     };
-    let segments = match m.get("segments") {
-        None | Some(Value::Null) => None,
-        Some(v) => {
-            let mut segs = Vec::new();
-            for (i, s) in json::array(&o, "segments", v)?.iter().enumerate() {
-                let f = format!("segments[{i}]");
-                let sm = json::object(&o, &f, s)?;
-                let sv = sm
-                    .get("segmentation")
-                    .ok_or_else(|| o.err(&format!("{f}.segmentation"), "missing".into()))?;
-                let mask = crate::segm::parse(&o, &format!("{f}.segmentation"), sv, h, w)?;
-                let score = json::num(
-                    &o,
-                    &format!("{f}.score"),
-                    sm.get("score")
-                        .ok_or_else(|| o.err(&format!("{f}.score"), "missing".into()))?,
-                )?;
-                let category_id = match sm.get("category_id") {
-                    None | Some(Value::Null) => None,
-                    Some(c) => Some(json::int(&o, &format!("{f}.category_id"), c)?),
-                };
-                segs.push(PredSegment {
-                    mask,
-                    score,
-                    category_id,
-                });
-            }
-            Some(segs)
-        }
-    };
+    let segments = parse_segments(&o, m, "segments", h, w)?;
+    let segments_before_ssf = parse_segments(&o, m, "segments_before_ssf", h, w)?;
     Ok(PredictionRecord {
         line,
         image_id,
@@ -290,10 +268,50 @@ fn parse_record(v: &Value, path: &Path, line: usize, ds: &Dataset) -> Result<Pre
             task_region,
             grasp,
             segments,
+            segments_before_ssf,
             not_applicable,
             ..TrialPrediction::default()
         },
     })
+}
+
+/// A record's list of scene segments under `field` (`None` when absent or null).
+fn parse_segments(
+    o: &PredRecord<'_>,
+    m: &Map<String, Value>,
+    field: &str,
+    h: usize,
+    w: usize,
+) -> Result<Option<Vec<PredSegment>>> {
+    let v = match m.get(field) {
+        None | Some(Value::Null) => return Ok(None),
+        Some(v) => v,
+    };
+    let mut segs = Vec::new();
+    for (i, s) in json::array(o, field, v)?.iter().enumerate() {
+        let f = format!("{field}[{i}]");
+        let sm = json::object(o, &f, s)?;
+        let sv = sm
+            .get("segmentation")
+            .ok_or_else(|| o.err(&format!("{f}.segmentation"), "missing".into()))?;
+        let mask = crate::segm::parse(o, &format!("{f}.segmentation"), sv, h, w)?;
+        let score = json::num(
+            o,
+            &format!("{f}.score"),
+            sm.get("score")
+                .ok_or_else(|| o.err(&format!("{f}.score"), "missing".into()))?,
+        )?;
+        let category_id = match sm.get("category_id") {
+            None | Some(Value::Null) => None,
+            Some(c) => Some(json::int(o, &format!("{f}.category_id"), c)?),
+        };
+        segs.push(PredSegment {
+            mask,
+            score,
+            category_id,
+        });
+    }
+    Ok(Some(segs))
 }
 
 fn parse_grasp(o: &dyn Origin, g: &Value) -> Result<Grasp> {
@@ -379,19 +397,10 @@ pub fn to_json_line(
         p.grasp.map_or(Value::Null, |g| json!({"cx": g.cx, "cy": g.cy, "w": g.w, "h": g.h, "theta_rad": g.theta_rad, "score": g.score})),
     );
     if let Some(segs) = &p.segments {
-        let list: Vec<Value> = segs
-            .iter()
-            .map(|s| {
-                let mut e = Map::new();
-                e.insert("segmentation".into(), json!({"size": [s.mask.height(), s.mask.width()], "counts": s.mask.to_compressed()}));
-                e.insert("score".into(), json!(s.score));
-                if let Some(c) = s.category_id {
-                    e.insert("category_id".into(), json!(c));
-                }
-                Value::Object(e)
-            })
-            .collect();
-        m.insert("segments".into(), Value::Array(list));
+        m.insert("segments".into(), segments_json(segs));
+    }
+    if let Some(segs) = &p.segments_before_ssf {
+        m.insert("segments_before_ssf".into(), segments_json(segs));
     }
     if p.not_applicable {
         m.insert("not_applicable".into(), Value::Bool(true));
@@ -402,6 +411,22 @@ pub fn to_json_line(
         }
     }
     Value::Object(m).to_string()
+}
+
+fn segments_json(segs: &[PredSegment]) -> Value {
+    let list: Vec<Value> = segs
+        .iter()
+        .map(|s| {
+            let mut e = Map::new();
+            e.insert("segmentation".into(), json!({"size": [s.mask.height(), s.mask.width()], "counts": s.mask.to_compressed()}));
+            e.insert("score".into(), json!(s.score));
+            if let Some(c) = s.category_id {
+                e.insert("category_id".into(), json!(c));
+            }
+            Value::Object(e)
+        })
+        .collect();
+    Value::Array(list)
 }
 
 /// Appends one record line (with its newline) and flushes, so an interruption

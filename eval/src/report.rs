@@ -3,13 +3,13 @@
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::cocoeval::CocoStats;
 use crate::trials::SplitKind;
 
 /// Segmentation metrics over a group of scenes.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SegmentationMetrics {
     /// Scenes in the group.
     pub images: usize,
@@ -22,7 +22,7 @@ pub struct SegmentationMetrics {
 }
 
 /// Trial metrics over a group of trials (fractions in [0, 1]).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrialMetrics {
     /// Trials in the group.
     pub trials: usize,
@@ -39,7 +39,7 @@ pub struct TrialMetrics {
 }
 
 /// One row of the per object × task table.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ObjectTaskRow {
     /// Subsplit (category split) or KC/UC (subcategory split).
     pub group: String,
@@ -56,7 +56,7 @@ pub struct ObjectTaskRow {
 }
 
 /// One row of the recognition-by-category table.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CategoryRow {
     /// Subsplit or KC/UC.
     pub group: String,
@@ -71,7 +71,7 @@ pub struct CategoryRow {
 }
 
 /// The whole report.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// Annotation file name.
     pub annotations: String,
@@ -86,12 +86,17 @@ pub struct Report {
     /// Trials whose record says the pipeline cannot answer them by design
     /// (Standard-TOG on a category its classifier does not know): counted in
     /// `trials`, left out of every metric (the paper reports them apart).
-    #[serde(skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub trials_not_applicable: usize,
     /// Line number of a truncated last line that was ignored.
     pub truncated_line_ignored: Option<usize>,
     /// Segmentation by scene group (`all`, `all/single-object`, subsplit, subsplit/…).
     pub segmentation: BTreeMap<String, SegmentationMetrics>,
+    /// The same for the segmenter's output before SSF (the paper's "SAM"
+    /// row beside "SAM + SSF"), when the predictions carry it
+    /// (`segments_before_ssf`); empty otherwise.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub segmentation_before_ssf: BTreeMap<String, SegmentationMetrics>,
     /// Trial metrics by group.
     pub trial_metrics: BTreeMap<String, TrialMetrics>,
     /// Per object × task accuracies.
@@ -120,12 +125,47 @@ fn ordered<V>(m: &BTreeMap<String, V>) -> Vec<(&String, &V)> {
     v
 }
 
-fn f3(x: f64) -> String {
+/// Group keys in display order (`all` first, then the paper's subsplits).
+pub(crate) fn sort_groups(keys: &mut [String]) {
+    keys.sort_by_key(|k| group_rank(k));
+}
+
+/// A fraction in [0, 1] to three decimals.
+pub(crate) fn f3(x: f64) -> String {
     format!("{x:.3}")
 }
 
-fn pct(x: f64) -> String {
+/// A fraction in [0, 1] as a percentage to one decimal.
+pub(crate) fn pct(x: f64) -> String {
     format!("{:.1}", 100.0 * x)
+}
+
+/// The cells of a segmentation row after its label: N, IoU, AP, AP50, AP75, APs, APm, APl.
+pub(crate) fn segmentation_cells(m: &SegmentationMetrics) -> [String; 8] {
+    let c = &m.coco;
+    [
+        m.images.to_string(),
+        f3(m.mean_best_iou),
+        f3(c.ap),
+        f3(c.ap50),
+        f3(c.ap75),
+        f3(c.ap_small),
+        f3(c.ap_medium),
+        f3(c.ap_large),
+    ]
+}
+
+/// The cells of a trial-metrics row after its label: N, recognition accuracy
+/// and F1, affordance F1, grasp and TOG accuracy (%).
+pub(crate) fn trial_cells(m: &TrialMetrics) -> [String; 6] {
+    [
+        m.trials.to_string(),
+        f3(m.recognition_accuracy),
+        f3(m.recognition_f1),
+        f3(m.affordance_f1),
+        pct(m.grasp_accuracy),
+        pct(m.tog_accuracy),
+    ]
 }
 
 impl Report {
@@ -161,32 +201,17 @@ impl Report {
         );
         let _ = writeln!(s, "| Scenes | N | IoU | AP | AP50 | AP75 | APs | APm | APl |\n|---|---|---|---|---|---|---|---|---|");
         for (k, m) in ordered(&self.segmentation) {
-            let c = &m.coco;
-            let _ = writeln!(
-                s,
-                "| {k} | {} | {} | {} | {} | {} | {} | {} | {} |",
-                m.images,
-                f3(m.mean_best_iou),
-                f3(c.ap),
-                f3(c.ap50),
-                f3(c.ap75),
-                f3(c.ap_small),
-                f3(c.ap_medium),
-                f3(c.ap_large)
-            );
+            let _ = writeln!(s, "| {k} | {} |", segmentation_cells(m).join(" | "));
+        }
+        if !self.segmentation_before_ssf.is_empty() {
+            let _ = writeln!(s, "\n## Segmentation before SSF (the segmenter's own output)\n\n| Scenes | N | IoU | AP | AP50 | AP75 | APs | APm | APl |\n|---|---|---|---|---|---|---|---|---|");
+            for (k, m) in ordered(&self.segmentation_before_ssf) {
+                let _ = writeln!(s, "| {k} | {} |", segmentation_cells(m).join(" | "));
+            }
         }
         let _ = writeln!(s, "\n## Trials\n\n| Trials | N | Recognition acc | Recognition F1 | Affordance F1 | Grasp acc (%) | TOG acc (%) |\n|---|---|---|---|---|---|---|");
         for (k, m) in ordered(&self.trial_metrics) {
-            let _ = writeln!(
-                s,
-                "| {k} | {} | {} | {} | {} | {} | {} |",
-                m.trials,
-                f3(m.recognition_accuracy),
-                f3(m.recognition_f1),
-                f3(m.affordance_f1),
-                pct(m.grasp_accuracy),
-                pct(m.tog_accuracy)
-            );
+            let _ = writeln!(s, "| {k} | {} |", trial_cells(m).join(" | "));
         }
         let _ = writeln!(s, "\n## Task-oriented grasp accuracy by object and task\n\n| Group | Object | Task | N | Grasp acc (%) | TOG acc (%) |\n|---|---|---|---|---|---|");
         for r in &self.object_task {

@@ -76,6 +76,7 @@ pub fn score(ds: &Dataset, preds: &PredictionsFile, opts: &ScoreOptions) -> Resu
     let (not_applicable, outcomes): (Vec<TrialOutcome>, Vec<TrialOutcome>) =
         all_outcomes.into_iter().partition(|o| o.not_applicable);
     let segments = scene_segments(preds);
+    let segments_before_ssf = scene_segments_before_ssf(preds);
     let mut report = Report {
         annotations: ds
             .path
@@ -89,6 +90,7 @@ pub fn score(ds: &Dataset, preds: &PredictionsFile, opts: &ScoreOptions) -> Resu
         trials_not_applicable: not_applicable.len(),
         truncated_line_ignored: preds.truncated_line,
         segmentation: BTreeMap::new(),
+        segmentation_before_ssf: BTreeMap::new(),
         trial_metrics: BTreeMap::new(),
         object_task: Vec::new(),
         recognition_by_category: Vec::new(),
@@ -207,6 +209,13 @@ pub fn score(ds: &Dataset, preds: &PredictionsFile, opts: &ScoreOptions) -> Resu
             k.clone(),
             segmentation_metrics(ds, ids, &segments, opts.use_cats)?,
         );
+        // Only when the records carry the segmenter's output before SSF.
+        if !segments_before_ssf.is_empty() {
+            report.segmentation_before_ssf.insert(
+                k.clone(),
+                segmentation_metrics(ds, ids, &segments_before_ssf, opts.use_cats)?,
+            );
+        }
     }
     Ok(report)
 }
@@ -351,10 +360,23 @@ fn trial_metrics(v: &[&TrialOutcome]) -> TrialMetrics {
 
 /// The scene segments of each image: from the first record of the image that has them.
 pub fn scene_segments(preds: &PredictionsFile) -> HashMap<i64, &[PredSegment]> {
+    first_per_image(preds, |p| p.segments.as_deref())
+}
+
+/// The segmenter's output before SSF of each image, from the first record of
+/// the image that has it (empty when no record has the field).
+pub fn scene_segments_before_ssf(preds: &PredictionsFile) -> HashMap<i64, &[PredSegment]> {
+    first_per_image(preds, |p| p.segments_before_ssf.as_deref())
+}
+
+fn first_per_image<'a>(
+    preds: &'a PredictionsFile,
+    field: impl Fn(&'a TrialPrediction) -> Option<&'a [PredSegment]>,
+) -> HashMap<i64, &'a [PredSegment]> {
     let mut out: HashMap<i64, &[PredSegment]> = HashMap::new();
     for r in &preds.records {
-        if let Some(s) = &r.prediction.segments {
-            out.entry(r.image_id).or_insert(s.as_slice());
+        if let Some(s) = field(&r.prediction) {
+            out.entry(r.image_id).or_insert(s);
         }
     }
     out

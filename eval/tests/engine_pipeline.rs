@@ -158,4 +158,31 @@ fn engine_pipeline_runs_and_scores() {
     let seg = &r.segmentation["all"];
     assert_eq!(seg.mean_best_iou, 1.0);
     assert!((seg.coco.ap - 1.0).abs() < 1e-12, "{:?}", seg.coco);
+    // The segmenter's output before SSF (here the ground-truth masks, every
+    // one of them) is written once per scene too, and scored on its own.
+    assert_eq!(text.matches("\"segments_before_ssf\"").count(), 1);
+    let raw = tog_eval::score::scene_segments_before_ssf(&file);
+    let objects = ds.annotations.iter().filter(|a| !a.iscrowd).count();
+    assert_eq!(raw.values().map(|s| s.len()).sum::<usize>(), objects);
+    let before = &r.segmentation_before_ssf["all"];
+    assert_eq!(before.mean_best_iou, 1.0);
+    assert_eq!(before.instances, objects);
+    // Predictions without the field give a report without the table.
+    let stripped: String = text
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("segments_before_ssf");
+            v.to_string() + "\n"
+        })
+        .collect();
+    let plain = dir.path().join("plain.jsonl");
+    std::fs::write(&plain, stripped).unwrap();
+    let file = tog_eval::predictions::read(&plain, &ds, false).unwrap();
+    let r2 = score(&ds, &file, &ScoreOptions::default()).unwrap();
+    assert!(r2.segmentation_before_ssf.is_empty());
+    assert_eq!(r2.segmentation, r.segmentation);
+    assert!(!serde_json::to_string(&r2)
+        .unwrap()
+        .contains("segmentation_before_ssf"));
 }
