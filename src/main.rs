@@ -45,6 +45,9 @@ pub enum Command {
     Viz(commands::viz::VizArgs),
     /// Score a predictions file against TD-TOG annotations (markdown + JSON report).
     Score(commands::score::ScoreArgs),
+    /// The paper's tables from several `tog eval --framework` runs, side by side (markdown,
+    /// JSON, a bar chart of TOG accuracy per subsplit).
+    Report(commands::report::ReportArgs),
     /// Run a pipeline over a TD-TOG split, resumably, and score it.
     Eval(Box<commands::eval::EvalArgs>),
     /// Predict a task-oriented grasp for one object and task in one scene (JSON on stdout).

@@ -16,7 +16,9 @@
 //! (every scene × non-crowd object × applicable task) → a
 //! [`pipeline::Pipeline`] run by [`pipeline::run`] into a predictions file
 //! ([`predictions`], JSONL, resumable) → [`score::score`] → a
-//! [`report::Report`] (JSON via serde, [`report::Report::to_markdown`]).
+//! [`report::Report`] (JSON via serde, [`report::Report::to_markdown`]);
+//! several runs' reports side by side: [`compare::Comparison`] (with a bar
+//! chart drawn by [`chart`]).
 //!
 //! Choices where the paper is silent: segmentation AP is class-agnostic by
 //! default (the paper's segmenters are); affordance F1 is a per-trial mean;
@@ -25,7 +27,9 @@
 //! AP hold a scene only when all of its targets are in the group.
 
 pub mod annotations;
+pub mod chart;
 pub mod cocoeval;
+pub mod compare;
 pub mod engine_pipeline;
 pub mod error;
 mod json;

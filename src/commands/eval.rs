@@ -152,7 +152,7 @@ pub fn run(mut args: EvalArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> 
     }
     let timings_path = out.join("timings.jsonl");
     let mut pipeline: Box<dyn Pipeline> = match args.pipeline {
-        None => framework_pipeline(&args, &out, &opts.tasks, global)?,
+        None => framework_pipeline(&args, &out, &ann_path, &opts.tasks, global)?,
         Some(PipelineArg::Oracle) => Box::new(OraclePipeline::new(opts.tasks.clone())),
         Some(PipelineArg::GtSegmentsBaseline) => {
             let kb = open_kb(&args, &opts.tasks)?;
@@ -272,10 +272,13 @@ fn open_kb(args: &EvalArgs, tasks: &TaskTable) -> anyhow::Result<KnowledgeBase> 
 /// A framework (`--framework` / `--framework-config` and the stage flags)
 /// as an evaluator pipeline: each scene is segmented and prepared once, each
 /// trial is one query; records name the stages, timings go to `timings.jsonl`.
-/// The stages and the weights loaded are written to `framework.json` in `--out`.
+/// The stages, the weights loaded and the dataset (the annotation file's
+/// name and SHA-256, which `tog report` compares across runs) are written to
+/// `framework.json` in `--out`.
 fn framework_pipeline(
     args: &EvalArgs,
     out: &Path,
+    annotations: &Path,
     tasks: &TaskTable,
     global: &GlobalArgs,
 ) -> anyhow::Result<Box<dyn Pipeline>> {
@@ -291,11 +294,20 @@ fn framework_pipeline(
     for n in framework.stage_notes() {
         eprintln!("note: {n}");
     }
+    let bytes =
+        std::fs::read(annotations).with_context(|| format!("reading {}", annotations.display()))?;
+    let mut digest = super::weights::sha256::Sha256::new();
+    digest.update(&bytes);
     let about = serde_json::json!({
         "framework": framework.name(),
         "stages": framework.stages(),
         "stage_notes": framework.stage_notes(),
         "weights": framework.weights(),
+        // The file name only: shards run from other directories write the same file.
+        "dataset": {
+            "annotations": annotations.file_name().map(|n| n.to_string_lossy().into_owned()),
+            "annotations_sha256": digest.hex(),
+        },
     });
     write_json(&about, &out.join("framework.json"))?;
     let name = framework.name();

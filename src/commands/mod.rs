@@ -17,6 +17,7 @@ pub mod maskrcnn;
 pub mod pose;
 pub mod predict;
 pub mod recognizer;
+pub mod report;
 pub mod score;
 pub mod serve;
 pub mod viz;
@@ -29,6 +30,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Pose(args) => pose::run(args, &cli.global),
         Command::Viz(args) => viz::run(args, &cli.global),
         Command::Score(args) => score::run(args, &cli.global),
+        Command::Report(args) => report::run(args, &cli.global),
         Command::Eval(args) => eval::run(*args, &cli.global),
         Command::Predict(args) => predict::run(*args, &cli.global),
         Command::Serve(args) => serve::run(*args, &cli.global),

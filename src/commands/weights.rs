@@ -17,7 +17,7 @@ use tog_weights::{ModelEntry, ResolvedFiles, Resolver, MANIFEST};
 
 use crate::GlobalArgs;
 
-mod sha256;
+pub mod sha256;
 
 /// `tog weights` subcommands.
 #[derive(Debug, clap::Subcommand)]
