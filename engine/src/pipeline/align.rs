@@ -38,6 +38,7 @@ pub enum AlignBy {
 
 /// Alignment settings.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct AlignConfig {
     /// Number of rotations tried (8 = 45° steps, as os_tog); 1 disables alignment.
     pub n_rotations: u32,

@@ -38,6 +38,7 @@ pub enum Oversize {
 
 /// Sizes used by crop-and-pad.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct CropConfig {
     /// Side of the square the crop is centre-padded to.
     pub pad_side: u32,

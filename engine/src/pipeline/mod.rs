@@ -47,8 +47,11 @@ use crop::{CropConfig, CropGeometry};
 use select::FallbackPolicy;
 use ssf::SsfConfig;
 
-/// Every tunable of the composition (the defaults are the paper's).
+/// Every tunable of the composition (the defaults are the paper's). In
+/// JSON every field, and every field of its parts, may be left out (its
+/// default is used), e.g. `{"ssf": {"max_area": 307200}}`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct PipelineConfig {
     /// Size-subset filtering thresholds.
     pub ssf: SsfConfig,

@@ -13,6 +13,7 @@ use crate::types::{DropReason, SsfDecision};
 
 /// SSF thresholds (paper defaults: 400, 50 000, 0.75).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SsfConfig {
     /// Exclusive lower area bound (pixels).
     pub min_area: u64,
