@@ -178,4 +178,26 @@ fn configurations_read_from_json_with_defaults_and_reject_typos() {
         r#"{"segmenter": {"kind": "sam", "modle": "vit-b"}}"#
     )
     .is_err());
+    // The pipeline's tunables and AffCorrs' files may be given in part.
+    let cfg: FrameworkConfig = serde_json::from_str(
+        r#"{"pipeline": {"ssf": {"max_area": 7}, "align": {}},
+            "affordance": {"kind": "affcorrs", "dino_config": "d.json", "affcorrs_config": "a.json"}}"#,
+    )
+    .unwrap();
+    let paper = tog_engine::pipeline::PipelineConfig::default();
+    assert_eq!(cfg.pipeline.ssf.max_area, 7);
+    assert_eq!(
+        (cfg.pipeline.ssf.min_area, cfg.pipeline.ssf.tau),
+        (paper.ssf.min_area, paper.ssf.tau)
+    );
+    assert_eq!(
+        (cfg.pipeline.crop, cfg.pipeline.align),
+        (paper.crop, paper.align)
+    );
+    let AffordanceSpec::Affcorrs(a) = &cfg.affordance else {
+        panic!("{cfg:?}")
+    };
+    assert_eq!(a.dino_config.as_deref(), Some(Path::new("d.json")));
+    assert_eq!(a.affcorrs_config.as_deref(), Some(Path::new("a.json")));
+    assert_eq!(a.dino_checkpoint, None);
 }

@@ -385,3 +385,33 @@ impl AffCorrs {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn settings_read_from_json_keep_the_defaults_of_what_is_left_out() {
+        let dir = std::env::temp_dir().join(format!("affcorrs-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.json");
+        std::fs::write(&good, r#"{"load_size": 128, "matching": {"n_kt": 20}}"#).unwrap();
+        let c = AffCorrsConfig::from_json_file(&good).unwrap();
+        let d = AffCorrsConfig::default();
+        assert_eq!((c.load_size, c.matching.n_kt), (128, 20));
+        assert_eq!(
+            (c.layer, c.matching.n_kq, c.matching.n_kt_bg),
+            (d.layer, d.matching.n_kq, d.matching.n_kt_bg)
+        );
+        assert_eq!(c.saliency_heads, d.saliency_heads);
+        // A misspelt field is an error naming the file, not a silent default.
+        let typo = dir.join("typo.json");
+        std::fs::write(&typo, r#"{"load_sise": 128}"#).unwrap();
+        let e = AffCorrsConfig::from_json_file(&typo)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("typo.json") && e.contains("load_sise"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
