@@ -11,119 +11,8 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use common::{fails_with, fixture_path, ok, p, read_json_file, snapshot, tog};
-
-/// Writes a small mini dataset (4 scenes, 160×120) into `dir`.
-fn mini(dir: &Path) {
-    ok(&tog(&[
-        "dataset",
-        "mini",
-        p(dir),
-        "--scenes",
-        "4",
-        "--seed",
-        "5",
-        "--width",
-        "160",
-        "--height",
-        "120",
-    ]));
-}
-
-fn fx(rel: &str) -> String {
-    fixture_path(rel).display().to_string()
-}
-
-/// The stage flags of `framework` with the tiny checkpoints (`scratch` holds class lists).
-fn framework_flags(framework: &str, scratch: &Path) -> Vec<String> {
-    let mut f: Vec<String> = vec![
-        "--framework".into(),
-        framework.into(),
-        "--sam-checkpoint".into(),
-        fx("sam/tiny_sam.safetensors"),
-        "--sam-config".into(),
-        fx("sam/tiny_sam_config.json"),
-        "--sam-points-per-side".into(),
-        "8".into(),
-    ];
-    let arch = fx("resnet/bottleneck.json");
-    match framework {
-        "binary-tog" => f.extend([
-            "--weights-dir".into(),
-            fx("clip/tiny"),
-            // The tiny DINO fixture is not ViT-S/8, which the framework's AffCorrs loads.
-            "--affordance".into(),
-            "aligned-transfer".into(),
-        ]),
-        "os-tog" => f.extend([
-            "--nnet-checkpoint".into(),
-            fx("resnet/bottleneck_os_tog.pth"),
-            "--key-map".into(),
-            "os-tog".into(),
-            "--resnet-arch".into(),
-            arch,
-            "--affordance".into(),
-            "aligned-transfer".into(),
-        ]),
-        "standard-tog" => {
-            // Five classes for the five outputs of the tiny classifier: the
-            // mini dataset's other categories are unknown to it.
-            let classes = scratch.join("classes.txt");
-            std::fs::write(&classes, "hammer\nspoon\nspatula\nscrewdriver\npeeler\n").unwrap();
-            let affs = scratch.join("affordances.txt");
-            std::fs::write(&affs, "blade\ngrasp\nhead\n").unwrap();
-            f.extend([
-                "--classifier-checkpoint".into(),
-                fx("resnet/bottleneck.pth"),
-                "--classes".into(),
-                p(&classes).into(),
-                "--resnet-arch".into(),
-                arch,
-                "--maskrcnn-checkpoint".into(),
-                fx("maskrcnn/model_legacy.pth"),
-                "--maskrcnn-config".into(),
-                fx("maskrcnn/config.json"),
-                "--maskrcnn-classes".into(),
-                p(&affs).into(),
-                "--maskrcnn-min-score".into(),
-                "0.0".into(),
-                "--s2anet-checkpoint".into(),
-                fx("s2anet/tiny.pth"),
-                "--s2anet-config".into(),
-                fx("s2anet/tiny.json"),
-            ]);
-        }
-        other => panic!("no flags for {other}"),
-    }
-    f
-}
-
-/// `tog eval` of `framework` on the mini dataset in `data` into `out`.
-fn eval(data: &Path, out: &Path, framework: &str, extra: &[&str]) -> std::process::Output {
-    let split = data.join("test_category");
-    let kb = data.join("reference/annotations.json");
-    let flags = framework_flags(framework, data);
-    let mut args: Vec<&str> = vec![
-        "eval",
-        "--split",
-        p(&split),
-        "--kb-td-tog",
-        p(&kb),
-        "--out",
-        p(out),
-    ];
-    args.extend(flags.iter().map(String::as_str));
-    args.extend_from_slice(extra);
-    tog(&args)
-}
-
-fn lines(path: &Path) -> Vec<Value> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
+use common::frameworks::{eval, framework_flags, fx, lines, mini};
+use common::{fails_with, ok, p, read_json_file, snapshot, tog};
 
 fn read(path: PathBuf) -> Vec<u8> {
     std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
@@ -198,7 +87,27 @@ fn check_framework(framework: &str, stages: [&str; 4]) -> (Vec<Value>, Value) {
     }
     let about = read_json_file(&run1.join("framework.json"));
     assert_eq!(about["framework"], framework);
-    assert_eq!(about["stages"]["segmenter"], stages[0]);
+    for (k, want) in ["segmenter", "recognizer", "affordance", "proposer"]
+        .iter()
+        .zip(stages)
+    {
+        assert_eq!(about["stages"][k], want, "{framework}: {about}");
+    }
+    if stages[2] == "affcorrs" {
+        // The tiny DINO was read, every tensor of it, and no note says
+        // that a baseline stood in for AffCorrs.
+        let dino = fx("affcorrs/whole/dino.safetensors");
+        let w = about["weights"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|w| w["id"] == dino.as_str())
+            .unwrap_or_else(|| panic!("{framework}: no DINO in {about}"));
+        assert!(w["tensors_used"].as_u64().unwrap() > 0, "{w}");
+        assert_eq!(w["tensors_unused"], serde_json::json!([]), "{w}");
+        let notes = about["stage_notes"].to_string();
+        assert!(!notes.contains("aligned-transfer"), "{notes}");
+    }
     // Per-stage timings per trial; the scene's work is done once, so its
     // cost is the same number in every trial of a scene.
     let timings = lines(&run1.join("timings.jsonl"));
@@ -243,7 +152,7 @@ fn check_framework(framework: &str, stages: [&str; 4]) -> (Vec<Value>, Value) {
 fn binary_tog_runs_end_to_end_and_resumes_to_the_same_report() {
     let (records, _) = check_framework(
         "binary-tog",
-        ["sam-amg", "clip-zero-shot", "aligned-transfer", "antipodal"],
+        ["sam-amg", "clip-zero-shot", "affcorrs", "antipodal"],
     );
     assert!(records.iter().all(|r| r.get("not_applicable").is_none()));
 
@@ -279,10 +188,7 @@ fn binary_tog_runs_end_to_end_and_resumes_to_the_same_report() {
 
 #[test]
 fn os_tog_runs_end_to_end() {
-    check_framework(
-        "os-tog",
-        ["sam-amg", "nnet", "aligned-transfer", "antipodal"],
-    );
+    check_framework("os-tog", ["sam-amg", "nnet", "affcorrs", "antipodal"]);
 }
 
 #[test]
@@ -409,4 +315,59 @@ fn two_shards_merged_equal_one_unsharded_run() {
         &eval(d, &d.join("bad"), "os-tog", &["--shard", "3/2"]),
         &["--shard", "K/N"],
     );
+}
+
+#[test]
+fn affcorrs_on_a_dino_that_is_not_vit_s8_needs_a_fitting_config() {
+    let data = tempfile::tempdir().unwrap();
+    mini(data.path());
+    let d = data.path();
+    let base = |extra: &[&str]| {
+        let split = d.join("test_category");
+        let kb = d.join("reference/annotations.json");
+        // OS-TOG's tiny stages but its AffCorrs flags, which come last.
+        let mut flags = framework_flags("os-tog", d);
+        let cut = flags.iter().position(|a| a == "--affordance").unwrap();
+        flags.truncate(cut);
+        let out = d.join("out");
+        let mut args = vec![
+            "eval",
+            "--split",
+            p(&split),
+            "--kb-td-tog",
+            p(&kb),
+            "--out",
+            p(&out),
+            "--affordance",
+            "affcorrs",
+        ];
+        args.extend(flags.iter().map(String::as_str));
+        args.extend_from_slice(extra);
+        tog(&args)
+    };
+    let dino = fx("affcorrs/whole/dino.safetensors");
+    // The tiny checkpoint read as ViT-S/8: the error says which shape was
+    // assumed and which flag gives another.
+    fails_with(
+        &base(&["--dino-checkpoint", &dino]),
+        &["ViT-S/8", "--dino-config", &dino],
+    );
+    // A 4-block DINO cannot give AffCorrs its block 11.
+    let four = d.join("four_blocks.json");
+    std::fs::write(
+        &four,
+        r#"{"embed_dim": 32, "depth": 4, "num_heads": 4, "patch_size": 8, "mlp_dim": 128,
+            "pos_grid": 28, "in_chans": 3, "layer_norm_eps": 1e-6}"#,
+    )
+    .unwrap();
+    fails_with(
+        &base(&[
+            "--dino-checkpoint",
+            &fx("dino/model.safetensors"),
+            "--dino-config",
+            p(&four),
+        ]),
+        &["layer 11 of a 4-block DINO", "four_blocks.json"],
+    );
+    assert!(!d.join("out/predictions.jsonl").exists());
 }
