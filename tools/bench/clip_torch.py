@@ -15,7 +15,6 @@ import argparse
 import importlib.util
 import json
 import os
-import statistics
 import sys
 import time
 
@@ -81,20 +80,9 @@ def main():
                 fn()
                 return time.perf_counter() - s
 
-            ours.ask(case)  # warm-up, both sides
-            torch_once()
-            t_ours, t_torch, ratios = [], [], []
-            for _ in range(a.pairs):
-                o = ours.ask(case)["s"]
-                t = torch_once()
-                t_ours.append(o)
-                t_torch.append(t)
-                ratios.append(o / t)
-            rows.append({
-                "case": case, "tog_median_s": statistics.median(t_ours), "torch_median_s": statistics.median(t_torch),
-                "ratio_median": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios),
-                "load": loadavg(),
-            })
+            row = bench_server.paired(ours, case, torch_once, a.pairs)
+            row["torch_median_s"] = row.pop("ref_median_s")
+            rows.append(row)
             print(json.dumps(rows[-1]), flush=True)
     ours.close()
     print()

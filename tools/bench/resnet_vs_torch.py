@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import resource
-import statistics
 import sys
 import time
 
@@ -23,7 +22,7 @@ import torch
 import torchvision
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_server import Server, cpu_model, loadavg  # noqa: E402
+from bench_server import Server, cpu_model, loadavg, paired  # noqa: E402
 
 CASES = [("b1_224", 1, 224, 224), ("b1_256", 1, 256, 256), ("b16_256", 16, 256, 256),
          ("pyramid_800x1088", 1, 800, 1088)]
@@ -74,24 +73,11 @@ def main():
                 fn(x)
                 return time.perf_counter() - s
 
-            ours.ask(case)  # warm-up, both sides
-            torch_once()
-            t_ours, t_torch, ratios = [], [], []
-            for _ in range(a.pairs):
-                o = ours.ask(case)["s"]
-                t = torch_once()
-                t_ours.append(o)
-                t_torch.append(t)
-                ratios.append(o / t)
-            q = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else [ratios[0]] * 3
-            rows.append({
-                "case": case, "tog_median_s": statistics.median(t_ours), "torch_median_s": statistics.median(t_torch),
-                "ratio_median": statistics.median(ratios), "ratio_q1": q[0], "ratio_q3": q[2],
-                "ratio_min": min(ratios), "ratio_max": max(ratios),
-                "tog_peak_rss_mib": ours.ask("mem")["peak_rss_mib"],
-                "torch_peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                "load": " ".join(loadavg()),
-            })
+            row = paired(ours, case, torch_once, a.pairs)
+            row["torch_median_s"] = row.pop("ref_median_s")
+            row["tog_peak_rss_mib"] = ours.ask("mem")["peak_rss_mib"]
+            row["torch_peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+            rows.append(row)
             print(json.dumps(rows[-1]), flush=True)
     ours.close()
     print()
@@ -102,7 +88,7 @@ def main():
               f"{r['ratio_q1']:>7.3f}-{r['ratio_q3']:<6.3f}{r['ratio_min']:>7.3f}-{r['ratio_max']:<6.3f}"
               f"{r['tog_peak_rss_mib']:>9.0f}{r['torch_peak_rss_mib']:>10.0f}  {r['load']}")
     print(f"ratio = tog / torch per pair (< 1: tog is faster); {a.pairs} pairs after one warm-up each; "
-          f"load average at end: {loadavg()}")
+          f"load average at end: {' '.join(loadavg())}")
 
 
 if __name__ == "__main__":
