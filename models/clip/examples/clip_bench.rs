@@ -28,6 +28,8 @@ fn token_ids(len: usize) -> Vec<u32> {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // As the `tog` binary does.
+    tog_nn::alloc::reuse_freed_memory();
     let cfg = ClipConfig::vit_base_patch32();
     let vb = tog_nn::testing::RandomWeights::var_builder();
     let model = ClipModel::new(&cfg, vb)?;

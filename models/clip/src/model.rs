@@ -7,7 +7,8 @@ use crate::config::{ClipConfig, ClipTextConfig, ClipVisionConfig};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
 use tog_nn::dense::{
-    add_assign, multi_head_attention_into, quick_gelu, to_vec, AttentionShape, LayerNorm, Linear,
+    add_bias_assign, bias_quick_gelu, multi_head_attention_into, to_vec, AttentionShape, LayerNorm,
+    Linear,
 };
 
 /// One pre-norm transformer block (`encoder.layers.N`).
@@ -31,13 +32,17 @@ impl EncoderLayer {
             Linear::load(width, width, true, attn.pp("k_proj"))?,
             Linear::load(width, width, true, attn.pp("v_proj"))?,
         ])?;
+        // Panels: few-row products (batch-1 image, text) stream these weights
+        // once per call; see `Linear::into_panels`.
+        let load =
+            |i, o, name: &str| Linear::load(i, o, true, vb.pp(name)).map(Linear::into_panels);
         Ok(Self {
             layer_norm1: LayerNorm::load(width, eps as f32, vb.pp("layer_norm1"))?,
-            qkv,
-            out_proj: Linear::load(width, width, true, attn.pp("out_proj"))?,
+            qkv: qkv.into_panels(),
+            out_proj: load(width, width, "self_attn.out_proj")?,
             layer_norm2: LayerNorm::load(width, eps as f32, vb.pp("layer_norm2"))?,
-            fc1: Linear::load(width, mlp, true, vb.pp("mlp").pp("fc1"))?,
-            fc2: Linear::load(mlp, width, true, vb.pp("mlp").pp("fc2"))?,
+            fc1: load(width, mlp, "mlp.fc1")?,
+            fc2: load(mlp, width, "mlp.fc2")?,
             heads,
         })
     }
@@ -63,13 +68,15 @@ impl EncoderLayer {
             causal,
         };
         multi_head_attention_into(&t.qkv, shape, &mut t.attn)?;
-        self.out_proj.forward_into(&t.attn, rows, &mut t.proj)?;
-        add_assign(x, &t.proj)?;
+        // Biases are added in the passes that follow each product anyway.
+        self.out_proj
+            .forward_into_unbiased(&t.attn, rows, &mut t.proj)?;
+        add_bias_assign(x, &t.proj, self.out_proj.bias())?;
         self.layer_norm2.forward_into(x, &mut t.h)?;
-        self.fc1.forward_into(&t.h, rows, &mut t.mlp)?;
-        quick_gelu(&mut t.mlp);
-        self.fc2.forward_into(&t.mlp, rows, &mut t.proj)?;
-        add_assign(x, &t.proj)
+        self.fc1.forward_into_unbiased(&t.h, rows, &mut t.mlp)?;
+        bias_quick_gelu(&mut t.mlp, self.fc1.bias().unwrap_or(&[]));
+        self.fc2.forward_into_unbiased(&t.mlp, rows, &mut t.proj)?;
+        add_bias_assign(x, &t.proj, self.fc2.bias())
     }
 }
 
@@ -133,7 +140,7 @@ impl VisionTransformer {
         // A stride-p p×p convolution is a matmul over flattened patches.
         let conv = to_vec(&emb.pp("patch_embedding").get((d, ch, p, p), "weight")?)?;
         Ok(Self {
-            patch_embedding: Linear::from_parts(conv, None, ch * p * p, d)?,
+            patch_embedding: Linear::from_parts(conv, None, ch * p * p, d)?.into_panels(),
             class_embedding: to_vec(&emb.get(d, "class_embedding")?)?,
             position_embedding: to_vec(
                 &emb.pp("position_embedding").get((positions, d), "weight")?,
@@ -315,13 +322,15 @@ impl ClipModel {
                 cfg.projection_dim,
                 false,
                 vb.pp("visual_projection"),
-            )?,
+            )?
+            .into_panels(),
             text_projection: Linear::load(
                 t.hidden_size,
                 cfg.projection_dim,
                 false,
                 vb.pp("text_projection"),
-            )?,
+            )?
+            .into_panels(),
             logit_scale: vb
                 .get((), "logit_scale")?
                 .to_dtype(DType::F32)?

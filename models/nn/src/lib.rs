@@ -13,6 +13,7 @@
 //!   multi-head attention without materialised head transposes);
 //! - [`conv`]: 2-D convolution (im2col-tiled GEMM, folded batch norm, fused
 //!   bias / residual / ReLU) and pooling on channels-last maps;
+//! - [`fastmath`]: a vectorisable `exp` (a few ulp) and lane folds;
 //! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable loops;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
@@ -25,6 +26,7 @@
 pub mod alloc;
 pub mod conv;
 pub mod dense;
+pub mod fastmath;
 pub mod gemm;
 pub mod interpolate;
 pub mod resize;

@@ -1,6 +1,7 @@
 //! Multi-head scaled dot-product attention on a fused QKV activation.
 
-use crate::gemm::{matmul, MatRef, Threads};
+use crate::fastmath::{exp, lane_fold};
+use crate::gemm::{matmul, matmul_raw, MatRef, Threads};
 use candle_core::{bail, Result};
 use rayon::prelude::*;
 
@@ -44,9 +45,12 @@ pub fn multi_head_attention_into(qkv: &[f32], s: AttentionShape, out: &mut Vec<f
         );
     }
     let scale = (hd as f32).powf(-0.5);
-    let heads: Vec<Vec<f32>> = (0..s.batch * s.heads)
+    super::size_for_overwrite(out, s.batch * n * width);
+    let dst = OutHeads(out.as_mut_ptr(), out.len());
+    let dst = &dst;
+    (0..s.batch * s.heads)
         .into_par_iter()
-        .map(|bh| -> Result<Vec<f32>> {
+        .try_for_each(|bh| -> Result<()> {
             let (b, h) = (bh / s.heads, bh % s.heads);
             let base = b * n * 3 * width + h * hd;
             let view = |off: usize| MatRef {
@@ -68,38 +72,49 @@ pub fn multi_head_attention_into(qkv: &[f32], s: AttentionShape, out: &mut Vec<f
             for (i, row) in scores.chunks_mut(n).enumerate() {
                 let valid = if s.causal { i + 1 } else { n };
                 let (live, masked) = row.split_at_mut(valid);
-                let max = live.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-                let mut sum = 0.0;
-                for v in live.iter_mut() {
-                    *v = ((*v - max) * scale).exp();
-                    sum += *v;
-                }
-                let inv = 1.0 / sum;
-                live.iter_mut().for_each(|v| *v *= inv);
+                softmax_row(live, scale);
                 masked.fill(0.0);
             }
-            let mut out = vec![0.0f32; n * hd];
-            matmul(
-                &mut out,
-                hd,
-                false,
-                MatRef::row_major(&scores, n, n),
-                view(2 * width),
-                Threads::Single,
-            )?;
-            Ok(out)
+            // The head's output goes straight into its columns of `out`.
+            let at = b * n * width + h * hd;
+            // SAFETY: `out` is exclusively borrowed; each (sequence, head)
+            // task writes only its own `n × hd` block (columns h·hd.., rows
+            // of sequence b), which `matmul_raw` bounds-checks.
+            unsafe {
+                matmul_raw(
+                    dst.0.add(at),
+                    dst.1 - at,
+                    width,
+                    false,
+                    MatRef::row_major(&scores, n, n),
+                    view(2 * width),
+                    Threads::Single,
+                )
+            }
         })
-        .collect::<Result<_>>()?;
-    out.clear();
-    out.resize(s.batch * n * width, 0.0);
-    for (bh, head) in heads.iter().enumerate() {
-        let (b, h) = (bh / s.heads, bh % s.heads);
-        for (i, r) in head.chunks(hd).enumerate() {
-            let o = (b * n + i) * width + h * hd;
-            out[o..o + hd].copy_from_slice(r);
-        }
+}
+
+/// The output buffer (pointer, length), written by the head tasks in disjoint blocks.
+struct OutHeads(*mut f32, usize);
+
+// SAFETY: only used for the disjoint per-head blocks of `multi_head_attention_into`.
+unsafe impl Send for OutHeads {}
+unsafe impl Sync for OutHeads {}
+
+/// `row = softmax(row · scale)` (max subtracted first), vectorised.
+#[inline(always)]
+fn softmax_row_impl(row: &mut [f32], scale: f32) {
+    let max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
+    for v in row.iter_mut() {
+        *v = exp((*v - max) * scale);
     }
-    Ok(())
+    let inv = 1.0 / lane_fold(row, 0.0, |a, v| a + v);
+    row.iter_mut().for_each(|v| *v *= inv);
+}
+
+crate::simd_dispatch! {
+    /// One row's softmax (see [`softmax_row_impl`]).
+    fn softmax_row => softmax_row_impl(row: &mut [f32], scale: f32)
 }
 
 #[cfg(test)]

@@ -1,9 +1,17 @@
 //! Fully connected layer with the bias fused into the product.
 
 use super::to_vec;
-use crate::gemm::{matmul, MatRef, Threads};
+use crate::gemm::{matmul, matmul_raw, MatRef, Threads};
 use candle_core::{bail, Result};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
+
+/// Width of one weight panel of [`Linear::into_panels`] (four AVX-512 registers).
+const PANEL: usize = 64;
+
+/// Rows of the input one panel product takes at a time: its block of the
+/// input (≤ 256 × in_dim) stays in L2 while it meets every panel.
+const PANEL_ROWS: usize = 256;
 
 /// `y = x Wᵀ + b`; loads PyTorch's `(out, in)` weight.
 ///
@@ -12,10 +20,18 @@ use candle_nn::VarBuilder;
 /// whole matrix on every call, which costs 25–40% for few-row inputs
 /// (batch-1 image: 50 rows; text: ≤ 77 rows). Measured single-threaded on
 /// 50×768×2304: 1.95 ms → 1.47 ms.
+///
+/// [`Self::into_panels`] stores the weight instead as column panels, each
+/// contiguous: for the few-row products of batch-1 transformers, which stream
+/// the weights once, reading `in × out` row-major walks the memory with a
+/// stride of one row per step (a new 4 KiB page every step or two, which the
+/// prefetchers do not follow), and the products run at half speed.
 #[derive(Clone, Debug)]
 pub struct Linear {
-    /// `(in_dim, out_dim)` row-major.
+    /// `(in_dim, out_dim)` row-major, or panels (see [`Self::into_panels`]).
     weight_t: Vec<f32>,
+    /// Whether `weight_t` holds [`PANEL`]-column panels.
+    panels: bool,
     bias: Option<Vec<f32>>,
     in_dim: usize,
     out_dim: usize,
@@ -52,10 +68,34 @@ impl Linear {
         }
         Ok(Self {
             weight_t,
+            panels: false,
             bias,
             in_dim,
             out_dim,
         })
+    }
+
+    /// The same layer with its weight stored as column panels: panel `p`
+    /// holds output columns `[64p, 64p + w)` (`w` = 64, less in the last) as
+    /// an `in_dim × w` row-major block, the panels one after the other.
+    /// Products then run panel by panel, [`PANEL_ROWS`] input rows at a
+    /// time, the panels and row blocks split over the threads. Every output
+    /// element is summed over the same `in_dim` products as before.
+    pub fn into_panels(mut self) -> Self {
+        if self.panels {
+            return self;
+        }
+        let (k, n) = (self.in_dim, self.out_dim);
+        let mut packed = Vec::with_capacity(k * n);
+        for c0 in (0..n).step_by(PANEL) {
+            let w = PANEL.min(n - c0);
+            for r in 0..k {
+                packed.extend_from_slice(&self.weight_t[r * n + c0..r * n + c0 + w]);
+            }
+        }
+        self.weight_t = packed;
+        self.panels = true;
+        self
     }
 
     /// Stacks layers with the same input along the output axis (q, k, v → one QKV product).
@@ -84,8 +124,12 @@ impl Linear {
                 .flat_map(|l| l.bias.iter().flatten().copied())
                 .collect()
         });
+        if layers.iter().any(|l| l.panels) {
+            bail!("linear concat: concatenate before into_panels");
+        }
         Ok(Self {
             weight_t,
+            panels: false,
             bias,
             in_dim,
             out_dim,
@@ -148,6 +192,9 @@ impl Linear {
             Some(b) => super::fill_rows(out, b, rows),
             None => super::size_for_overwrite(out, rows * self.out_dim),
         }
+        if self.panels {
+            return self.panel_product(x, rows, out, bias.is_some());
+        }
         let w = MatRef::row_major(&self.weight_t, self.in_dim, self.out_dim);
         matmul(
             out,
@@ -158,7 +205,74 @@ impl Linear {
             Threads::Pool,
         )
     }
+
+    /// `out (+)= x · W` with `W` in panels: tasks are (row block, panel
+    /// group) pairs, enough of them to occupy every thread.
+    fn panel_product(
+        &self,
+        x: &[f32],
+        rows: usize,
+        out: &mut [f32],
+        accumulate: bool,
+    ) -> Result<()> {
+        let (k, n) = (self.in_dim, self.out_dim);
+        if rows == 0 || n == 0 {
+            return Ok(());
+        }
+        let panels = n.div_ceil(PANEL);
+        let row_blocks = rows.div_ceil(PANEL_ROWS);
+        let threads = if rows * k * n < (1 << 19) {
+            1
+        } else {
+            rayon::current_num_threads()
+        };
+        let groups = threads.div_ceil(row_blocks).clamp(1, panels);
+        let per_group = panels.div_ceil(groups);
+        let dst = SharedDst(out.as_mut_ptr(), out.len());
+        let dst = &dst;
+        let task = |t: usize| -> Result<()> {
+            let (rb, g) = (t / groups, t % groups);
+            let r0 = rb * PANEL_ROWS;
+            let nr = PANEL_ROWS.min(rows - r0);
+            let lhs = MatRef::row_major(&x[r0 * k..(r0 + nr) * k], nr, k);
+            for p in g * per_group..((g + 1) * per_group).min(panels) {
+                let c0 = p * PANEL;
+                let w = PANEL.min(n - c0);
+                let panel = &self.weight_t[c0 * k..c0 * k + w * k];
+                let at = r0 * n + c0;
+                // SAFETY: `out` is exclusively borrowed for the call; tasks
+                // write disjoint (row block, panel) tiles of it, the tile
+                // starts inside it and `matmul_raw` checks that it fits.
+                unsafe {
+                    matmul_raw(
+                        dst.0.add(at),
+                        dst.1 - at,
+                        n,
+                        accumulate,
+                        lhs,
+                        MatRef::row_major(panel, k, w),
+                        Threads::Single,
+                    )?;
+                }
+            }
+            Ok(())
+        };
+        let tasks = row_blocks * groups;
+        if tasks == 1 {
+            task(0)
+        } else {
+            (0..tasks).into_par_iter().try_for_each(task)
+        }
+    }
 }
+
+/// An output buffer (pointer, length) whose disjoint tiles threads write at once.
+#[derive(Clone, Copy)]
+struct SharedDst(*mut f32, usize);
+
+// SAFETY: only used for tiles that no two tasks share (see `panel_product`).
+unsafe impl Send for SharedDst {}
+unsafe impl Sync for SharedDst {}
 
 #[cfg(test)]
 mod tests {
@@ -182,5 +296,35 @@ mod tests {
             vec![-1.5, -2.5, 0.0, 4.5, 12.5, 0.0]
         );
         assert!(ab.forward(&x[..5], 2).is_err());
+    }
+
+    #[test]
+    fn panels_give_the_same_products() {
+        // Integer-valued: every summation order is exact. Widths with a
+        // narrow last panel, row counts across the row-block size.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        for (k, n, rows) in [(300, 150, 7), (64, 64, 600), (33, 200, 257), (5, 3, 2)] {
+            let w: Vec<f32> = (0..n * k).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
+            let b: Vec<f32> = (0..n).map(|i| (i % 5) as f32).collect();
+            let x: Vec<f32> = (0..rows * k).map(|i| ((i * 5) % 11) as f32 - 5.0).collect();
+            let plain = Linear::from_parts(w, Some(b), k, n).unwrap();
+            let packed = plain.clone().into_panels();
+            let want = plain.forward(&x, rows).unwrap();
+            let got = pool.install(|| packed.forward(&x, rows)).unwrap();
+            assert_eq!(got, want, "{k}x{n}, {rows} rows");
+            let mut unbiased = vec![1.0; 3];
+            packed
+                .forward_into_unbiased(&x, rows, &mut unbiased)
+                .unwrap();
+            let mut want_unbiased = Vec::new();
+            plain
+                .forward_into_unbiased(&x, rows, &mut want_unbiased)
+                .unwrap();
+            assert_eq!(unbiased, want_unbiased);
+            assert!(Linear::concat(&[packed.clone(), packed]).is_err());
+        }
     }
 }

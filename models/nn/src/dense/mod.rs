@@ -58,13 +58,40 @@ pub fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
 
 /// In place `x = x * sigmoid(1.702 x)` (CLIP's QuickGELU).
 pub fn quick_gelu(x: &mut [f32]) {
-    let f = |v: &mut f32| *v /= 1.0 + (-1.702 * *v).exp();
+    bias_quick_gelu(x, &[]);
+}
+
+/// In place `x = QuickGELU(x + bias)`, `bias` broadcast over rows of its
+/// length (empty: no bias): the activation of a product made without its
+/// bias ([`Linear::forward_into_unbiased`]), one pass instead of two.
+/// `x + bias` rounds as the biased product does.
+pub fn bias_quick_gelu(x: &mut [f32], bias: &[f32]) {
+    let width = if bias.is_empty() { 4096 } else { bias.len() };
+    let rows_per_task = (4096 / width).max(1) * width;
     if x.len() >= PAR_MIN {
-        x.par_chunks_mut(4096)
-            .for_each(|c| c.iter_mut().for_each(f));
+        x.par_chunks_mut(rows_per_task)
+            .for_each(|c| bias_quick_gelu_rows(c, bias));
     } else {
-        x.iter_mut().for_each(f);
+        bias_quick_gelu_rows(x, bias);
     }
+}
+
+#[inline(always)]
+fn bias_quick_gelu_impl(x: &mut [f32], bias: &[f32]) {
+    // x / (1 + e^(-1.702 x)) = x · sigmoid(1.702 x)
+    let f = |v: f32| v / (1.0 + crate::fastmath::exp(-1.702 * v));
+    if bias.is_empty() {
+        x.iter_mut().for_each(|v| *v = f(*v));
+    } else {
+        for row in x.chunks_mut(bias.len()) {
+            row.iter_mut().zip(bias).for_each(|(v, &b)| *v = f(*v + b));
+        }
+    }
+}
+
+crate::simd_dispatch! {
+    /// [`bias_quick_gelu`] on one task's rows.
+    fn bias_quick_gelu_rows => bias_quick_gelu_impl(x: &mut [f32], bias: &[f32])
 }
 
 /// In place `x += y` (residual connections). Errors on a length mismatch.
@@ -128,6 +155,21 @@ mod tests {
         quick_gelu(&mut x);
         for (a, b) in x.iter().zip(&want) {
             assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn bias_quick_gelu_is_quick_gelu_of_the_biased_rows() {
+        for rows in [3, PAR_MIN / 8 + 5] {
+            let bias = [0.25f32, -1.5, 3.0, 0.0, 0.75, -0.125, 2.0, 1.0];
+            let x: Vec<f32> = (0..rows * 8)
+                .map(|i| ((i * 13) % 29) as f32 / 4.0 - 3.5)
+                .collect();
+            let mut want: Vec<f32> = x.iter().enumerate().map(|(i, v)| v + bias[i % 8]).collect();
+            quick_gelu(&mut want);
+            let mut got = x.clone();
+            bias_quick_gelu(&mut got, &bias);
+            assert_eq!(got, want, "{rows} rows");
         }
     }
 
