@@ -42,6 +42,9 @@ pub(crate) struct Upscaler {
     b2: Vec<f32>,
 }
 
+/// Pixels of the low-resolution grid one pass of [`Upscaler::run`] takes.
+const UPSCALE_PIXELS: usize = 64;
+
 thread_local! {
     /// Per-thread scratch: first level, second level, mask rows.
     static SCRATCH: RefCell<(Vec<f32>, Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
@@ -107,54 +110,63 @@ impl Upscaler {
         SCRATCH.with(|s| -> Result<()> {
             let mut s = s.borrow_mut();
             let (y1, y2, m) = &mut *s;
-            y1.resize(4 * n * o1, 0.0);
-            y2.resize(16 * n * o2, 0.0);
-            m.resize(16 * n * k, 0.0);
-            // Level 1: (n, C)·(C, 4·o1) = (4n, o1) sub-pixel rows.
-            matmul(
-                y1,
-                4 * o1,
-                false,
-                MatRef::row_major(keys, n, c),
-                MatRef::row_major(&self.w1, c, 4 * o1),
-                Threads::Single,
-            )?;
-            add_rows(y1, &self.b1);
-            // LayerNorm2d over each pixel's o1 channels.
-            self.norm.forward_in_place(y1)?;
-            gelu_erf_in_place(y1);
-            // Level 2: (4n, o1)·(o1, 4·o2) = (16n, o2).
-            matmul(
-                y2,
-                4 * o2,
-                false,
-                MatRef::row_major(y1, 4 * n, o1),
-                MatRef::row_major(&self.w2, o1, 4 * o2),
-                Threads::Single,
-            )?;
-            add_rows(y2, &self.b2);
-            gelu_erf_in_place(y2);
-            // Masks: (16n, o2)·(o2, k).
-            matmul(
-                m,
-                k,
-                false,
-                MatRef::row_major(y2, 16 * n, o2),
-                MatRef::row_major(hyper, k, o2).t(),
-                Threads::Single,
-            )?;
-            // Row ((p·4 + s1)·4 + s2) of pixel p = (i, j) is output pixel
-            // (4i + 2·dy1 + dy2, 4j + 2·dx1 + dx2) with s = dy·2 + dx.
             let side = 4 * g;
-            for p in 0..n {
-                let (i, j) = (p / g, p % g);
-                for s1 in 0..4 {
-                    for s2 in 0..4 {
-                        let r = (p * 4 + s1) * 4 + s2;
-                        let y = 4 * i + 2 * (s1 / 2) + s2 / 2;
-                        let x = 4 * j + 2 * (s1 % 2) + s2 % 2;
-                        for (kk, &v) in m[r * k..(r + 1) * k].iter().enumerate() {
-                            out[kk * 16 * n + y * side + x] = v;
+            // A block of pixels at a time: its three levels (≤ 64 KB,
+            // 128 KB and 16·k floats per 64 pixels) stay in L2 from one
+            // product to the next, where the whole-prompt levels (4 MB, 8 MB
+            // for SAM) went out to memory between every pass. Rows of a
+            // product do not depend on each other, so the values are the same.
+            for p0 in (0..n).step_by(UPSCALE_PIXELS) {
+                let b = UPSCALE_PIXELS.min(n - p0);
+                y1.resize(4 * b * o1, 0.0);
+                y2.resize(16 * b * o2, 0.0);
+                m.resize(16 * b * k, 0.0);
+                // Level 1: (b, C)·(C, 4·o1) = (4b, o1) sub-pixel rows.
+                matmul(
+                    y1,
+                    4 * o1,
+                    false,
+                    MatRef::row_major(&keys[p0 * c..(p0 + b) * c], b, c),
+                    MatRef::row_major(&self.w1, c, 4 * o1),
+                    Threads::Single,
+                )?;
+                add_rows(y1, &self.b1);
+                // LayerNorm2d over each pixel's o1 channels.
+                self.norm.forward_in_place(y1)?;
+                gelu_erf_in_place(y1);
+                // Level 2: (4b, o1)·(o1, 4·o2) = (16b, o2).
+                matmul(
+                    y2,
+                    4 * o2,
+                    false,
+                    MatRef::row_major(y1, 4 * b, o1),
+                    MatRef::row_major(&self.w2, o1, 4 * o2),
+                    Threads::Single,
+                )?;
+                add_rows(y2, &self.b2);
+                gelu_erf_in_place(y2);
+                // Masks: (16b, o2)·(o2, k).
+                matmul(
+                    m,
+                    k,
+                    false,
+                    MatRef::row_major(y2, 16 * b, o2),
+                    MatRef::row_major(hyper, k, o2).t(),
+                    Threads::Single,
+                )?;
+                // Row ((q·4 + s1)·4 + s2) of block pixel q, image pixel
+                // p = (i, j), is output pixel (4i + 2·dy1 + dy2,
+                // 4j + 2·dx1 + dx2) with s = dy·2 + dx.
+                for q in 0..b {
+                    let (i, j) = ((p0 + q) / g, (p0 + q) % g);
+                    for s1 in 0..4 {
+                        for s2 in 0..4 {
+                            let r = (q * 4 + s1) * 4 + s2;
+                            let y = 4 * i + 2 * (s1 / 2) + s2 / 2;
+                            let x = 4 * j + 2 * (s1 % 2) + s2 % 2;
+                            for (kk, &v) in m[r * k..(r + 1) * k].iter().enumerate() {
+                                out[kk * 16 * n + y * side + x] = v;
+                            }
                         }
                     }
                 }
