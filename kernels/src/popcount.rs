@@ -150,11 +150,13 @@ pub fn avx2() -> Option<Kernels> {
     None
 }
 
-/// The AVX-512 VPOPCNTDQ set, if this CPU has AVX-512F and VPOPCNTDQ.
+/// The AVX-512 VPOPCNTDQ set, if this CPU has AVX-512F, AVX-512BW (the
+/// pair scan's interval kernel) and VPOPCNTDQ.
 pub fn avx512() -> Option<Kernels> {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
             && std::arch::is_x86_feature_detected!("avx512vpopcntdq")
             && std::arch::is_x86_feature_detected!("popcnt")
         {

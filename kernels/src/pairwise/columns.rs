@@ -24,8 +24,8 @@
 use crate::bitmask::{BitMask, PixelBox};
 use std::ops::Range;
 
-/// One pair with a non-zero intersection: `(index in a, index in b,
-/// |a ∧ b|)`, indices into the caller's (unsorted) lists.
+/// One pair with a non-zero intersection: `(sorted position in a, sorted
+/// position in b, |a ∧ b|)` ([`Columns::index`] maps them back).
 pub(crate) type Hit = (usize, usize, u64);
 
 /// A popcount accumulator over several `a & b` runs, reduced once.
@@ -61,6 +61,115 @@ impl AndAcc for ScalarAcc {
     fn total(self) -> u64 {
         self.0
     }
+}
+
+/// A sum of row-interval overlaps over several runs of rows, reduced once.
+///
+/// `add` takes the starts and ends (`sa`, `ea` of one mask, `sb`, `eb` of
+/// the other, equally long: one entry per row) of one interval slot of each
+/// mask and adds `Σ max(0, min(ea, eb) − max(sa, sb))`, the pixels the two
+/// intervals share on each row. Coordinates are below 2¹⁵ and every sum
+/// fits in `i32` (see [`IV_MAX_WIDTH`]).
+pub(crate) trait IvAcc: Copy {
+    /// The empty sum.
+    fn zero() -> Self;
+    /// Adds the overlaps of one slot pair over the rows of the slices.
+    fn add(self, sa: &[u16], ea: &[u16], sb: &[u16], eb: &[u16]) -> Self;
+    /// The sum so far.
+    fn total(self) -> u64;
+}
+
+/// The portable interval accumulator.
+#[derive(Clone, Copy)]
+pub(crate) struct ScalarIv(u64);
+
+impl IvAcc for ScalarIv {
+    #[inline(always)]
+    fn zero() -> Self {
+        ScalarIv(0)
+    }
+    #[inline(always)]
+    fn add(self, sa: &[u16], ea: &[u16], sb: &[u16], eb: &[u16]) -> Self {
+        let mut t = 0u32;
+        for (((&sa, &ea), &sb), &eb) in sa.iter().zip(ea).zip(sb).zip(eb) {
+            t += ea.min(eb).saturating_sub(sa.max(sb)) as u32;
+        }
+        ScalarIv(self.0 + t as u64)
+    }
+    #[inline(always)]
+    fn total(self) -> u64 {
+        self.0
+    }
+}
+
+/// Masks at most this wide (and with fewer than 2³¹ pixels) may be stored
+/// as row intervals: `u16` coordinates, and per-lane partial sums that
+/// fit the SIMD accumulators' `i32` lanes (no sum exceeds the mask's
+/// pixel count).
+const IV_MAX_WIDTH: usize = 1 << 15;
+
+/// Most intervals per row a mask may have to be stored as intervals (a pair
+/// costs the product of its masks' counts per row; SAM-like masks have 1,
+/// some unions 2).
+const IV_MAX_SLOTS: usize = 2;
+
+/// Where one sorted mask's row intervals lie in [`Columns::iv`]: `slots`
+/// interval slots (0: the mask is counted on its bits), each a plane of `h`
+/// starts then a plane of `h` ends, one entry per row of its box.
+#[derive(Clone, Copy)]
+struct IvRef {
+    off: usize,
+    slots: usize,
+}
+
+/// Appends the row intervals of `m` (non-empty, box `b`) to `iv` as
+/// [`IvRef`] planes and returns their slot count, or `None` (nothing
+/// appended) when some row has more than [`IV_MAX_SLOTS`] intervals.
+/// `scratch` is reused between masks.
+fn pack_iv(m: &BitMask, b: PixelBox, iv: &mut Vec<u16>, scratch: &mut Vec<u16>) -> Option<usize> {
+    let (y0, y1) = (b.y0 as usize, b.y1 as usize);
+    let (w0, w1) = ((b.x0 / 64) as usize, (b.x1 as usize).div_ceil(64));
+    let h = y1 - y0;
+    scratch.clear();
+    scratch.resize(2 * IV_MAX_SLOTS * h, 0);
+    let mut slots = 0;
+    for (r, y) in (y0..y1).enumerate() {
+        let row = m.row(y).get(w0..w1).unwrap_or(&[]);
+        let (mut n, mut open, mut carry) = (0usize, false, 0u64);
+        let mut se = [0u16; 2 * IV_MAX_SLOTS];
+        for (c, &x) in row.iter().enumerate() {
+            // Bits that differ from the bit before them: alternately the
+            // start and the end of an interval.
+            let mut t = x ^ ((x << 1) | carry);
+            carry = x >> 63;
+            let base = ((w0 + c) * 64) as u32;
+            while t != 0 {
+                let pos = (base + t.trailing_zeros()) as u16;
+                if open {
+                    se[2 * n + 1] = pos;
+                    n += 1;
+                } else if n == IV_MAX_SLOTS {
+                    return None;
+                } else {
+                    se[2 * n] = pos;
+                }
+                open = !open;
+                t &= t - 1;
+            }
+        }
+        if open {
+            // Ends at the last word's end (only when that is the width).
+            se[2 * n + 1] = (w1 * 64) as u16;
+            n += 1;
+        }
+        for s in 0..n {
+            scratch[2 * s * h + r] = se[2 * s];
+            scratch[(2 * s + 1) * h + r] = se[2 * s + 1];
+        }
+        slots = slots.max(n);
+    }
+    iv.extend_from_slice(scratch.get(..2 * slots * h).unwrap_or(&[]));
+    Some(slots)
 }
 
 /// One word column of a mask's box: rows `first..end` hold its non-zero
@@ -138,17 +247,37 @@ fn prefetch_box(m: &BitMask) {
     let _ = m;
 }
 
+/// How [`Columns::new`] stores the masks.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(crate) enum Packing {
+    /// Row intervals where a mask allows it, bits for the rest (and for
+    /// every mask when any needs them, so that mixed pairs can be counted).
+    Auto,
+    /// Bits for every mask, no intervals (for tests of the bit path).
+    BitsOnly,
+}
+
 /// The non-empty masks of a list, sorted by the left edge of their boxes,
-/// each packed as the non-zero extents of its word columns, in flat arrays
-/// in sorted order.
+/// each packed in flat arrays in sorted order: as row intervals (one
+/// start/end per row and slot, [`IvRef`]) when every row has at most
+/// [`IV_MAX_SLOTS`] intervals, and as the non-zero extents of its word
+/// columns when some mask of the pair cannot be stored as intervals.
 pub(crate) struct Columns {
     /// Sorted position → index in the caller's list.
     order: Vec<usize>,
     /// Pixel boxes `[x0, y0, x1, y1]` in sorted order, contiguous for the
     /// overlap tests.
     boxes: Vec<[u32; 4]>,
+    /// Per mask, its pixel count.
+    areas: Vec<u64>,
     /// The widest box's width, bounding how far left a partner can start.
     max_width: u32,
+    /// Per mask, where its row intervals lie in `iv`.
+    ivs: Vec<IvRef>,
+    /// Every interval mask's planes, mask after mask.
+    iv: Vec<u16>,
+    /// Whether the bit columns below are packed (for every mask).
+    has_bits: bool,
     /// Per mask, the first word column of its box.
     w0: Vec<u32>,
     /// Per mask, its first extent in `ext`; one more entry ends the last.
@@ -160,6 +289,7 @@ pub(crate) struct Columns {
 }
 
 /// A contiguous run of sorted masks, packed on its own (one thread's part).
+#[derive(Default)]
 struct Part {
     ext_len: Vec<usize>,
     ext: Vec<Extent>,
@@ -170,8 +300,7 @@ impl Part {
     fn new(masks: &[(&BitMask, PixelBox)]) -> Self {
         let mut p = Part {
             ext_len: Vec::with_capacity(masks.len()),
-            ext: Vec::new(),
-            data: Vec::new(),
+            ..Part::default()
         };
         let mut scratch = Vec::new();
         for (i, &(m, b)) in masks.iter().enumerate() {
@@ -186,10 +315,56 @@ impl Part {
     }
 }
 
+/// A contiguous run of sorted masks' row intervals (one thread's part):
+/// per mask its slot count (0: not storable as intervals) and length.
+#[derive(Default)]
+struct IvPart {
+    slots: Vec<(usize, usize)>,
+    iv: Vec<u16>,
+}
+
+impl IvPart {
+    fn new(masks: &[(&BitMask, PixelBox)]) -> Self {
+        let mut p = IvPart {
+            slots: Vec::with_capacity(masks.len()),
+            ..IvPart::default()
+        };
+        let mut scratch = Vec::new();
+        for (i, &(m, b)) in masks.iter().enumerate() {
+            if let Some(&(next, _)) = masks.get(i + 1) {
+                prefetch_box(next);
+            }
+            let before = p.iv.len();
+            let slots = pack_iv(m, b, &mut p.iv, &mut scratch).unwrap_or(0);
+            p.slots.push((slots, p.iv.len() - before));
+        }
+        p
+    }
+}
+
+/// Splits `sorted` in parts (in parallel with `parallel`) and packs each
+/// with `f`, in order.
+fn parts<'a, P: Send>(
+    sorted: &[(&'a BitMask, PixelBox)],
+    parallel: bool,
+    f: impl Fn(&[(&'a BitMask, PixelBox)]) -> P + Sync + Send,
+) -> Vec<P> {
+    use rayon::prelude::*;
+    if parallel {
+        let chunk = sorted
+            .len()
+            .div_ceil(4 * rayon::current_num_threads())
+            .max(1);
+        sorted.par_chunks(chunk).map(f).collect()
+    } else {
+        vec![f(sorted)]
+    }
+}
+
 impl Columns {
-    /// Sorts and packs `masks` (in parallel with `parallel`).
-    pub(crate) fn new(masks: &[BitMask], parallel: bool) -> Self {
-        use rayon::prelude::*;
+    /// Sorts and packs `masks` (in parallel with `parallel`); all masks
+    /// must have the same size.
+    pub(crate) fn new(masks: &[BitMask], parallel: bool, packing: Packing) -> Self {
         let mut items: Vec<(usize, &BitMask, PixelBox)> = masks
             .iter()
             .enumerate()
@@ -197,19 +372,75 @@ impl Columns {
             .collect();
         items.sort_by_key(|t| (t.2.x0, t.0));
         let sorted: Vec<(&BitMask, PixelBox)> = items.iter().map(|t| (t.1, t.2)).collect();
-        let parts: Vec<Part> = if parallel {
-            let chunk = sorted
-                .len()
-                .div_ceil(4 * rayon::current_num_threads())
-                .max(1);
-            sorted.par_chunks(chunk).map(Part::new).collect()
+        let fits = masks.first().is_some_and(|m| {
+            m.width() <= IV_MAX_WIDTH && m.width().saturating_mul(m.height()) < 1 << 31
+        });
+        let (mut ivs, mut iv) = (Vec::with_capacity(items.len()), Vec::new());
+        if packing == Packing::Auto && fits {
+            for (n, p) in parts(&sorted, parallel, IvPart::new)
+                .into_iter()
+                .enumerate()
+            {
+                let base = iv.len();
+                if n == 0 {
+                    iv = p.iv;
+                } else {
+                    iv.extend_from_slice(&p.iv);
+                }
+                let mut off = base;
+                for (slots, len) in p.slots {
+                    ivs.push(IvRef { off, slots });
+                    off += len;
+                }
+            }
         } else {
-            vec![Part::new(&sorted)]
+            ivs.resize(items.len(), IvRef { off: 0, slots: 0 });
+        }
+        let mut c = Columns {
+            order: items.iter().map(|t| t.0).collect(),
+            boxes: items
+                .iter()
+                .map(|t| [t.2.x0, t.2.y0, t.2.x1, t.2.y1])
+                .collect(),
+            areas: items.iter().map(|t| t.1.area()).collect(),
+            max_width: items.iter().map(|t| t.2.x1 - t.2.x0).max().unwrap_or(0),
+            ivs,
+            iv,
+            has_bits: false,
+            w0: Vec::new(),
+            ext_start: Vec::new(),
+            ext: Vec::new(),
+            data: Vec::new(),
         };
-        let mut ext_start = Vec::with_capacity(items.len() + 1);
+        if c.needs_bits() {
+            c.pack_bits(&sorted, parallel);
+        }
+        c
+    }
+
+    /// Whether some mask cannot be counted as intervals.
+    pub(crate) fn needs_bits(&self) -> bool {
+        self.ivs.iter().any(|r| r.slots == 0)
+    }
+
+    /// Packs the bit columns of every mask, if not done yet (`masks`: the
+    /// list this was built from).
+    pub(crate) fn ensure_bits(&mut self, masks: &[BitMask], parallel: bool) {
+        if !self.has_bits {
+            let sorted: Vec<(&BitMask, PixelBox)> = self
+                .order
+                .iter()
+                .filter_map(|&i| masks.get(i).and_then(|m| Some((m, m.bbox()?))))
+                .collect();
+            self.pack_bits(&sorted, parallel);
+        }
+    }
+
+    fn pack_bits(&mut self, sorted: &[(&BitMask, PixelBox)], parallel: bool) {
+        let mut ext_start = Vec::with_capacity(sorted.len() + 1);
         ext_start.push(0);
         let (mut ext, mut data) = (Vec::new(), Vec::new());
-        for (n, p) in parts.into_iter().enumerate() {
+        for (n, p) in parts(sorted, parallel, Part::new).into_iter().enumerate() {
             if n == 0 {
                 // The first (often the only) part keeps its arrays.
                 ext = p.ext;
@@ -227,23 +458,28 @@ impl Columns {
                 ext_start.push(last + len);
             }
         }
-        Columns {
-            order: items.iter().map(|t| t.0).collect(),
-            boxes: items
-                .iter()
-                .map(|t| [t.2.x0, t.2.y0, t.2.x1, t.2.y1])
-                .collect(),
-            max_width: items.iter().map(|t| t.2.x1 - t.2.x0).max().unwrap_or(0),
-            w0: items.iter().map(|t| t.2.x0 / 64).collect(),
-            ext_start,
-            ext,
-            data,
-        }
+        self.w0 = sorted.iter().map(|t| t.1.x0 / 64).collect();
+        self.ext_start = ext_start;
+        self.ext = ext;
+        self.data = data;
+        self.has_bits = true;
     }
 
     /// Number of non-empty masks.
     pub(crate) fn len(&self) -> usize {
         self.order.len()
+    }
+
+    /// Sorted position → index in the caller's list.
+    #[inline(always)]
+    pub(crate) fn index(&self, k: usize) -> usize {
+        self.order.get(k).copied().unwrap_or(0)
+    }
+
+    /// Pixel count of sorted mask `k`.
+    #[inline(always)]
+    pub(crate) fn area(&self, k: usize) -> u64 {
+        self.areas.get(k).copied().unwrap_or(0)
     }
 
     /// The column extents of sorted mask `k` and its first word column.
@@ -265,6 +501,40 @@ impl Columns {
         let s = e.offset + (y0 - e.first) as usize;
         self.data.get(s..s + (y1 - y0) as usize).unwrap_or(&[])
     }
+
+    /// Entries `from..from + len` of plane `p` (slot `p / 2`, starts when
+    /// even, ends when odd) of an interval mask of box height `h`.
+    #[inline(always)]
+    fn plane(&self, r: IvRef, h: usize, p: usize, from: usize, len: usize) -> &[u16] {
+        let s = r.off + p * h + from;
+        self.iv.get(s..s + len).unwrap_or(&[])
+    }
+}
+
+/// `|a_k ∧ b_l|` of two interval masks whose boxes `bx`, `by` overlap:
+/// over the rows both boxes share, the overlaps of every slot pair.
+#[inline(always)]
+fn count_iv<V: IvAcc>(
+    a: &Columns,
+    (ra, bx): (IvRef, &[u32; 4]),
+    b: &Columns,
+    (rb, by): (IvRef, &[u32; 4]),
+) -> u64 {
+    let (y0, y1) = (bx[1].max(by[1]), bx[3].min(by[3]));
+    let len = (y1 - y0) as usize;
+    let (ha, hb) = ((bx[3] - bx[1]) as usize, (by[3] - by[1]) as usize);
+    let (fa, fb) = ((y0 - bx[1]) as usize, (y0 - by[1]) as usize);
+    let mut acc = V::zero();
+    for p in 0..ra.slots {
+        let sa = a.plane(ra, ha, 2 * p, fa, len);
+        let ea = a.plane(ra, ha, 2 * p + 1, fa, len);
+        for q in 0..rb.slots {
+            let sb = b.plane(rb, hb, 2 * q, fb, len);
+            let eb = b.plane(rb, hb, 2 * q + 1, fb, len);
+            acc = acc.add(sa, ea, sb, eb);
+        }
+    }
+    acc.total()
 }
 
 /// `|a_k ∧ b_l|` of two packed masks whose boxes overlap: per shared word
@@ -290,9 +560,11 @@ fn count_pair<A: AndAcc>(a: &Columns, k: usize, b: &Columns, l: usize) -> u64 {
 
 /// Pushes a [`Hit`] for every pair `(k, l)`, `k` in `rows` (sorted positions
 /// of `a`) and `l` any mask of `b`, whose intersection is non-zero; with
-/// `upper` (`b` is `a`), only `l > k`.
+/// `upper` (`b` is `a`), only `l > k`. Hits hold sorted positions. Pairs of
+/// interval masks are counted on their intervals, the others on their bits
+/// (which the caller packed: [`Columns::ensure_bits`]).
 #[inline(always)]
-pub(crate) fn scan<A: AndAcc>(
+pub(crate) fn scan<A: AndAcc, V: IvAcc>(
     a: &Columns,
     b: &Columns,
     upper: bool,
@@ -301,7 +573,7 @@ pub(crate) fn scan<A: AndAcc>(
 ) {
     let reach = b.max_width as u64;
     for k in rows {
-        let (Some(bx), Some(&i)) = (a.boxes.get(k), a.order.get(k)) else {
+        let (Some(bx), Some(&ra)) = (a.boxes.get(k), a.ivs.get(k)) else {
             return;
         };
         // Boxes sorted by x0: those before `start` end left of this one
@@ -314,24 +586,27 @@ pub(crate) fn scan<A: AndAcc>(
                 .partition_point(|q| q[0] as u64 + reach <= bx[0] as u64)
         };
         let window = b.boxes.get(start..).unwrap_or(&[]);
-        for (l, by) in (start..).zip(window) {
+        let ivs = b.ivs.get(start..).unwrap_or(&[]);
+        for ((l, by), &rb) in (start..).zip(window).zip(ivs) {
             if by[0] >= bx[2] {
                 break;
             }
             if by[2] <= bx[0] || by[1] >= bx[3] || bx[1] >= by[3] {
                 continue;
             }
-            let c = count_pair::<A>(a, k, b, l);
+            let c = if ra.slots != 0 && rb.slots != 0 {
+                count_iv::<V>(a, (ra, bx), b, (rb, by))
+            } else {
+                count_pair::<A>(a, k, b, l)
+            };
             if c != 0 {
-                if let Some(&j) = b.order.get(l) {
-                    hits.push((i, j, c));
-                }
+                hits.push((k, l, c));
             }
         }
     }
 }
 
-/// The scan with the portable accumulator.
+/// The scan with the portable accumulators.
 pub(crate) fn scan_scalar(
     a: &Columns,
     b: &Columns,
@@ -339,5 +614,5 @@ pub(crate) fn scan_scalar(
     rows: Range<usize>,
     hits: &mut Vec<Hit>,
 ) {
-    scan::<ScalarAcc>(a, b, upper, rows, hits)
+    scan::<ScalarAcc, ScalarIv>(a, b, upper, rows, hits)
 }

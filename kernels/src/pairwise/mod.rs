@@ -15,7 +15,7 @@
 use crate::bitmask::BitMask;
 use crate::error::Result;
 use crate::popcount::{self, Kernels, Window};
-use columns::{Columns, Hit};
+use columns::{Columns, Hit, Packing};
 use rayon::prelude::*;
 
 pub(crate) mod columns;
@@ -104,33 +104,52 @@ fn worth_parallel(pairs: usize) -> bool {
 
 /// The non-zero intersections of `a × b` (`b` `None`: `a × a`, pairs
 /// `i < j` only), as hits with indices into the lists.
-fn hits(k: &Kernels, a: &[BitMask], b: Option<&[BitMask]>, parallel: bool) -> Vec<Vec<Hit>> {
-    let ca = Columns::new(a, parallel);
+fn hits(
+    k: &Kernels,
+    a: &[BitMask],
+    b: Option<&[BitMask]>,
+    parallel: bool,
+    packing: Packing,
+) -> Vec<Vec<Hit>> {
+    let mut ca = Columns::new(a, parallel, packing);
     let cb_owned;
     let (cb, upper) = match b {
         Some(b) => {
-            cb_owned = Columns::new(b, parallel);
+            let mut cb = Columns::new(b, parallel, packing);
+            // A pair is counted on bits when either mask needs them.
+            if ca.needs_bits() {
+                cb.ensure_bits(b, parallel);
+            }
+            if cb.needs_bits() {
+                ca.ensure_bits(a, parallel);
+            }
+            cb_owned = cb;
             (&cb_owned, false)
         }
         None => (&ca, true),
     };
     let m = ca.len();
-    if !parallel {
+    let mut out = if !parallel {
         let mut h = Vec::new();
         (k.pair_scan)(&ca, cb, upper, 0..m, &mut h);
-        return vec![h];
+        vec![h]
+    } else {
+        // Rows in sorted order meet a similar number of partners, so equal
+        // chunks balance; several per thread absorb the rest.
+        let chunk = m.div_ceil(8 * rayon::current_num_threads()).max(1);
+        (0..m.div_ceil(chunk))
+            .into_par_iter()
+            .map(|c| {
+                let mut h = Vec::new();
+                (k.pair_scan)(&ca, cb, upper, c * chunk..((c + 1) * chunk).min(m), &mut h);
+                h
+            })
+            .collect()
+    };
+    for h in out.iter_mut().flatten() {
+        *h = (ca.index(h.0), cb.index(h.1), h.2);
     }
-    // Rows in sorted order meet a similar number of partners, so equal
-    // chunks balance; several per thread absorb the rest.
-    let chunk = m.div_ceil(8 * rayon::current_num_threads()).max(1);
-    (0..m.div_ceil(chunk))
-        .into_par_iter()
-        .map(|c| {
-            let mut h = Vec::new();
-            (k.pair_scan)(&ca, cb, upper, c * chunk..((c + 1) * chunk).min(m), &mut h);
-            h
-        })
-        .collect()
+    out
 }
 
 /// The row-major `|a|×|b|` matrix holding `f(i, j, |a_i ∧ b_j|)` wherever
@@ -155,9 +174,9 @@ fn fill<T: Copy>(
     let hits = if worth_parallel(pairs) {
         // One hand-over to the pool for the whole count (each parallel
         // iterator started from outside it would be one more).
-        rayon::scope(|_| hits(k, a, b, true))
+        rayon::scope(|_| hits(k, a, b, true, Packing::Auto))
     } else {
-        hits(k, a, b, false)
+        hits(k, a, b, false, Packing::Auto)
     };
     // Counting sort of the entries by row.
     let mut start = vec![0usize; n + 1];
@@ -342,12 +361,20 @@ mod tests {
     use proptest::prelude::*;
 
     /// Ellipses on a 300×90 canvas (5 words a row), some wider than a word
-    /// column, some touching the edges.
-    fn blobs(spec: &[(f64, f64, f64, f64)]) -> Vec<BitMask> {
+    /// column, some touching the edges; by `kind`, whole (one interval a
+    /// row), rings (up to two: the interval path's second slot) or striped
+    /// (many: counted on bits, and so are their partners).
+    fn blobs(spec: &[(f64, f64, f64, f64, u8)]) -> Vec<BitMask> {
         spec.iter()
-            .map(|&(cx, cy, rx, ry)| {
+            .map(|&(cx, cy, rx, ry, kind)| {
                 BitMask::from_fn(300, 90, |x, y| {
-                    ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2) <= 1.0
+                    let d = ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2);
+                    d <= 1.0
+                        && match kind {
+                            0 | 1 => true,
+                            2 => d >= 0.3,
+                            _ => x % 7 < 4,
+                        }
                 })
             })
             .collect()
@@ -377,28 +404,38 @@ mod tests {
 
         /// The pool's path (packing split into parts, rows into chunks) and
         /// the calling thread's find the same pairs, on every popcount path,
-        /// for `a × a` and `a × b`; small matrices never take the pool's
-        /// path through the public functions, so it is checked here.
+        /// for `a × a` and `a × b`, with intervals where possible and with
+        /// bits only; small matrices never take the pool's path through the
+        /// public functions, so it is checked here.
         #[test]
         fn parallel_and_sequential_scans_find_the_same_pairs(
-            spec in prop::collection::vec((0.0..300.0f64, 0.0..90.0f64, 1.0..140.0f64, 1.0..60.0f64), 0..40),
+            spec in prop::collection::vec(
+                (0.0..300.0f64, 0.0..90.0f64, 1.0..140.0f64, 1.0..60.0f64, 0u8..4), 0..40),
             split in 0usize..40,
+            striped in any::<bool>(),
         ) {
+            // Without `striped` every mask is an interval mask.
+            let spec: Vec<_> = spec.into_iter()
+                .map(|(x, y, rx, ry, k)| (x, y, rx, ry, if striped { k } else { k % 3 }))
+                .collect();
             let masks = blobs(&spec);
             let (a, b) = masks.split_at(split.min(masks.len()));
             for k in popcount::available() {
                 for (a, b) in [(&masks[..], None), (a, Some(b))] {
                     let expected = want(a, b);
-                    for parallel in [false, true] {
-                        let mut got = hits(&k, a, b, parallel).concat();
-                        if b.is_none() {
-                            // `a × a` pairs come in sorted order, either way round.
-                            for h in &mut got {
-                                *h = (h.0.min(h.1), h.0.max(h.1), h.2);
+                    for packing in [Packing::Auto, Packing::BitsOnly] {
+                        for parallel in [false, true] {
+                            let mut got = hits(&k, a, b, parallel, packing).concat();
+                            if b.is_none() {
+                                // `a × a` pairs come in sorted order, either way round.
+                                for h in &mut got {
+                                    *h = (h.0.min(h.1), h.0.max(h.1), h.2);
+                                }
                             }
+                            got.sort_unstable();
+                            prop_assert_eq!(&got, &expected, "{:?}, {:?}, parallel {}",
+                                k.path, packing, parallel);
                         }
-                        got.sort_unstable();
-                        prop_assert_eq!(&got, &expected, "{:?}, parallel {}", k.path, parallel);
                     }
                 }
             }

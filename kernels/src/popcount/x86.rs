@@ -6,7 +6,7 @@
 //! feature the function enables.
 
 use super::{Kernels, Path, Window};
-use crate::pairwise::columns::{scan, AndAcc, Columns, Hit, ScalarAcc};
+use crate::pairwise::columns::{scan, AndAcc, Columns, Hit, IvAcc, ScalarAcc, ScalarIv};
 use std::arch::x86_64::*;
 use std::ops::Range;
 
@@ -56,7 +56,7 @@ fn window_popcnt(a: &[u64], b: &[u64], w: Window) -> u64 {
 /// The pair scan with `u64::count_ones` compiled to `POPCNT`.
 #[target_feature(enable = "popcnt")]
 fn scan_popcnt(a: &Columns, b: &Columns, upper: bool, rows: Range<usize>, hits: &mut Vec<Hit>) {
-    scan::<ScalarAcc>(a, b, upper, rows, hits)
+    scan::<ScalarAcc, ScalarIv>(a, b, upper, rows, hits)
 }
 
 pub(super) fn popcnt_kernels() -> Kernels {
@@ -210,9 +210,69 @@ impl AndAcc for Avx2Acc {
     }
 }
 
+/// AVX2 interval accumulator: 16 rows per step in `u16` lanes
+/// (`min`/`max`, saturating subtraction for `max(0, ·)`), widened pairwise
+/// into `i32` lanes with `vpmaddwd`; the last 0–15 rows one by one.
+///
+/// Only built inside [`scan_avx2`], which runs only where AVX2 was
+/// detected: that is what makes its (always inlined) intrinsics sound.
+#[derive(Clone, Copy)]
+struct Avx2Iv(__m256i, u64);
+
+/// Loads 16 `u16` at `p[i..i + 16]`.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn load256_u16(p: &[u16], i: usize) -> __m256i {
+    let chunk = &p[i..i + 16];
+    // SAFETY: `chunk` holds exactly 16 initialised u16 (32 bytes); loadu
+    // has no alignment requirement.
+    unsafe { _mm256_loadu_si256(chunk.as_ptr().cast()) }
+}
+
+impl IvAcc for Avx2Iv {
+    #[inline(always)]
+    fn zero() -> Self {
+        // SAFETY: see the type's comment (AVX2 detected).
+        Avx2Iv(unsafe { _mm256_setzero_si256() }, 0)
+    }
+    #[inline(always)]
+    fn add(self, sa: &[u16], ea: &[u16], sb: &[u16], eb: &[u16]) -> Self {
+        let n = sa.len().min(ea.len()).min(sb.len()).min(eb.len());
+        let Avx2Iv(mut v, mut t) = self;
+        let mut i = 0;
+        while i + 16 <= n {
+            // SAFETY: see the type's comment (AVX2 detected); the loads
+            // read `i..i + 16`, inside all four slices.
+            v = unsafe {
+                let e = _mm256_min_epu16(load256_u16(ea, i), load256_u16(eb, i));
+                let s = _mm256_max_epu16(load256_u16(sa, i), load256_u16(sb, i));
+                let d = _mm256_subs_epu16(e, s);
+                _mm256_add_epi32(v, _mm256_madd_epi16(d, _mm256_set1_epi16(1)))
+            };
+            i += 16;
+        }
+        while i < n {
+            t += ea[i].min(eb[i]).saturating_sub(sa[i].max(sb[i])) as u64;
+            i += 1;
+        }
+        Avx2Iv(v, t)
+    }
+    #[inline(always)]
+    fn total(self) -> u64 {
+        // SAFETY: see the type's comment (AVX2 detected). The i32 lanes are
+        // non-negative (see `IvAcc`), so widening them is exact.
+        unsafe {
+            let lo = _mm256_cvtepu32_epi64(_mm256_castsi256_si128(self.0));
+            let hi = _mm256_cvtepu32_epi64(_mm256_extracti128_si256::<1>(self.0));
+            hsum256(_mm256_add_epi64(lo, hi))
+        }
+        .wrapping_add(self.1)
+    }
+}
+
 #[target_feature(enable = "avx2,popcnt")]
 fn scan_avx2(a: &Columns, b: &Columns, upper: bool, rows: Range<usize>, hits: &mut Vec<Hit>) {
-    scan::<Avx2Acc>(a, b, upper, rows, hits)
+    scan::<Avx2Acc, Avx2Iv>(a, b, upper, rows, hits)
 }
 
 pub(super) fn avx2_kernels() -> Kernels {
@@ -413,14 +473,74 @@ impl AndAcc for Avx512Acc {
     }
 }
 
-#[target_feature(enable = "avx512f,avx512vpopcntdq,popcnt")]
+/// AVX-512 interval accumulator: 32 rows per step in `u16` lanes
+/// (`min`/`max`, saturating subtraction for `max(0, ·)`), widened pairwise
+/// into `i32` lanes with `vpmaddwd`; the last 1–31 rows through masked
+/// loads (zero lanes add nothing).
+///
+/// Only built inside [`scan_avx512`], which runs only where AVX-512F and
+/// AVX-512BW were detected: that is what makes its (always inlined)
+/// intrinsics sound.
+#[derive(Clone, Copy)]
+struct Avx512Iv(__m512i);
+
+/// Loads the `min(32, p.len() - i)` `u16` from `i` on, zeroing the other
+/// lanes.
+#[target_feature(enable = "avx512f,avx512bw")]
+#[inline]
+fn load512_u16(p: &[u16], i: usize) -> __m512i {
+    let rest = &p[i.min(p.len())..];
+    let k: __mmask32 = if rest.len() >= 32 {
+        !0
+    } else {
+        (1u32 << rest.len()) - 1
+    };
+    // SAFETY: the mask enables exactly the first `min(32, rest.len())`
+    // lanes, all inside `rest`; masked-off lanes are not read.
+    unsafe { _mm512_maskz_loadu_epi16(k, rest.as_ptr().cast()) }
+}
+
+impl IvAcc for Avx512Iv {
+    #[inline(always)]
+    fn zero() -> Self {
+        // SAFETY: see the type's comment (AVX-512F detected).
+        Avx512Iv(unsafe { _mm512_setzero_si512() })
+    }
+    #[inline(always)]
+    fn add(self, sa: &[u16], ea: &[u16], sb: &[u16], eb: &[u16]) -> Self {
+        let n = sa.len().min(ea.len()).min(sb.len()).min(eb.len());
+        let (sa, ea, sb, eb) = (&sa[..n], &ea[..n], &sb[..n], &eb[..n]);
+        let mut v = self.0;
+        let mut i = 0;
+        while i < n {
+            // SAFETY: see the type's comment (features detected); the loads
+            // read inside the slices (masked at the end).
+            v = unsafe {
+                let e = _mm512_min_epu16(load512_u16(ea, i), load512_u16(eb, i));
+                let s = _mm512_max_epu16(load512_u16(sa, i), load512_u16(sb, i));
+                let d = _mm512_subs_epu16(e, s);
+                _mm512_add_epi32(v, _mm512_madd_epi16(d, _mm512_set1_epi16(1)))
+            };
+            i += 32;
+        }
+        Avx512Iv(v)
+    }
+    #[inline(always)]
+    fn total(self) -> u64 {
+        // SAFETY: see the type's comment (AVX-512F detected). The i32 lanes
+        // are non-negative and their sum fits in i32 (see `IvAcc`).
+        unsafe { _mm512_reduce_add_epi32(self.0) as u32 as u64 }
+    }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vpopcntdq,popcnt")]
 fn scan_avx512(a: &Columns, b: &Columns, upper: bool, rows: Range<usize>, hits: &mut Vec<Hit>) {
-    scan::<Avx512Acc>(a, b, upper, rows, hits)
+    scan::<Avx512Acc, Avx512Iv>(a, b, upper, rows, hits)
 }
 
 pub(super) fn avx512_kernels() -> Kernels {
-    // SAFETY (all four wrappers): only called by `popcount::avx512()` after
-    // detecting "avx512f", "avx512vpopcntdq" and "popcnt".
+    // SAFETY (all five wrappers): only called by `popcount::avx512()` after
+    // detecting "avx512f", "avx512bw", "avx512vpopcntdq" and "popcnt".
     Kernels {
         path: Path::Avx512,
         popcount: |w| unsafe { count_avx512::<0>(w, &[]) },
