@@ -103,14 +103,17 @@ fn worth_parallel(pairs: usize) -> bool {
 }
 
 /// The non-zero intersections of `a × b` (`b` `None`: `a × a`, pairs
-/// `i < j` only), as hits with indices into the lists.
-fn hits(
+/// `i < j` only), as hits with indices into the lists, handed chunk by
+/// chunk of scanned masks to `each` (on the thread that scanned them, with
+/// `parallel`), whose results come back in order.
+fn scan_chunks<R: Send>(
     k: &Kernels,
     a: &[BitMask],
     b: Option<&[BitMask]>,
     parallel: bool,
     packing: Packing,
-) -> Vec<Vec<Hit>> {
+    each: impl Fn(&[Hit]) -> R + Sync + Send,
+) -> Vec<R> {
     let mut ca = Columns::new(a, parallel, packing);
     let cb_owned;
     let (cb, upper) = match b {
@@ -129,100 +132,120 @@ fn hits(
         None => (&ca, true),
     };
     let m = ca.len();
-    let mut out = if !parallel {
+    let run = |rows: std::ops::Range<usize>| {
         let mut h = Vec::new();
-        (k.pair_scan)(&ca, cb, upper, 0..m, &mut h);
-        vec![h]
-    } else {
-        // Rows in sorted order meet a similar number of partners, so equal
-        // chunks balance; several per thread absorb the rest.
-        let chunk = m.div_ceil(8 * rayon::current_num_threads()).max(1);
-        (0..m.div_ceil(chunk))
-            .into_par_iter()
-            .map(|c| {
-                let mut h = Vec::new();
-                (k.pair_scan)(&ca, cb, upper, c * chunk..((c + 1) * chunk).min(m), &mut h);
-                h
-            })
-            .collect()
+        (k.pair_scan)(&ca, cb, upper, rows, &mut h);
+        for h in &mut h {
+            *h = (ca.index(h.0), cb.index(h.1), h.2);
+        }
+        each(&h)
     };
-    for h in out.iter_mut().flatten() {
-        *h = (ca.index(h.0), cb.index(h.1), h.2);
+    if !parallel {
+        return vec![run(0..m)];
     }
-    out
+    // Rows in sorted order meet a similar number of partners, so equal
+    // chunks balance; several per thread absorb the rest.
+    let chunk = m.div_ceil(8 * rayon::current_num_threads()).max(1);
+    (0..m.div_ceil(chunk))
+        .into_par_iter()
+        .map(|c| run(c * chunk..((c + 1) * chunk).min(m)))
+        .collect()
 }
+
+/// Matrix entries per block of rows that [`fill`] writes at once: 256 KiB
+/// of `f64`, so that a block stays in the private cache while it is zeroed
+/// and its entries are put in.
+const BLOCK_ENTRIES: usize = 1 << 15;
 
 /// The row-major `|a|×|b|` matrix holding `f(i, j, |a_i ∧ b_j|)` wherever
 /// that intersection is non-zero and `zero` elsewhere; with `b` `None`
 /// (`a × a`) each pair is counted once and written to both `(i, j)` and
 /// `(j, i)`, and the diagonal is `zero` (the caller's to set).
 ///
-/// The values are bucketed by row first, so the matrix is written once, in
-/// order, with no separate zeroing pass: a matrix of a thousand masks is
-/// 8 MB, past the private caches, and writing its entries where they fall
-/// (the transposed half especially) misses the cache on most of them.
-fn fill<T: Copy>(
+/// The matrix is written once, block of rows by block (in parallel for large
+/// matrices): each scanned chunk hands its entries out by block as it is
+/// counted, and each block is zeroed and given its entries while in cache.
+/// A matrix of a thousand masks is 8 MB, past the private caches, and
+/// writing entries where they fall in the whole of it (the transposed half
+/// especially) would miss the cache on most of them.
+fn fill<T: Copy + Send + Sync>(
     k: &Kernels,
     a: &[BitMask],
     b: Option<&[BitMask]>,
     zero: T,
-    f: impl Fn(usize, usize, u64) -> T,
+    f: impl Fn(usize, usize, u64) -> T + Sync + Send,
 ) -> Vec<T> {
     let (n, m) = (a.len(), b.map_or(a.len(), <[BitMask]>::len));
     let sym = b.is_none();
     let pairs = n.saturating_mul(m) / if sym { 2 } else { 1 };
-    let hits = if worth_parallel(pairs) {
-        // One hand-over to the pool for the whole count (each parallel
+    if worth_parallel(pairs) {
+        // One hand-over to the pool for the whole matrix (each parallel
         // iterator started from outside it would be one more).
-        rayon::scope(|_| hits(k, a, b, true, Packing::Auto))
+        rayon::scope(|_| fill_on(k, a, b, zero, f, true))
     } else {
-        hits(k, a, b, false, Packing::Auto)
-    };
-    // Counting sort of the entries by row.
-    let mut start = vec![0usize; n + 1];
-    let mut count = |r: usize| {
-        if let Some(s) = start.get_mut(r + 1) {
-            *s += 1;
-        }
-    };
-    for &(i, j, _) in hits.iter().flatten() {
-        count(i);
-        if sym {
-            count(j);
-        }
+        fill_on(k, a, b, zero, f, false)
     }
-    for r in 0..n {
-        start[r + 1] += start[r];
+}
+
+/// [`fill`], on the pool with `parallel`.
+fn fill_on<T: Copy + Send + Sync>(
+    k: &Kernels,
+    a: &[BitMask],
+    b: Option<&[BitMask]>,
+    zero: T,
+    f: impl Fn(usize, usize, u64) -> T + Sync + Send,
+    parallel: bool,
+) -> Vec<T> {
+    let (n, m) = (a.len(), b.map_or(a.len(), <[BitMask]>::len));
+    let len = n * m;
+    if len == 0 {
+        return Vec::new();
     }
-    let mut ent = vec![(0usize, zero); start[n]];
-    let mut pos = start.clone();
-    for &(i, j, c) in hits.iter().flatten() {
-        let v = f(i, j, c);
-        let mut put = |r: usize, col: usize| {
-            if let Some(p) = pos.get_mut(r) {
-                if let Some(e) = ent.get_mut(*p) {
-                    *e = (col, v);
-                }
-                *p += 1;
+    let sym = b.is_none();
+    let rows = (BLOCK_ENTRIES / m).clamp(1, n);
+    let blocks = n.div_ceil(rows);
+    // Per scanned chunk, per block of rows: (position in the block, value).
+    let lists = scan_chunks(k, a, b, parallel, Packing::Auto, |h| {
+        let mut l: Vec<Vec<(usize, T)>> = vec![Vec::new(); blocks];
+        let mut put = |r: usize, c: usize, v: T| {
+            if let Some(b) = l.get_mut(r / rows) {
+                b.push(((r % rows) * m + c, v));
             }
         };
-        put(i, j);
-        if sym {
-            put(j, i);
+        for &(i, j, c) in h {
+            let v = f(i, j, c);
+            put(i, j, v);
+            if sym {
+                put(j, i, v);
+            }
         }
-    }
-    let mut out = Vec::with_capacity(n * m);
-    for r in 0..n {
-        let base = out.len();
-        out.resize(base + m, zero);
-        if let Some(row) = out.get_mut(base..) {
-            for &(c, v) in ent.get(start[r]..start[r + 1]).unwrap_or(&[]) {
-                if let Some(o) = row.get_mut(c) {
-                    *o = v;
+        l
+    });
+    let mut out: Vec<T> = Vec::with_capacity(len);
+    let write = |(bi, blk): (usize, &mut [std::mem::MaybeUninit<T>])| {
+        for x in blk.iter_mut() {
+            x.write(zero);
+        }
+        for chunk in &lists {
+            for &(p, v) in chunk.get(bi).map_or(&[][..], |l| &l[..]) {
+                if let Some(x) = blk.get_mut(p) {
+                    x.write(v);
                 }
             }
         }
+    };
+    let Some(spare) = out.spare_capacity_mut().get_mut(..len) else {
+        return Vec::new();
+    };
+    if parallel {
+        spare.par_chunks_mut(rows * m).enumerate().for_each(write);
+    } else {
+        spare.chunks_mut(rows * m).enumerate().for_each(write);
     }
+    // SAFETY: the first `len` elements (the capacity is at least `len`)
+    // were all initialised: the blocks cover them, and each block wrote
+    // `zero` to every one of its elements before anything else.
+    unsafe { out.set_len(len) };
     out
 }
 
@@ -425,7 +448,7 @@ mod tests {
                     let expected = want(a, b);
                     for packing in [Packing::Auto, Packing::BitsOnly] {
                         for parallel in [false, true] {
-                            let mut got = hits(&k, a, b, parallel, packing).concat();
+                            let mut got = scan_chunks(&k, a, b, parallel, packing, <[Hit]>::to_vec).concat();
                             if b.is_none() {
                                 // `a × a` pairs come in sorted order, either way round.
                                 for h in &mut got {
