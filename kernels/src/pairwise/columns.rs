@@ -1,10 +1,20 @@
 //! The packed form the pairwise matrices count on, and the pair scan.
 //!
-//! Each non-empty mask's bounding box is copied column-major once, keeping
-//! per word column only its non-zero row extent ([`Columns`]), so a
-//! pair's overlap is a few long contiguous runs (SAM-like masks are narrow
-//! in words: a 100-px-wide blob spans 2–3 words per row) and the empty
-//! corners of a box are neither stored nor counted.
+//! Each non-empty mask is packed once, in one of two forms ([`Columns`]):
+//!
+//! - as **row intervals**, when no row of it has more than
+//!   [`IV_MAX_SLOTS`] runs of set pixels (SAM-like masks: one, some unions
+//!   two): per row of its box and per slot, the run's start and end as
+//!   `u16`, in planes. A pair of such masks is counted as
+//!   `Σ_rows Σ_slots max(0, min(end) − max(start))`, 32 rows per AVX-512
+//!   step (16 with AVX2), with no popcount and a few bytes per row instead
+//!   of a word per row and word column;
+//! - as the **bits** of its box, copied column-major keeping per word column
+//!   only its non-zero row extent, so that a pair's overlap is a few long
+//!   contiguous runs and the empty corners of a box are neither stored nor
+//!   counted. Only packed when some mask of the pair cannot be stored as
+//!   intervals (then for every mask of the set, so mixed pairs can be
+//!   counted on bits).
 //!
 //! The masks of a set are sorted by the left edge of their boxes
 //! ([`Columns`]), so the partners of a mask whose boxes can overlap it form
@@ -16,10 +26,10 @@
 //! Everything is kept in flat arrays in that order, so a mask's partners,
 //! its neighbours in the order, also lie next to each other in memory.
 //!
-//! [`scan`] is generic over the popcount accumulator and written to be
-//! inlined into one `#[target_feature]` function per SIMD path (see
-//! `popcount::x86`), so the per-run counting is inline code and a pair's
-//! runs are reduced once, not once per run.
+//! [`scan`] is generic over the popcount and interval accumulators and
+//! written to be inlined into one `#[target_feature]` function per SIMD
+//! path (see `popcount::x86`), so the per-run counting is inline code and a
+//! pair's runs are reduced once, not once per run.
 
 use crate::bitmask::{BitMask, PixelBox};
 use std::ops::Range;
@@ -254,6 +264,7 @@ pub(crate) enum Packing {
     /// every mask when any needs them, so that mixed pairs can be counted).
     Auto,
     /// Bits for every mask, no intervals (for tests of the bit path).
+    #[cfg_attr(not(test), allow(dead_code))]
     BitsOnly,
 }
 
@@ -268,8 +279,6 @@ pub(crate) struct Columns {
     /// Pixel boxes `[x0, y0, x1, y1]` in sorted order, contiguous for the
     /// overlap tests.
     boxes: Vec<[u32; 4]>,
-    /// Per mask, its pixel count.
-    areas: Vec<u64>,
     /// The widest box's width, bounding how far left a partner can start.
     max_width: u32,
     /// Per mask, where its row intervals lie in `iv`.
@@ -402,7 +411,6 @@ impl Columns {
                 .iter()
                 .map(|t| [t.2.x0, t.2.y0, t.2.x1, t.2.y1])
                 .collect(),
-            areas: items.iter().map(|t| t.1.area()).collect(),
             max_width: items.iter().map(|t| t.2.x1 - t.2.x0).max().unwrap_or(0),
             ivs,
             iv,
@@ -474,12 +482,6 @@ impl Columns {
     #[inline(always)]
     pub(crate) fn index(&self, k: usize) -> usize {
         self.order.get(k).copied().unwrap_or(0)
-    }
-
-    /// Pixel count of sorted mask `k`.
-    #[inline(always)]
-    pub(crate) fn area(&self, k: usize) -> u64 {
-        self.areas.get(k).copied().unwrap_or(0)
     }
 
     /// The column extents of sorted mask `k` and its first word column.

@@ -3,20 +3,22 @@
 //!
 //! Every pair is first pruned by bounding boxes: only the rows and words
 //! where both boxes overlap are counted, and disjoint boxes cost nothing.
-//! The matrices pack each mask column-major once and sort the masks by the
-//! left edge of their boxes ([`columns`]), so each mask meets only the
-//! window of masks whose boxes can overlap it, and a pair's overlap is
-//! counted as a few long contiguous runs, the empty corners of the boxes
-//! skipped. Only the non-zero pairs are written (to both halves of a
-//! symmetric matrix: no mirror pass). Large matrices are counted in
-//! parallel with rayon, small ones on the calling thread. Matrices are
-//! row-major `Vec`s (`m[i * n + j]`).
+//! The matrices pack each mask once and sort the masks by the left edge of
+//! their boxes ([`columns`]), so each mask meets only the window of masks
+//! whose boxes can overlap it; a pair is counted on the row intervals of
+//! its masks (one or two runs a row: SAM-like masks) or, where a mask has
+//! more, on the bits of their boxes. Only the non-zero pairs are written
+//! (to both halves of a symmetric matrix: no mirror pass), block of rows by
+//! block, each block in cache while it is written. Large matrices are
+//! counted and written in parallel with rayon, small ones on the calling
+//! thread. Matrices are row-major `Vec`s (`m[i * n + j]`).
 
 use crate::bitmask::BitMask;
 use crate::error::Result;
 use crate::popcount::{self, Kernels, Window};
 use columns::{Columns, Hit, Packing};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 pub(crate) mod columns;
 
@@ -92,10 +94,13 @@ fn iou_of(i: u64, a: u64, b: u64) -> f64 {
     }
 }
 
-/// Below this many mask pairs a matrix is computed on the calling thread:
-/// handing the work to the pool and waiting for it costs two cross-thread
-/// wake-ups, which on a loaded machine can exceed the whole count.
-const PARALLEL_MIN_PAIRS: usize = 1 << 15;
+/// Below this many mask pairs (about 500 masks) a matrix is computed on the
+/// calling thread: handing the work to the pool and waiting for it costs
+/// two cross-thread wake-ups, and every phase waits for its slowest part,
+/// which on a loaded machine (a descheduled worker) can exceed the whole
+/// count; at 300 masks (45 000 pairs, under a millisecond) the calling
+/// thread alone was faster in every paired run on a shared 2-core machine.
+const PARALLEL_MIN_PAIRS: usize = 1 << 17;
 
 /// Whether a matrix over `pairs` mask pairs is worth the thread pool.
 fn worth_parallel(pairs: usize) -> bool {
@@ -152,6 +157,52 @@ fn scan_chunks<R: Send>(
         .collect()
 }
 
+/// Matrices of at least this many entries (4 MiB of `f64`: past a core's
+/// private cache) are streamed out block by block ([`stream_out`]).
+const STREAM_MIN_ENTRIES: usize = 1 << 19;
+
+/// An 8-byte matrix entry (the matrices hold `u64` or `f64`).
+trait Word: Copy + Send + Sync {
+    /// The entry's bits.
+    fn bits(self) -> u64;
+}
+
+impl Word for u64 {
+    fn bits(self) -> u64 {
+        self
+    }
+}
+
+impl Word for f64 {
+    fn bits(self) -> u64 {
+        self.to_bits()
+    }
+}
+
+/// Copies `src` to `dst` (the common prefix) with non-temporal stores where
+/// the target has them (x86-64: `MOVNTI`, part of SSE2 and so of x86-64
+/// itself), so that writing a matrix larger than the caches does not first
+/// read every line of it.
+fn stream_out<T: Word>(dst: &mut [MaybeUninit<T>], src: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const { assert!(std::mem::size_of::<T>() == 8 && std::mem::align_of::<T>() >= 8) };
+        for (d, s) in dst.iter_mut().zip(src) {
+            // SAFETY: SSE2 is part of x86-64 (the intrinsic's only feature);
+            // `d` is a valid, writable place of 8 bytes aligned to 8 (the
+            // assertion above), and any 8 bytes are a valid `u64`/`f64`.
+            unsafe { std::arch::x86_64::_mm_stream_si64(d.as_mut_ptr().cast(), s.bits() as i64) };
+        }
+        // SAFETY: as above (SSE2). Orders the streamed stores before the
+        // later ones, which hand the matrix on.
+        unsafe { std::arch::x86_64::_mm_sfence() };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for (d, s) in dst.iter_mut().zip(src) {
+        d.write(*s);
+    }
+}
+
 /// Matrix entries per block of rows that [`fill`] writes at once: 256 KiB
 /// of `f64`, so that a block stays in the private cache while it is zeroed
 /// and its entries are put in.
@@ -168,7 +219,7 @@ const BLOCK_ENTRIES: usize = 1 << 15;
 /// A matrix of a thousand masks is 8 MB, past the private caches, and
 /// writing entries where they fall in the whole of it (the transposed half
 /// especially) would miss the cache on most of them.
-fn fill<T: Copy + Send + Sync>(
+fn fill<T: Word>(
     k: &Kernels,
     a: &[BitMask],
     b: Option<&[BitMask]>,
@@ -188,7 +239,7 @@ fn fill<T: Copy + Send + Sync>(
 }
 
 /// [`fill`], on the pool with `parallel`.
-fn fill_on<T: Copy + Send + Sync>(
+fn fill_on<T: Word>(
     k: &Kernels,
     a: &[BitMask],
     b: Option<&[BitMask]>,
@@ -202,14 +253,30 @@ fn fill_on<T: Copy + Send + Sync>(
         return Vec::new();
     }
     let sym = b.is_none();
-    let rows = (BLOCK_ENTRIES / m).clamp(1, n);
+    // A power of two, so that finding an entry's block is a shift, not a
+    // division (two per pair).
+    let shift = (BLOCK_ENTRIES / m)
+        .max(1)
+        .ilog2()
+        .min(n.next_power_of_two().ilog2());
+    let rows = 1usize << shift;
     let blocks = n.div_ceil(rows);
-    // Per scanned chunk, per block of rows: (position in the block, value).
+    // Per scanned chunk, per block of rows: (position in the block, value),
+    // each list allocated at its final size.
     let lists = scan_chunks(k, a, b, parallel, Packing::Auto, |h| {
-        let mut l: Vec<Vec<(usize, T)>> = vec![Vec::new(); blocks];
+        let mut count = vec![0usize; blocks];
+        for &(i, j, _) in h {
+            if let Some(c) = count.get_mut(i >> shift) {
+                *c += 1;
+            }
+            if let (true, Some(c)) = (sym, count.get_mut(j >> shift)) {
+                *c += 1;
+            }
+        }
+        let mut l: Vec<Vec<(usize, T)>> = count.into_iter().map(Vec::with_capacity).collect();
         let mut put = |r: usize, c: usize, v: T| {
-            if let Some(b) = l.get_mut(r / rows) {
-                b.push(((r % rows) * m + c, v));
+            if let Some(b) = l.get_mut(r >> shift) {
+                b.push(((r & (rows - 1)) * m + c, v));
             }
         };
         for &(i, j, c) in h {
@@ -221,30 +288,62 @@ fn fill_on<T: Copy + Send + Sync>(
         }
         l
     });
+    let entries = |bi: usize| {
+        lists
+            .iter()
+            .flat_map(move |chunk| chunk.get(bi).map_or(&[][..], |l| &l[..]))
+    };
     let mut out: Vec<T> = Vec::with_capacity(len);
-    let write = |(bi, blk): (usize, &mut [std::mem::MaybeUninit<T>])| {
-        for x in blk.iter_mut() {
-            x.write(zero);
-        }
-        for chunk in &lists {
-            for &(p, v) in chunk.get(bi).map_or(&[][..], |l| &l[..]) {
+    let Some(spare) = out.spare_capacity_mut().get_mut(..len) else {
+        return Vec::new();
+    };
+    if len < STREAM_MIN_ENTRIES {
+        // The matrix fits in the private cache: zeroed and filled in place.
+        let write = |(bi, blk): (usize, &mut [MaybeUninit<T>])| {
+            for x in blk.iter_mut() {
+                x.write(zero);
+            }
+            for &(p, v) in entries(bi) {
                 if let Some(x) = blk.get_mut(p) {
                     x.write(v);
                 }
             }
+        };
+        if parallel {
+            spare.par_chunks_mut(rows * m).enumerate().for_each(write);
+        } else {
+            spare.chunks_mut(rows * m).enumerate().for_each(write);
         }
-    };
-    let Some(spare) = out.spare_capacity_mut().get_mut(..len) else {
-        return Vec::new();
-    };
-    if parallel {
-        spare.par_chunks_mut(rows * m).enumerate().for_each(write);
     } else {
-        spare.chunks_mut(rows * m).enumerate().for_each(write);
+        // Each block is built in a cached scratch block and streamed out
+        // past the caches: the matrix's lines are never read for
+        // ownership, and do not evict the packed masks.
+        let write = |scratch: &mut Vec<T>, (bi, blk): (usize, &mut [MaybeUninit<T>])| {
+            scratch.clear();
+            scratch.resize(blk.len(), zero);
+            for &(p, v) in entries(bi) {
+                if let Some(x) = scratch.get_mut(p) {
+                    *x = v;
+                }
+            }
+            stream_out(blk, scratch);
+        };
+        if parallel {
+            spare
+                .par_chunks_mut(rows * m)
+                .enumerate()
+                .for_each_init(Vec::new, write);
+        } else {
+            let mut scratch = Vec::new();
+            for c in spare.chunks_mut(rows * m).enumerate() {
+                write(&mut scratch, c);
+            }
+        }
     }
     // SAFETY: the first `len` elements (the capacity is at least `len`)
-    // were all initialised: the blocks cover them, and each block wrote
-    // `zero` to every one of its elements before anything else.
+    // were all initialised: the blocks cover them, and each block's
+    // elements were all written (`zero` to each, or a copy of a scratch
+    // block of the same length).
     unsafe { out.set_len(len) };
     out
 }
@@ -420,6 +519,62 @@ mod tests {
             }
         }
         v
+    }
+
+    /// `fill_on`'s matrix against one built from `want`, for `a × a` and
+    /// `a × b`, on the calling thread and the pool: small matrices (written
+    /// in place) and one past `STREAM_MIN_ENTRIES` (streamed out), with
+    /// widths that are not powers of two (partial last blocks).
+    #[test]
+    fn blocks_in_place_and_streamed_hold_every_pair() {
+        let mut seed = 12345u64;
+        let mut rnd = |hi: f64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * hi
+        };
+        for (n, w, h) in [(37usize, 300usize, 90usize), (800, 70, 16)] {
+            let spec: Vec<_> = (0..n)
+                .map(|i| {
+                    (
+                        rnd(w as f64),
+                        rnd(h as f64),
+                        1.0 + rnd(20.0),
+                        1.0 + rnd(8.0),
+                        (i % 4) as u8,
+                    )
+                })
+                .collect();
+            let masks: Vec<BitMask> = spec
+                .iter()
+                .map(|&(cx, cy, rx, ry, kind)| {
+                    BitMask::from_fn(w, h, |x, y| {
+                        let d = ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2);
+                        d <= 1.0 && (kind != 3 || x % 3 != 0)
+                    })
+                })
+                .collect();
+            let (a, b) = masks.split_at(n * 5 / 8);
+            for (a, b) in [(&masks[..], None), (a, Some(b))] {
+                let cols = b.map_or(a.len(), <[BitMask]>::len);
+                let mut expected = vec![0u64; a.len() * cols];
+                for (i, j, c) in want(a, b) {
+                    expected[i * cols + j] = c;
+                    if b.is_none() {
+                        expected[j * cols + i] = c;
+                    }
+                }
+                for parallel in [false, true] {
+                    let got = fill_on(popcount::best(), a, b, 0u64, |_, _, c| c, parallel);
+                    assert!(
+                        got == expected,
+                        "{n} masks, a × b {}, parallel {parallel}",
+                        b.is_some()
+                    );
+                }
+            }
+        }
     }
 
     proptest! {
