@@ -3,20 +3,22 @@
 //!
 //! Every pair is first pruned by bounding boxes: only the rows and words
 //! where both boxes overlap are counted, and disjoint boxes cost nothing.
-//! The matrices pack each mask column-major once and sort the masks by the
-//! left edge of their boxes ([`columns`]), so each mask meets only the
-//! window of masks whose boxes can overlap it, and a pair's overlap is
-//! counted as a few long contiguous runs, the empty corners of the boxes
-//! skipped. Only the non-zero pairs are written (to both halves of a
-//! symmetric matrix: no mirror pass). Large matrices are counted in
-//! parallel with rayon, small ones on the calling thread. Matrices are
-//! row-major `Vec`s (`m[i * n + j]`).
+//! The matrices pack each mask once and sort the masks by the left edge of
+//! their boxes ([`columns`]), so each mask meets only the window of masks
+//! whose boxes can overlap it; a pair is counted on the row intervals of
+//! its masks (one or two runs a row: SAM-like masks) or, where a mask has
+//! more, on the bits of their boxes. Only the non-zero pairs are written
+//! (to both halves of a symmetric matrix: no mirror pass), block of rows by
+//! block, each block in cache while it is written. Large matrices are
+//! counted and written in parallel with rayon, small ones on the calling
+//! thread. Matrices are row-major `Vec`s (`m[i * n + j]`).
 
 use crate::bitmask::BitMask;
 use crate::error::Result;
 use crate::popcount::{self, Kernels, Window};
-use columns::{Columns, Hit};
+use columns::{Columns, Hit, Packing};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 pub(crate) mod columns;
 
@@ -92,10 +94,13 @@ fn iou_of(i: u64, a: u64, b: u64) -> f64 {
     }
 }
 
-/// Below this many mask pairs a matrix is computed on the calling thread:
-/// handing the work to the pool and waiting for it costs two cross-thread
-/// wake-ups, which on a loaded machine can exceed the whole count.
-const PARALLEL_MIN_PAIRS: usize = 1 << 15;
+/// Below this many mask pairs (about 500 masks) a matrix is computed on the
+/// calling thread: handing the work to the pool and waiting for it costs
+/// two cross-thread wake-ups, and every phase waits for its slowest part,
+/// which on a loaded machine (a descheduled worker) can exceed the whole
+/// count; at 300 masks (45 000 pairs, under a millisecond) the calling
+/// thread alone was faster in every paired run on a shared 2-core machine.
+const PARALLEL_MIN_PAIRS: usize = 1 << 17;
 
 /// Whether a matrix over `pairs` mask pairs is worth the thread pool.
 fn worth_parallel(pairs: usize) -> bool {
@@ -103,107 +108,243 @@ fn worth_parallel(pairs: usize) -> bool {
 }
 
 /// The non-zero intersections of `a × b` (`b` `None`: `a × a`, pairs
-/// `i < j` only), as hits with indices into the lists.
-fn hits(k: &Kernels, a: &[BitMask], b: Option<&[BitMask]>, parallel: bool) -> Vec<Vec<Hit>> {
-    let ca = Columns::new(a, parallel);
+/// `i < j` only), as hits with indices into the lists, handed chunk by
+/// chunk of scanned masks to `each` (on the thread that scanned them, with
+/// `parallel`), whose results come back in order.
+fn scan_chunks<R: Send>(
+    k: &Kernels,
+    a: &[BitMask],
+    b: Option<&[BitMask]>,
+    parallel: bool,
+    packing: Packing,
+    each: impl Fn(&[Hit]) -> R + Sync + Send,
+) -> Vec<R> {
+    let mut ca = Columns::new(a, parallel, packing);
     let cb_owned;
     let (cb, upper) = match b {
         Some(b) => {
-            cb_owned = Columns::new(b, parallel);
+            let mut cb = Columns::new(b, parallel, packing);
+            // A pair is counted on bits when either mask needs them.
+            if ca.needs_bits() {
+                cb.ensure_bits(b, parallel);
+            }
+            if cb.needs_bits() {
+                ca.ensure_bits(a, parallel);
+            }
+            cb_owned = cb;
             (&cb_owned, false)
         }
         None => (&ca, true),
     };
     let m = ca.len();
-    if !parallel {
+    let run = |rows: std::ops::Range<usize>| {
         let mut h = Vec::new();
-        (k.pair_scan)(&ca, cb, upper, 0..m, &mut h);
-        return vec![h];
+        (k.pair_scan)(&ca, cb, upper, rows, &mut h);
+        for h in &mut h {
+            *h = (ca.index(h.0), cb.index(h.1), h.2);
+        }
+        each(&h)
+    };
+    if !parallel {
+        return vec![run(0..m)];
     }
     // Rows in sorted order meet a similar number of partners, so equal
     // chunks balance; several per thread absorb the rest.
     let chunk = m.div_ceil(8 * rayon::current_num_threads()).max(1);
     (0..m.div_ceil(chunk))
         .into_par_iter()
-        .map(|c| {
-            let mut h = Vec::new();
-            (k.pair_scan)(&ca, cb, upper, c * chunk..((c + 1) * chunk).min(m), &mut h);
-            h
-        })
+        .map(|c| run(c * chunk..((c + 1) * chunk).min(m)))
         .collect()
 }
+
+/// Matrices of at least this many entries (4 MiB of `f64`: past a core's
+/// private cache) are streamed out block by block ([`stream_out`]).
+const STREAM_MIN_ENTRIES: usize = 1 << 19;
+
+/// An 8-byte matrix entry (the matrices hold `u64` or `f64`).
+trait Word: Copy + Send + Sync {
+    /// The entry's bits.
+    fn bits(self) -> u64;
+}
+
+impl Word for u64 {
+    fn bits(self) -> u64 {
+        self
+    }
+}
+
+impl Word for f64 {
+    fn bits(self) -> u64 {
+        self.to_bits()
+    }
+}
+
+/// Copies `src` to `dst` (the common prefix) with non-temporal stores where
+/// the target has them (x86-64: `MOVNTI`, part of SSE2 and so of x86-64
+/// itself), so that writing a matrix larger than the caches does not first
+/// read every line of it.
+fn stream_out<T: Word>(dst: &mut [MaybeUninit<T>], src: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const { assert!(std::mem::size_of::<T>() == 8 && std::mem::align_of::<T>() >= 8) };
+        for (d, s) in dst.iter_mut().zip(src) {
+            // SAFETY: SSE2 is part of x86-64 (the intrinsic's only feature);
+            // `d` is a valid, writable place of 8 bytes aligned to 8 (the
+            // assertion above), and any 8 bytes are a valid `u64`/`f64`.
+            unsafe { std::arch::x86_64::_mm_stream_si64(d.as_mut_ptr().cast(), s.bits() as i64) };
+        }
+        // SAFETY: as above (SSE2). Orders the streamed stores before the
+        // later ones, which hand the matrix on.
+        unsafe { std::arch::x86_64::_mm_sfence() };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for (d, s) in dst.iter_mut().zip(src) {
+        d.write(*s);
+    }
+}
+
+/// Matrix entries per block of rows that [`fill`] writes at once: 256 KiB
+/// of `f64`, so that a block stays in the private cache while it is zeroed
+/// and its entries are put in.
+const BLOCK_ENTRIES: usize = 1 << 15;
 
 /// The row-major `|a|×|b|` matrix holding `f(i, j, |a_i ∧ b_j|)` wherever
 /// that intersection is non-zero and `zero` elsewhere; with `b` `None`
 /// (`a × a`) each pair is counted once and written to both `(i, j)` and
 /// `(j, i)`, and the diagonal is `zero` (the caller's to set).
 ///
-/// The values are bucketed by row first, so the matrix is written once, in
-/// order, with no separate zeroing pass: a matrix of a thousand masks is
-/// 8 MB, past the private caches, and writing its entries where they fall
-/// (the transposed half especially) misses the cache on most of them.
-fn fill<T: Copy>(
+/// The matrix is written once, block of rows by block (in parallel for large
+/// matrices): each scanned chunk hands its entries out by block as it is
+/// counted, and each block is zeroed and given its entries while in cache.
+/// A matrix of a thousand masks is 8 MB, past the private caches, and
+/// writing entries where they fall in the whole of it (the transposed half
+/// especially) would miss the cache on most of them.
+fn fill<T: Word>(
     k: &Kernels,
     a: &[BitMask],
     b: Option<&[BitMask]>,
     zero: T,
-    f: impl Fn(usize, usize, u64) -> T,
+    f: impl Fn(usize, usize, u64) -> T + Sync + Send,
 ) -> Vec<T> {
     let (n, m) = (a.len(), b.map_or(a.len(), <[BitMask]>::len));
     let sym = b.is_none();
     let pairs = n.saturating_mul(m) / if sym { 2 } else { 1 };
-    let hits = if worth_parallel(pairs) {
-        // One hand-over to the pool for the whole count (each parallel
+    if worth_parallel(pairs) {
+        // One hand-over to the pool for the whole matrix (each parallel
         // iterator started from outside it would be one more).
-        rayon::scope(|_| hits(k, a, b, true))
+        rayon::scope(|_| fill_on(k, a, b, zero, f, true))
     } else {
-        hits(k, a, b, false)
-    };
-    // Counting sort of the entries by row.
-    let mut start = vec![0usize; n + 1];
-    let mut count = |r: usize| {
-        if let Some(s) = start.get_mut(r + 1) {
-            *s += 1;
-        }
-    };
-    for &(i, j, _) in hits.iter().flatten() {
-        count(i);
-        if sym {
-            count(j);
-        }
+        fill_on(k, a, b, zero, f, false)
     }
-    for r in 0..n {
-        start[r + 1] += start[r];
+}
+
+/// [`fill`], on the pool with `parallel`.
+fn fill_on<T: Word>(
+    k: &Kernels,
+    a: &[BitMask],
+    b: Option<&[BitMask]>,
+    zero: T,
+    f: impl Fn(usize, usize, u64) -> T + Sync + Send,
+    parallel: bool,
+) -> Vec<T> {
+    let (n, m) = (a.len(), b.map_or(a.len(), <[BitMask]>::len));
+    let len = n * m;
+    if len == 0 {
+        return Vec::new();
     }
-    let mut ent = vec![(0usize, zero); start[n]];
-    let mut pos = start.clone();
-    for &(i, j, c) in hits.iter().flatten() {
-        let v = f(i, j, c);
-        let mut put = |r: usize, col: usize| {
-            if let Some(p) = pos.get_mut(r) {
-                if let Some(e) = ent.get_mut(*p) {
-                    *e = (col, v);
-                }
-                *p += 1;
+    let sym = b.is_none();
+    // A power of two, so that finding an entry's block is a shift, not a
+    // division (two per pair).
+    let shift = (BLOCK_ENTRIES / m)
+        .max(1)
+        .ilog2()
+        .min(n.next_power_of_two().ilog2());
+    let rows = 1usize << shift;
+    let blocks = n.div_ceil(rows);
+    // Per scanned chunk, per block of rows: (position in the block, value),
+    // each list allocated at its final size.
+    let lists = scan_chunks(k, a, b, parallel, Packing::Auto, |h| {
+        let mut count = vec![0usize; blocks];
+        for &(i, j, _) in h {
+            if let Some(c) = count.get_mut(i >> shift) {
+                *c += 1;
+            }
+            if let (true, Some(c)) = (sym, count.get_mut(j >> shift)) {
+                *c += 1;
+            }
+        }
+        let mut l: Vec<Vec<(usize, T)>> = count.into_iter().map(Vec::with_capacity).collect();
+        let mut put = |r: usize, c: usize, v: T| {
+            if let Some(b) = l.get_mut(r >> shift) {
+                b.push(((r & (rows - 1)) * m + c, v));
             }
         };
-        put(i, j);
-        if sym {
-            put(j, i);
+        for &(i, j, c) in h {
+            let v = f(i, j, c);
+            put(i, j, v);
+            if sym {
+                put(j, i, v);
+            }
         }
-    }
-    let mut out = Vec::with_capacity(n * m);
-    for r in 0..n {
-        let base = out.len();
-        out.resize(base + m, zero);
-        if let Some(row) = out.get_mut(base..) {
-            for &(c, v) in ent.get(start[r]..start[r + 1]).unwrap_or(&[]) {
-                if let Some(o) = row.get_mut(c) {
-                    *o = v;
+        l
+    });
+    let entries = |bi: usize| {
+        lists
+            .iter()
+            .flat_map(move |chunk| chunk.get(bi).map_or(&[][..], |l| &l[..]))
+    };
+    let mut out: Vec<T> = Vec::with_capacity(len);
+    let Some(spare) = out.spare_capacity_mut().get_mut(..len) else {
+        return Vec::new();
+    };
+    if len < STREAM_MIN_ENTRIES {
+        // The matrix fits in the private cache: zeroed and filled in place.
+        let write = |(bi, blk): (usize, &mut [MaybeUninit<T>])| {
+            for x in blk.iter_mut() {
+                x.write(zero);
+            }
+            for &(p, v) in entries(bi) {
+                if let Some(x) = blk.get_mut(p) {
+                    x.write(v);
                 }
+            }
+        };
+        if parallel {
+            spare.par_chunks_mut(rows * m).enumerate().for_each(write);
+        } else {
+            spare.chunks_mut(rows * m).enumerate().for_each(write);
+        }
+    } else {
+        // Each block is built in a cached scratch block and streamed out
+        // past the caches: the matrix's lines are never read for
+        // ownership, and do not evict the packed masks.
+        let write = |scratch: &mut Vec<T>, (bi, blk): (usize, &mut [MaybeUninit<T>])| {
+            scratch.clear();
+            scratch.resize(blk.len(), zero);
+            for &(p, v) in entries(bi) {
+                if let Some(x) = scratch.get_mut(p) {
+                    *x = v;
+                }
+            }
+            stream_out(blk, scratch);
+        };
+        if parallel {
+            spare
+                .par_chunks_mut(rows * m)
+                .enumerate()
+                .for_each_init(Vec::new, write);
+        } else {
+            let mut scratch = Vec::new();
+            for c in spare.chunks_mut(rows * m).enumerate() {
+                write(&mut scratch, c);
             }
         }
     }
+    // SAFETY: the first `len` elements (the capacity is at least `len`)
+    // were all initialised: the blocks cover them, and each block's
+    // elements were all written (`zero` to each, or a copy of a scratch
+    // block of the same length).
+    unsafe { out.set_len(len) };
     out
 }
 
@@ -342,12 +483,20 @@ mod tests {
     use proptest::prelude::*;
 
     /// Ellipses on a 300×90 canvas (5 words a row), some wider than a word
-    /// column, some touching the edges.
-    fn blobs(spec: &[(f64, f64, f64, f64)]) -> Vec<BitMask> {
+    /// column, some touching the edges; by `kind`, whole (one interval a
+    /// row), rings (up to two: the interval path's second slot) or striped
+    /// (many: counted on bits, and so are their partners).
+    fn blobs(spec: &[(f64, f64, f64, f64, u8)]) -> Vec<BitMask> {
         spec.iter()
-            .map(|&(cx, cy, rx, ry)| {
+            .map(|&(cx, cy, rx, ry, kind)| {
                 BitMask::from_fn(300, 90, |x, y| {
-                    ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2) <= 1.0
+                    let d = ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2);
+                    d <= 1.0
+                        && match kind {
+                            0 | 1 => true,
+                            2 => d >= 0.3,
+                            _ => x % 7 < 4,
+                        }
                 })
             })
             .collect()
@@ -372,33 +521,99 @@ mod tests {
         v
     }
 
+    /// `fill_on`'s matrix against one built from `want`, for `a × a` and
+    /// `a × b`, on the calling thread and the pool: small matrices (written
+    /// in place) and one past `STREAM_MIN_ENTRIES` (streamed out), with
+    /// widths that are not powers of two (partial last blocks).
+    #[test]
+    fn blocks_in_place_and_streamed_hold_every_pair() {
+        let mut seed = 12345u64;
+        let mut rnd = |hi: f64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * hi
+        };
+        for (n, w, h) in [(37usize, 300usize, 90usize), (800, 70, 16)] {
+            let spec: Vec<_> = (0..n)
+                .map(|i| {
+                    (
+                        rnd(w as f64),
+                        rnd(h as f64),
+                        1.0 + rnd(20.0),
+                        1.0 + rnd(8.0),
+                        (i % 4) as u8,
+                    )
+                })
+                .collect();
+            let masks: Vec<BitMask> = spec
+                .iter()
+                .map(|&(cx, cy, rx, ry, kind)| {
+                    BitMask::from_fn(w, h, |x, y| {
+                        let d = ((x as f64 - cx) / rx).powi(2) + ((y as f64 - cy) / ry).powi(2);
+                        d <= 1.0 && (kind != 3 || x % 3 != 0)
+                    })
+                })
+                .collect();
+            let (a, b) = masks.split_at(n * 5 / 8);
+            for (a, b) in [(&masks[..], None), (a, Some(b))] {
+                let cols = b.map_or(a.len(), <[BitMask]>::len);
+                let mut expected = vec![0u64; a.len() * cols];
+                for (i, j, c) in want(a, b) {
+                    expected[i * cols + j] = c;
+                    if b.is_none() {
+                        expected[j * cols + i] = c;
+                    }
+                }
+                for parallel in [false, true] {
+                    let got = fill_on(popcount::best(), a, b, 0u64, |_, _, c| c, parallel);
+                    assert!(
+                        got == expected,
+                        "{n} masks, a × b {}, parallel {parallel}",
+                        b.is_some()
+                    );
+                }
+            }
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
         /// The pool's path (packing split into parts, rows into chunks) and
         /// the calling thread's find the same pairs, on every popcount path,
-        /// for `a × a` and `a × b`; small matrices never take the pool's
-        /// path through the public functions, so it is checked here.
+        /// for `a × a` and `a × b`, with intervals where possible and with
+        /// bits only; small matrices never take the pool's path through the
+        /// public functions, so it is checked here.
         #[test]
         fn parallel_and_sequential_scans_find_the_same_pairs(
-            spec in prop::collection::vec((0.0..300.0f64, 0.0..90.0f64, 1.0..140.0f64, 1.0..60.0f64), 0..40),
+            spec in prop::collection::vec(
+                (0.0..300.0f64, 0.0..90.0f64, 1.0..140.0f64, 1.0..60.0f64, 0u8..4), 0..40),
             split in 0usize..40,
+            striped in any::<bool>(),
         ) {
+            // Without `striped` every mask is an interval mask.
+            let spec: Vec<_> = spec.into_iter()
+                .map(|(x, y, rx, ry, k)| (x, y, rx, ry, if striped { k } else { k % 3 }))
+                .collect();
             let masks = blobs(&spec);
             let (a, b) = masks.split_at(split.min(masks.len()));
             for k in popcount::available() {
                 for (a, b) in [(&masks[..], None), (a, Some(b))] {
                     let expected = want(a, b);
-                    for parallel in [false, true] {
-                        let mut got = hits(&k, a, b, parallel).concat();
-                        if b.is_none() {
-                            // `a × a` pairs come in sorted order, either way round.
-                            for h in &mut got {
-                                *h = (h.0.min(h.1), h.0.max(h.1), h.2);
+                    for packing in [Packing::Auto, Packing::BitsOnly] {
+                        for parallel in [false, true] {
+                            let mut got = scan_chunks(&k, a, b, parallel, packing, <[Hit]>::to_vec).concat();
+                            if b.is_none() {
+                                // `a × a` pairs come in sorted order, either way round.
+                                for h in &mut got {
+                                    *h = (h.0.min(h.1), h.0.max(h.1), h.2);
+                                }
                             }
+                            got.sort_unstable();
+                            prop_assert_eq!(&got, &expected, "{:?}, {:?}, parallel {}",
+                                k.path, packing, parallel);
                         }
-                        got.sort_unstable();
-                        prop_assert_eq!(&got, &expected, "{:?}, parallel {}", k.path, parallel);
                     }
                 }
             }
