@@ -121,6 +121,84 @@ simd_dispatch! {
     pub(crate) fn softmax_cols => softmax_cols_impl(x: &mut [f32], t: usize, n: usize)
 }
 
+/// `fold` of `x` into 16 interleaved lanes (element `i` into lane `i mod 16`)
+/// so the loop vectorises; the lanes are combined with the same `f`.
+#[inline(always)]
+fn lane_fold(x: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut acc = [init; 16];
+    let mut chunks = x.chunks_exact(16);
+    for ch in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(ch) {
+            *a = f(*a, v);
+        }
+    }
+    for (a, &v) in acc.iter_mut().zip(chunks.remainder()) {
+        *a = f(*a, v);
+    }
+    acc.iter().fold(init, |a, &v| f(a, v))
+}
+
+#[inline(always)]
+fn rel_softmax_impl(
+    scores: &mut [f32],
+    n: usize,
+    scale: f32,
+    kw: usize,
+    rel_h: &[f32],
+    rel_w: &[f32],
+    inv_sums: &mut [f32],
+) {
+    let kh = n / kw.max(1);
+    for (i, (row, inv)) in scores
+        .chunks_exact_mut(n)
+        .zip(inv_sums.iter_mut())
+        .enumerate()
+    {
+        if rel_h.is_empty() {
+            row.iter_mut().for_each(|v| *v *= scale);
+        } else {
+            let rh = &rel_h[i * kh..(i + 1) * kh];
+            let rw = &rel_w[i * kw..(i + 1) * kw];
+            for (seg, &a) in row.chunks_exact_mut(kw).zip(rh) {
+                for (v, &b) in seg.iter_mut().zip(rw) {
+                    *v = (*v * scale + a) + b;
+                }
+            }
+        }
+        let max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
+        for v in row.iter_mut() {
+            *v = exp_f32(*v - max);
+        }
+        *inv = 1.0 / lane_fold(row, 0.0, |a, v| a + v);
+    }
+}
+
+simd_dispatch! {
+    /// Unnormalised softmax of the rows (`n` wide) of a score block with
+    /// SAM's decomposed relative positions: each score becomes
+    /// `exp(s·scale + rel_h[i, y] + rel_w[i, x] − max)` for key `(y, x)`
+    /// (`n = kh · kw`, keys row-major), and `1 / Σ` of row `i` goes to
+    /// `inv_sums[i]`. Empty `rel_h` means no relative positions.
+    pub(crate) fn rel_softmax => rel_softmax_impl(scores: &mut [f32], n: usize, scale: f32, kw: usize, rel_h: &[f32], rel_w: &[f32], inv_sums: &mut [f32])
+}
+
+#[inline(always)]
+fn rel_terms_impl(q: &[f32], hd: usize, table: &[f32], s: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    for (d, &qd) in q.iter().enumerate().take(hd) {
+        let t = &table[d * s..(d + 1) * s];
+        for (o, &r) in out.iter_mut().zip(t) {
+            *o += qd * r;
+        }
+    }
+}
+
+simd_dispatch! {
+    /// `out[j] = Σ_d q[d] · table[d, j]` for a `hd × s` table: one query's
+    /// relative-position logits against one axis.
+    pub(crate) fn rel_terms => rel_terms_impl(q: &[f32], hd: usize, table: &[f32], s: usize, out: &mut [f32])
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {

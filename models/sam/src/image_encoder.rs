@@ -1,93 +1,155 @@
-//! SAM's ViT image encoder (`ImageEncoderViT`), with query-chunked attention.
+//! SAM's ViT image encoder (`ImageEncoderViT`) on plain row-major buffers.
 //!
-//! Same weights and arithmetic as segment-anything; what differs is memory:
-//! attention is evaluated a band of query rows at a time, so a global block of
-//! ViT-L never holds the full `16 × 4096 × 4096` score tensor (1 GiB) — only
-//! [`SCORE_CHUNK_ELEMS`] scores at once. The relative-position terms are added
-//! by one fused pass over each band.
+//! Same weights and arithmetic as segment-anything; what differs is how the
+//! work is laid out. Tokens stay a `(H·W) × C` buffer through all blocks.
+//! The dense layers run as one single-threaded GEMM per block of
+//! [`ROW_BLOCK`] token rows, rayon spreading the blocks over the cores, with
+//! the layer norm before and the GELU / bias / residual after fused into the
+//! same task (the MLP's hidden activation never leaves the task). Attention
+//! runs per window (windowed blocks) or per band of grid rows (global
+//! blocks), head by head: the score block (at most `64 × 4096` for ViT-L's
+//! global blocks, 1 MiB) gets the decomposed relative positions and the
+//! softmax in one pass, and `p·v` is written straight into its head's
+//! columns. Window padding exists only as keys (`k`, `v` of a zero token:
+//! the biases); padded queries, whose outputs segment-anything discards,
+//! are not computed.
 
 use crate::config::EncoderConfig;
-use crate::layers::{gelu, Lin, Norm, Norm2d, PatchConv};
-use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
+use crate::fastmath;
+use crate::layers::{Dense, Lin, Norm, Norm2d, PatchConv};
+use candle_core::{DType, Result, Tensor};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
+use std::cell::RefCell;
+use tog_nn::gemm::{matmul, MatRef, Threads};
 
-/// Upper bound on attention scores held at once per block (f32 elements, 128 MiB).
-pub const SCORE_CHUNK_ELEMS: usize = 32 << 20;
+// PROFILE-BEGIN
+static PROF: [std::sync::atomic::AtomicU64; 12] = [const { std::sync::atomic::AtomicU64::new(0) }; 12];
+fn prof_on() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| std::env::var_os("TOG_SAM_PROFILE").is_some())
+}
+fn prof_add(i: usize, t: std::time::Instant) {
+    PROF[i].fetch_add(t.elapsed().as_nanos() as u64, std::sync::atomic::Ordering::Relaxed);
+}
+// PROFILE-END
 
-/// `scores[b, i, x, kh, kw] + rel_h[b, i, x, kh] + rel_w[b, i, x, kw]`, in that order.
-struct AddRelPos {
-    bq: usize,
-    kh: usize,
-    kw: usize,
+/// Token rows per dense-layer task.
+const ROW_BLOCK: usize = 256;
+
+/// Per-thread scratch of the row-block and attention tasks.
+#[derive(Default)]
+struct TaskScratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    c: Vec<f32>,
+    d: Vec<f32>,
+    e: Vec<f32>,
 }
 
-fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let s = s.as_slice::<f32>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&s[a..b]),
-        None => candle_core::bail!("relative positions: {what} must be contiguous"),
-    }
+thread_local! {
+    static SCRATCH: RefCell<TaskScratch> = RefCell::new(TaskScratch::default());
 }
 
-impl CustomOp3 for AddRelPos {
-    fn name(&self) -> &'static str {
-        "sam-add-rel-pos"
-    }
+/// Runs `f` with this thread's scratch (no rayon calls may happen inside).
+fn with_scratch<R>(f: impl FnOnce(&mut TaskScratch) -> R) -> R {
+    SCRATCH.with(|s| f(&mut s.borrow_mut()))
+}
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        use rayon::prelude::*;
-        let (a, rh, rw) = (
-            contiguous(s1, l1, "scores")?,
-            contiguous(s2, l2, "rel_h")?,
-            contiguous(s3, l3, "rel_w")?,
-        );
-        let (kh, kw) = (self.kh, self.kw);
-        let n = kh * kw;
-        if a.len() != self.bq * n || rh.len() != self.bq * kh || rw.len() != self.bq * kw {
-            candle_core::bail!("relative positions: inconsistent sizes");
+/// `v[..n]`, growing `v` when shorter.
+fn grow(v: &mut Vec<f32>, n: usize) -> &mut [f32] {
+    if v.len() < n {
+        v.resize(n, 0.0);
+    }
+    &mut v[..n]
+}
+
+/// `get_rel_pos` for equal query and key sizes, laid out for
+/// [`fastmath::rel_terms`]: `t[(i·hd + d)·size + j] = table[i − j + size − 1, d]`.
+fn rel_table(size: usize, hd: usize, table: &Tensor) -> Result<Vec<f32>> {
+    let t = table.flatten_all()?.to_vec1::<f32>()?;
+    if t.len() != (2 * size - 1) * hd {
+        candle_core::bail!("relative positions: table is not ({}, {hd})", 2 * size - 1);
+    }
+    let mut out = vec![0f32; size * hd * size];
+    for i in 0..size {
+        for j in 0..size {
+            let r = &t[(i + size - 1 - j) * hd..(i + size - j) * hd];
+            for (d, &v) in r.iter().enumerate() {
+                out[(i * hd + d) * size + j] = v;
+            }
         }
-        let mut out = vec![0f32; a.len()];
-        out.par_chunks_mut(n).enumerate().for_each(|(q, dst)| {
-            let src = &a[q * n..(q + 1) * n];
-            let h = &rh[q * kh..(q + 1) * kh];
-            let w = &rw[q * kw..(q + 1) * kw];
-            for (y, hy) in h.iter().enumerate() {
-                let (d, s) = (&mut dst[y * kw..(y + 1) * kw], &src[y * kw..(y + 1) * kw]);
-                for ((d, s), wx) in d.iter_mut().zip(s).zip(w) {
-                    *d = *s + *hy + *wx;
+    }
+    Ok(out)
+}
+
+/// The windows of one block over a `g × g` grid: `ws`-sided windows
+/// (`ws = g` for global attention), the grid zero-padded to whole windows.
+#[derive(Clone, Copy, Debug)]
+struct Windows {
+    g: usize,
+    ws: usize,
+    per_side: usize,
+}
+
+impl Windows {
+    fn new(g: usize, window: usize) -> Self {
+        let ws = if window == 0 { g } else { window };
+        Windows {
+            g,
+            ws,
+            per_side: g.div_ceil(ws),
+        }
+    }
+
+    fn count(&self) -> usize {
+        self.per_side * self.per_side
+    }
+
+    /// Valid (unpadded) rows and columns of window `w`.
+    fn valid(&self, w: usize) -> (usize, usize) {
+        let (wy, wx) = (w / self.per_side, w % self.per_side);
+        (
+            self.ws.min(self.g - wy * self.ws),
+            self.ws.min(self.g - wx * self.ws),
+        )
+    }
+
+    /// Grid token of window `w`'s local position `(y, x)` (`None` in the padding).
+    fn token(&self, w: usize, y: usize, x: usize) -> Option<usize> {
+        let (wy, wx) = (w / self.per_side, w % self.per_side);
+        let (gy, gx) = (wy * self.ws + y, wx * self.ws + x);
+        (gy < self.g && gx < self.g).then_some(gy * self.g + gx)
+    }
+
+    /// For each grid token, its row in window order (windows row-major,
+    /// each window's valid tokens row-major).
+    fn order(&self) -> Vec<usize> {
+        let mut pos = vec![0usize; self.g * self.g];
+        let mut r = 0;
+        for w in 0..self.count() {
+            let (vh, vw) = self.valid(w);
+            for y in 0..vh {
+                for x in 0..vw {
+                    if let Some(t) = self.token(w, y, x) {
+                        pos[t] = r;
+                    }
+                    r += 1;
                 }
             }
-        });
-        Ok((CpuStorage::F32(out), Shape::from((self.bq, n))))
+        }
+        pos
     }
-}
-
-/// `get_rel_pos` for equal query and key sizes: `R[i, j] = table[i - j + size - 1]`.
-fn rel_table(size: usize, table: &Tensor) -> Result<Tensor> {
-    let idx: Vec<u32> = (0..size)
-        .flat_map(|i| (0..size).map(move |j| (i + size - 1 - j) as u32))
-        .collect();
-    let idx = Tensor::from_vec(idx, size * size, table.device())?;
-    let hd = table.dim(1)?;
-    table.index_select(&idx, 0)?.reshape((size, size, hd))
 }
 
 #[derive(Debug)]
 struct Attention {
-    qkv: Lin,
-    proj: Lin,
+    qkv: Dense,
+    proj: Dense,
     heads: usize,
-    scale: f64,
-    /// `(R_h, R_w)` as `(size, size, head_dim)`, transposed to `(size, head_dim, size)`.
-    rel: Option<(Tensor, Tensor)>,
+    scale: f32,
+    /// `(R_h, R_w)` laid out by [`rel_table`].
+    rel: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl Attention {
@@ -97,91 +159,17 @@ impl Attention {
         let rel = if cfg.use_rel_pos {
             let h = vb.get((2 * size - 1, hd), "rel_pos_h")?;
             let w = vb.get((2 * size - 1, hd), "rel_pos_w")?;
-            let t = |r: Tensor| -> Result<Tensor> { r.transpose(1, 2)?.contiguous() };
-            Some((t(rel_table(size, &h)?)?, t(rel_table(size, &w)?)?))
+            Some((rel_table(size, hd, &h)?, rel_table(size, hd, &w)?))
         } else {
             None
         };
         Ok(Attention {
-            qkv: Lin::new(dim, 3 * dim, cfg.qkv_bias, vb.pp("qkv"))?,
-            proj: Lin::new(dim, dim, true, vb.pp("proj"))?,
+            qkv: Dense::new(dim, 3 * dim, cfg.qkv_bias, vb.pp("qkv"))?,
+            proj: Dense::new(dim, dim, true, vb.pp("proj"))?,
             heads: cfg.num_heads,
-            scale: 1.0 / (hd as f64).sqrt(),
+            scale: 1.0 / (hd as f32).sqrt(),
             rel,
         })
-    }
-
-    /// `(B, H, W, C) → (B, H, W, C)`.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, h, w, c) = x.dims4()?;
-        let (nh, hd, n) = (self.heads, c / self.heads, h * w);
-        let bh = b * nh;
-        let qkv = self
-            .qkv
-            .forward(x)?
-            .reshape((b, n, 3, nh, hd))?
-            .permute((2, 0, 3, 1, 4))?
-            .contiguous()?;
-        let qkv = qkv.reshape((3, bh, n, hd))?;
-        let (q, k, v) = (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?);
-        let kt = k.t()?;
-        let rows_per_chunk = (SCORE_CHUNK_ELEMS / (bh * w * n).max(1)).clamp(1, h);
-        let mut outs = Vec::with_capacity(h.div_ceil(rows_per_chunk));
-        let mut r0 = 0;
-        while r0 < h {
-            let rows = rows_per_chunk.min(h - r0);
-            let qc = q.narrow(1, r0 * w, rows * w)?;
-            let scores = (&qc * self.scale)?.matmul(&kt)?;
-            let scores = match &self.rel {
-                Some((rh, rw)) => {
-                    // rel_h[b, i, x, kh] = q[b, i, x, :] · R_h[r0 + i, kh, :]
-                    let qr = qc
-                        .reshape((bh, rows, w, hd))?
-                        .transpose(0, 1)?
-                        .contiguous()?
-                        .reshape((rows, bh * w, hd))?;
-                    let relh = qr.matmul(&rh.narrow(0, r0, rows)?)?;
-                    let relh = relh
-                        .reshape((rows, bh, w, h))?
-                        .transpose(0, 1)?
-                        .contiguous()?;
-                    // rel_w[b, i, x, kw] = q[b, i, x, :] · R_w[x, kw, :]
-                    let qw = qc
-                        .reshape((bh, rows, w, hd))?
-                        .permute((2, 0, 1, 3))?
-                        .contiguous()?
-                        .reshape((w, bh * rows, hd))?;
-                    let relw = qw
-                        .matmul(rw)?
-                        .reshape((w, bh, rows, w))?
-                        .permute((1, 2, 0, 3))?
-                        .contiguous()?;
-                    let op = AddRelPos {
-                        bq: bh * rows * w,
-                        kh: h,
-                        kw: w,
-                    };
-                    scores
-                        .apply_op3_no_bwd(&relh, &relw, &op)?
-                        .reshape((bh, rows * w, n))?
-                }
-                None => scores,
-            };
-            let p = candle_nn::ops::softmax_last_dim(&scores)?;
-            outs.push(p.matmul(&v)?);
-            r0 += rows;
-        }
-        let out = if outs.len() == 1 {
-            outs.remove(0)
-        } else {
-            Tensor::cat(&outs, 1)?
-        };
-        let out = out
-            .reshape((b, nh, h, w, hd))?
-            .permute((0, 2, 3, 1, 4))?
-            .contiguous()?
-            .reshape((b, h, w, c))?;
-        self.proj.forward(&out)
     }
 }
 
@@ -190,48 +178,22 @@ struct Block {
     norm1: Norm,
     attn: Attention,
     norm2: Norm,
-    lin1: Lin,
-    lin2: Lin,
+    lin1: Dense,
+    lin2: Dense,
     window: usize,
 }
 
-fn window_partition(x: &Tensor, ws: usize) -> Result<(Tensor, (usize, usize))> {
-    let (b, h, w, c) = x.dims4()?;
-    let (ph, pw) = ((ws - h % ws) % ws, (ws - w % ws) % ws);
-    let mut x = x.clone();
-    if ph > 0 {
-        x = x.pad_with_zeros(1, 0, ph)?;
-    }
-    if pw > 0 {
-        x = x.pad_with_zeros(2, 0, pw)?;
-    }
-    let (hp, wp) = (h + ph, w + pw);
-    let win = x
-        .reshape((b, hp / ws, ws, wp / ws, ws, c))?
-        .permute((0, 1, 3, 2, 4, 5))?
-        .contiguous()?
-        .reshape((b * (hp / ws) * (wp / ws), ws, ws, c))?;
-    Ok((win, (hp, wp)))
-}
-
-fn window_unpartition(
-    win: &Tensor,
-    ws: usize,
-    (hp, wp): (usize, usize),
-    (h, w): (usize, usize),
-) -> Result<Tensor> {
-    let c = win.dim(3)?;
-    let b = win.dim(0)? / ((hp / ws) * (wp / ws));
-    let x = win
-        .reshape((b, hp / ws, wp / ws, ws, ws, c))?
-        .permute((0, 1, 3, 2, 4, 5))?
-        .contiguous()?
-        .reshape((b, hp, wp, c))?;
-    if hp > h || wp > w {
-        x.narrow(1, 0, h)?.narrow(2, 0, w)?.contiguous()
-    } else {
-        Ok(x)
-    }
+/// Activations of one block, reused by the next.
+#[derive(Default)]
+struct Buffers {
+    /// `N × 3C`: q, k, v of every token, grid order.
+    qkv: Vec<f32>,
+    /// Per (window, head): `Kᵀ` (`hd × ws²`) then `V` (`ws² × hd`), padding included.
+    kv: Vec<f32>,
+    /// `N × C`: attention output, window order.
+    att: Vec<f32>,
+    /// `N × C`: projected attention output, window order.
+    proj: Vec<f32>,
 }
 
 impl Block {
@@ -242,26 +204,218 @@ impl Block {
             norm1: Norm::new(dim, 1e-6, vb.pp("norm1"))?,
             attn: Attention::new(cfg, size, vb.pp("attn"))?,
             norm2: Norm::new(dim, 1e-6, vb.pp("norm2"))?,
-            lin1: Lin::new(dim, dim * cfg.mlp_ratio, true, vb.pp("mlp.lin1"))?,
-            lin2: Lin::new(dim * cfg.mlp_ratio, dim, true, vb.pp("mlp.lin2"))?,
+            lin1: Dense::new(dim, dim * cfg.mlp_ratio, true, vb.pp("mlp.lin1"))?,
+            lin2: Dense::new(dim * cfg.mlp_ratio, dim, true, vb.pp("mlp.lin2"))?,
             window,
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (_, h, w, _) = x.dims4()?;
-        let y = self.norm1.forward(x)?;
-        let y = if self.window > 0 {
-            let (win, pad) = window_partition(&y, self.window)?;
-            window_unpartition(&self.attn.forward(&win)?, self.window, pad, (h, w))?
+    /// One block on the `g × g` tokens `x` (`g² × C`), in place.
+    fn forward(&self, x: &mut [f32], g: usize, c: usize, bufs: &mut Buffers) -> Result<()> {
+        let n = g * g;
+        let a = &self.attn;
+        let (nh, hd) = (a.heads, c / a.heads);
+        let win = Windows::new(g, self.window);
+        let (ws, np) = (win.ws, win.ws * win.ws);
+
+        let base = if self.window == 0 { 6 } else { 0 };
+        let mut tp = std::time::Instant::now();
+        // qkv = norm1(x) · W_qkv + b, row blocks.
+        let qkv = grow(&mut bufs.qkv, n * 3 * c);
+        qkv.par_chunks_mut(ROW_BLOCK * 3 * c)
+            .zip(x.par_chunks(ROW_BLOCK * c))
+            .try_for_each(|(dst, src)| {
+                with_scratch(|s| {
+                    let rows = src.len() / c;
+                    let t = grow(&mut s.a, src.len());
+                    t.copy_from_slice(src);
+                    self.norm1.normalize_rows(t)?;
+                    a.qkv.rows_into(t, rows, dst, 3 * c, true)
+                })
+            })?;
+        let qkv = &bufs.qkv[..n * 3 * c];
+
+        if prof_on() { prof_add(base + 0, tp); tp = std::time::Instant::now(); }
+        // Kᵀ and V of every (window, head); padded keys are a zero token's k, v (the biases).
+        let bias = a.qkv.bias();
+        let kv = grow(&mut bufs.kv, win.count() * nh * 2 * np * hd);
+        kv.par_chunks_mut(2 * np * hd)
+            .enumerate()
+            .for_each(|(wh, dst)| {
+                let (w, h) = (wh / nh, wh % nh);
+                let (kt, v) = dst.split_at_mut(np * hd);
+                for y in 0..ws {
+                    for xx in 0..ws {
+                        let p = y * ws + xx;
+                        let (ko, vo) = (c + h * hd, 2 * c + h * hd);
+                        let (k, vv): (&[f32], &[f32]) = match win.token(w, y, xx) {
+                            Some(t) => (
+                                &qkv[t * 3 * c + ko..t * 3 * c + ko + hd],
+                                &qkv[t * 3 * c + vo..t * 3 * c + vo + hd],
+                            ),
+                            None => match bias {
+                                Some(b) => (&b[ko..ko + hd], &b[vo..vo + hd]),
+                                None => (&[], &[]),
+                            },
+                        };
+                        if k.is_empty() {
+                            (0..hd).for_each(|d| kt[d * np + p] = 0.0);
+                            v[p * hd..(p + 1) * hd].fill(0.0);
+                        } else {
+                            for (d, &kd) in k.iter().enumerate() {
+                                kt[d * np + p] = kd;
+                            }
+                            v[p * hd..(p + 1) * hd].copy_from_slice(vv);
+                        }
+                    }
+                }
+            });
+        let kv = &bufs.kv[..win.count() * nh * 2 * np * hd];
+
+        if prof_on() { prof_add(base + 1, tp); tp = std::time::Instant::now(); }
+        // Attention tasks: (window, band of its query rows), all heads; output in window order.
+        let band = (64 / ws).max(1).min(ws);
+        let att = grow(&mut bufs.att, n * c);
+        let mut tasks: Vec<(usize, usize, usize, &mut [f32])> = Vec::new();
+        let mut rest = &mut att[..];
+        for w in 0..win.count() {
+            let (vh, vw) = win.valid(w);
+            let mut y0 = 0;
+            while y0 < vh {
+                let rows = band.min(vh - y0);
+                let (head, tail) = rest.split_at_mut(rows * vw * c);
+                tasks.push((w, y0, rows, head));
+                rest = tail;
+                y0 += rows;
+            }
+        }
+        tasks.into_par_iter().try_for_each(|(w, y0, rows, dst)| {
+            with_scratch(|s| {
+                let (_, vw) = win.valid(w);
+                let m = rows * vw;
+                let q = grow(&mut s.a, m * hd);
+                let scores = grow(&mut s.b, m * np);
+                let (rh, rw) = if a.rel.is_some() {
+                    (grow(&mut s.c, m * ws), grow(&mut s.d, m * ws))
+                } else {
+                    (&mut s.c[..0], &mut s.d[..0])
+                };
+                let inv = grow(&mut s.e, m);
+                for h in 0..nh {
+                    for (i, qi) in q.chunks_exact_mut(hd).enumerate() {
+                        let (y, xx) = (y0 + i / vw, i % vw);
+                        let t = win.token(w, y, xx).unwrap_or(0);
+                        qi.copy_from_slice(&qkv[t * 3 * c + h * hd..t * 3 * c + (h + 1) * hd]);
+                    }
+                    let kvh = &kv[(w * nh + h) * 2 * np * hd..(w * nh + h + 1) * 2 * np * hd];
+                    let (kt, v) = kvh.split_at(np * hd);
+                    matmul(
+                        scores,
+                        np,
+                        false,
+                        MatRef::row_major(q, m, hd),
+                        MatRef::row_major(kt, hd, np),
+                        Threads::Single,
+                    )?;
+                    if let Some((th, tw)) = &a.rel {
+                        for i in 0..m {
+                            let (y, xx) = (y0 + i / vw, i % vw);
+                            let qi = &q[i * hd..(i + 1) * hd];
+                            fastmath::rel_terms(
+                                qi,
+                                hd,
+                                &th[y * hd * ws..(y + 1) * hd * ws],
+                                ws,
+                                &mut rh[i * ws..(i + 1) * ws],
+                            );
+                            fastmath::rel_terms(
+                                qi,
+                                hd,
+                                &tw[xx * hd * ws..(xx + 1) * hd * ws],
+                                ws,
+                                &mut rw[i * ws..(i + 1) * ws],
+                            );
+                        }
+                    }
+                    fastmath::rel_softmax(scores, np, a.scale, ws, rh, rw, inv);
+                    let o = &mut dst[h * hd..];
+                    matmul(
+                        o,
+                        c,
+                        false,
+                        MatRef::row_major(scores, m, np),
+                        MatRef::row_major(v, np, hd),
+                        Threads::Single,
+                    )?;
+                    for (i, &z) in inv.iter().enumerate() {
+                        o[i * c..i * c + hd].iter_mut().for_each(|v| *v *= z);
+                    }
+                }
+                Ok::<(), candle_core::Error>(())
+            })
+        })?;
+        let att = &bufs.att[..n * c];
+
+        if prof_on() { prof_add(base + 2, tp); tp = std::time::Instant::now(); }
+        // x += proj(att) + b, the projection in window order, added back in grid order.
+        let proj = grow(&mut bufs.proj, n * c);
+        proj.par_chunks_mut(ROW_BLOCK * c)
+            .zip(att.par_chunks(ROW_BLOCK * c))
+            .try_for_each(|(dst, src)| a.proj.rows_into(src, src.len() / c, dst, c, false))?;
+        let proj = &bufs.proj[..n * c];
+        let pb = a.proj.bias();
+        let order = if self.window == 0 {
+            None
         } else {
-            self.attn.forward(&y)?
+            Some(win.order())
         };
-        let x = (x + y)?;
-        let m = self
-            .lin2
-            .forward(&gelu(&self.lin1.forward(&self.norm2.forward(&x)?)?)?)?;
-        x + m
+        x.par_chunks_mut(ROW_BLOCK * c)
+            .enumerate()
+            .for_each(|(blk, xs)| {
+                for (r, xr) in xs.chunks_exact_mut(c).enumerate() {
+                    let t = blk * ROW_BLOCK + r;
+                    let src = order.as_ref().map_or(t, |o| o[t]);
+                    let yr = &proj[src * c..(src + 1) * c];
+                    match pb {
+                        Some(b) => {
+                            for ((xv, &yv), &bv) in xr.iter_mut().zip(yr).zip(b) {
+                                *xv += yv + bv;
+                            }
+                        }
+                        None => xr.iter_mut().zip(yr).for_each(|(xv, &yv)| *xv += yv),
+                    }
+                }
+            });
+
+        if prof_on() { prof_add(base + 3, tp); tp = std::time::Instant::now(); }
+        // x += lin2(gelu(lin1(norm2(x)))), all within each row block.
+        let hidden = self.lin1.out_dim();
+        x.par_chunks_mut(ROW_BLOCK * c).try_for_each(|xs| {
+            with_scratch(|s| {
+                let rows = xs.len() / c;
+                let t = grow(&mut s.a, xs.len());
+                t.copy_from_slice(xs);
+                self.norm2.normalize_rows(t)?;
+                let hbuf = grow(&mut s.b, rows * hidden);
+                self.lin1.rows_into(t, rows, hbuf, hidden, true)?;
+                fastmath::gelu_erf_in_place(hbuf);
+                let y = grow(&mut s.c, xs.len());
+                self.lin2.rows_into(hbuf, rows, y, c, false)?;
+                match self.lin2.bias() {
+                    Some(b) => {
+                        for (xr, yr) in xs.chunks_exact_mut(c).zip(y.chunks_exact(c)) {
+                            for ((xv, &yv), &bv) in xr.iter_mut().zip(yr).zip(b) {
+                                *xv += yv + bv;
+                            }
+                        }
+                    }
+                    None => xs.iter_mut().zip(y.iter()).for_each(|(xv, &yv)| *xv += yv),
+                }
+                Ok::<(), candle_core::Error>(())
+            })
+        })?;
+        if prof_on() { prof_add(base + 4, tp); }
+        Ok(())
     }
 }
 
@@ -344,18 +498,37 @@ impl ImageEncoderViT {
                 self.cfg.in_chans
             );
         }
+        let tpe = std::time::Instant::now();
         let mut x = self.patch_embed.forward(x)?;
         if let Some(p) = &self.pos_embed {
             x = x.broadcast_add(p)?;
         }
-        for b in &self.blocks {
-            x = b.forward(&x)?;
+        let (b, g, _, ch) = x.dims4()?;
+        let mut tokens = x.flatten_all()?.to_vec1::<f32>()?;
+        if prof_on() { eprintln!("profile patch_embed {:.3}", tpe.elapsed().as_secs_f64()); }
+        let mut bufs = Buffers::default();
+        for img in tokens.chunks_exact_mut(g * g * ch) {
+            for blk in &self.blocks {
+                blk.forward(img, g, ch, &mut bufs)?;
+            }
         }
+        drop(bufs);
+        let x = Tensor::from_vec(tokens, (b, g, g, ch), x.device())?;
+        if prof_on() {
+            let names = ["qkv", "kvpack", "attn", "proj", "mlp"];
+            for (k, kind) in [(0, "windowed"), (6, "global")] {
+                let v: Vec<String> = names.iter().enumerate().map(|(i, nme)| format!("{nme} {:.3}", PROF[k + i].swap(0, std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9)).collect();
+                eprintln!("profile {kind}: {}", v.join(", "));
+            }
+        }
+        let tneck = std::time::Instant::now();
         let x = self.neck1.forward_channels_last(&self.neck0.forward(&x)?)?;
         let x = x.permute((0, 3, 1, 2))?.contiguous()?.apply(&self.neck2)?;
         let x = self
             .neck3
             .forward_channels_last(&x.permute((0, 2, 3, 1))?.contiguous()?)?;
-        x.permute((0, 3, 1, 2))?.contiguous()
+        let out = x.permute((0, 3, 1, 2))?.contiguous();
+        if prof_on() { eprintln!("profile neck {:.3}", tneck.elapsed().as_secs_f64()); }
+        out
     }
 }

@@ -228,3 +228,69 @@ impl Lin {
         })
     }
 }
+
+/// `nn.Linear` on plain row-major buffers, the weight stored transposed
+/// (`in × out`), multiplied on the calling thread: the encoder splits its
+/// token rows over rayon itself and runs one single-threaded product per
+/// row block (see `image_encoder`).
+#[derive(Debug, Clone)]
+pub(crate) struct Dense {
+    wt: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    in_dim: usize,
+    out_dim: usize,
+}
+
+impl Dense {
+    /// Loads `weight` (`out × in`) and, when `bias`, `bias` (`out`).
+    pub(crate) fn new(in_dim: usize, out_dim: usize, bias: bool, vb: VarBuilder) -> Result<Self> {
+        let w = vb.get((out_dim, in_dim), "weight")?;
+        let bias = if bias {
+            Some(vb.get(out_dim, "bias")?.to_vec1::<f32>()?)
+        } else {
+            None
+        };
+        Ok(Dense {
+            wt: w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?,
+            bias,
+            in_dim,
+            out_dim,
+        })
+    }
+
+    /// Output width.
+    pub(crate) fn out_dim(&self) -> usize {
+        self.out_dim
+    }
+
+    /// The bias, if any.
+    pub(crate) fn bias(&self) -> Option<&[f32]> {
+        self.bias.as_deref()
+    }
+
+    /// `out[r, ..out_dim] = x[r] · Wᵀ (+ b when `with_bias`)` for the `rows`
+    /// rows of `x` (`rows × in_dim`); `out` rows are `ld` apart. On the calling thread.
+    pub(crate) fn rows_into(
+        &self,
+        x: &[f32],
+        rows: usize,
+        out: &mut [f32],
+        ld: usize,
+        with_bias: bool,
+    ) -> Result<()> {
+        let bias = self.bias.as_deref().filter(|_| with_bias);
+        if let Some(b) = bias {
+            for r in 0..rows {
+                out[r * ld..r * ld + self.out_dim].copy_from_slice(b);
+            }
+        }
+        tog_nn::gemm::matmul(
+            out,
+            ld,
+            bias.is_some(),
+            tog_nn::gemm::MatRef::row_major(x, rows, self.in_dim),
+            tog_nn::gemm::MatRef::row_major(&self.wt, self.in_dim, self.out_dim),
+            tog_nn::gemm::Threads::Single,
+        )
+    }
+}
