@@ -65,6 +65,19 @@ simd_dispatch! {
 }
 
 #[inline(always)]
+fn bias_gelu_impl(x: &mut [f32], bias: f32) {
+    for v in x.iter_mut() {
+        *v = gelu_one(*v + bias);
+    }
+}
+
+simd_dispatch! {
+    /// `x = gelu(x + bias)` in place, the GELU of [`gelu_erf_in_place`]: one
+    /// feature row of a transposed (`features × tokens`) pre-activation.
+    pub(crate) fn bias_gelu_in_place => bias_gelu_impl(x: &mut [f32], bias: f32)
+}
+
+#[inline(always)]
 fn softmax_rows_impl(x: &mut [f32], row: usize) {
     for r in x.chunks_exact_mut(row) {
         let m = r.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v));
@@ -138,65 +151,78 @@ fn lane_fold(x: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
     acc.iter().fold(init, |a, &v| f(a, v))
 }
 
+/// What turns a raw score block `q·kᵀ` into attention logits: the scale and
+/// SAM's decomposed relative positions.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ScoreTerms<'a> {
+    /// Multiplies `q·kᵀ`.
+    pub scale: f32,
+    /// `rel_h`: `rows × kw` (a query's term for every key row of the grid), or empty.
+    pub rel_h: &'a [f32],
+    /// `rel_w`: `rows × kw` (a query's term for every key column), or empty.
+    pub rel_w: &'a [f32],
+    /// Key grid width (keys are row-major in rows of `kw`).
+    pub kw: usize,
+    /// The first key row of this chunk.
+    pub kh0: usize,
+}
+
 #[inline(always)]
-fn rel_softmax_impl(
+fn rel_softmax_chunk_impl(
     scores: &mut [f32],
     n: usize,
-    scale: f32,
-    kw: usize,
-    rel_h: &[f32],
-    rel_w: &[f32],
-    inv_sums: &mut [f32],
+    t: ScoreTerms<'_>,
+    maxes: &mut [f32],
+    sums: &mut [f32],
+    out: &mut [f32],
+    hd: usize,
 ) {
-    let kh = n / kw.max(1);
-    for (i, (row, inv)) in scores
+    let kw = t.kw.max(1);
+    let kh = n / kw;
+    for (i, (((row, m), l), o)) in scores
         .chunks_exact_mut(n)
-        .zip(inv_sums.iter_mut())
+        .zip(maxes.iter_mut())
+        .zip(sums.iter_mut())
+        .zip(out.chunks_exact_mut(hd))
         .enumerate()
     {
-        if rel_h.is_empty() {
-            row.iter_mut().for_each(|v| *v *= scale);
+        if t.rel_h.is_empty() {
+            row.iter_mut().for_each(|v| *v *= t.scale);
         } else {
-            let rh = &rel_h[i * kh..(i + 1) * kh];
-            let rw = &rel_w[i * kw..(i + 1) * kw];
+            let rh = &t.rel_h[i * kw + t.kh0..i * kw + t.kh0 + kh];
+            let rw = &t.rel_w[i * kw..(i + 1) * kw];
             for (seg, &a) in row.chunks_exact_mut(kw).zip(rh) {
                 for (v, &b) in seg.iter_mut().zip(rw) {
-                    *v = (*v * scale + a) + b;
+                    *v = (*v * t.scale + a) + b;
                 }
             }
         }
-        let max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
+        let chunk_max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
+        if chunk_max > *m {
+            // exp clamps its argument, so the first chunk (old max −∞) scales zeros.
+            let alpha = exp_f32(*m - chunk_max);
+            *l *= alpha;
+            o.iter_mut().for_each(|x| *x *= alpha);
+            *m = chunk_max;
+        }
+        let max = *m;
         for v in row.iter_mut() {
             *v = exp_f32(*v - max);
         }
-        *inv = 1.0 / lane_fold(row, 0.0, |a, v| a + v);
+        *l += lane_fold(row, 0.0, |a, v| a + v);
     }
 }
 
 simd_dispatch! {
-    /// Unnormalised softmax of the rows (`n` wide) of a score block with
-    /// SAM's decomposed relative positions: each score becomes
-    /// `exp(s·scale + rel_h[i, y] + rel_w[i, x] − max)` for key `(y, x)`
-    /// (`n = kh · kw`, keys row-major), and `1 / Σ` of row `i` goes to
-    /// `inv_sums[i]`. Empty `rel_h` means no relative positions.
-    pub(crate) fn rel_softmax => rel_softmax_impl(scores: &mut [f32], n: usize, scale: f32, kw: usize, rel_h: &[f32], rel_w: &[f32], inv_sums: &mut [f32])
-}
-
-#[inline(always)]
-fn rel_terms_impl(q: &[f32], hd: usize, table: &[f32], s: usize, out: &mut [f32]) {
-    out.fill(0.0);
-    for (d, &qd) in q.iter().enumerate().take(hd) {
-        let t = &table[d * s..(d + 1) * s];
-        for (o, &r) in out.iter_mut().zip(t) {
-            *o += qd * r;
-        }
-    }
-}
-
-simd_dispatch! {
-    /// `out[j] = Σ_d q[d] · table[d, j]` for a `hd × s` table: one query's
-    /// relative-position logits against one axis.
-    pub(crate) fn rel_terms => rel_terms_impl(q: &[f32], hd: usize, table: &[f32], s: usize, out: &mut [f32])
+    /// One key chunk of a streaming (online) softmax with SAM's decomposed
+    /// relative positions, for the rows (`n` keys wide) of a score block:
+    /// each score of key `(y, x)` becomes `s·scale + rel_h[i, kh0 + y] +
+    /// rel_w[i, x]` (see [`ScoreTerms`]), the
+    /// running row maximum and sum (`maxes`, `sums`) and the running
+    /// `rows × hd` output `out` are rescaled to the new maximum, and the
+    /// chunk turns into `exp(score − max)`, added into `sums`. The caller
+    /// then adds `chunk · v` into `out` and, after the last chunk, divides by `sums`.
+    pub(crate) fn rel_softmax_chunk => rel_softmax_chunk_impl(scores: &mut [f32], n: usize, t: ScoreTerms<'_>, maxes: &mut [f32], sums: &mut [f32], out: &mut [f32], hd: usize)
 }
 
 #[cfg(test)]

@@ -24,7 +24,7 @@ use std::cell::RefCell;
 use tog_nn::gemm::{matmul, MatRef, Threads};
 
 // PROFILE-BEGIN
-static PROF: [std::sync::atomic::AtomicU64; 12] = [const { std::sync::atomic::AtomicU64::new(0) }; 12];
+static PROF: [std::sync::atomic::AtomicU64; 16] = [const { std::sync::atomic::AtomicU64::new(0) }; 16];
 fn prof_on() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| std::env::var_os("TOG_SAM_PROFILE").is_some())
@@ -37,6 +37,15 @@ fn prof_add(i: usize, t: std::time::Instant) {
 /// Token rows per dense-layer task.
 const ROW_BLOCK: usize = 256;
 
+/// Queries per attention task at most (whole rows of the window or grid).
+const QUERY_BLOCK: usize = 256;
+
+/// Keys per chunk of the streaming softmax at most (whole key rows): the
+/// `QUERY_BLOCK × KEY_CHUNK` score tile (1 MiB) and the chunk's `Kᵀ` and `V`
+/// stay in a core's L2. ViT-L's global blocks (4096 keys) run 4 chunks; a
+/// 14 × 14 window runs as one plain softmax.
+const KEY_CHUNK: usize = 1024;
+
 /// Per-thread scratch of the row-block and attention tasks.
 #[derive(Default)]
 struct TaskScratch {
@@ -45,6 +54,7 @@ struct TaskScratch {
     c: Vec<f32>,
     d: Vec<f32>,
     e: Vec<f32>,
+    f: Vec<f32>,
 }
 
 thread_local! {
@@ -65,7 +75,7 @@ fn grow(v: &mut Vec<f32>, n: usize) -> &mut [f32] {
 }
 
 /// `get_rel_pos` for equal query and key sizes, laid out for
-/// [`fastmath::rel_terms`]: `t[(i·hd + d)·size + j] = table[i − j + size − 1, d]`.
+/// products with the queries: `t[(i·hd + d)·size + j] = table[i − j + size − 1, d]`.
 fn rel_table(size: usize, hd: usize, table: &Tensor) -> Result<Vec<f32>> {
     let t = table.flatten_all()?.to_vec1::<f32>()?;
     if t.len() != (2 * size - 1) * hd {
@@ -186,14 +196,40 @@ struct Block {
 /// Activations of one block, reused by the next.
 #[derive(Default)]
 struct Buffers {
-    /// `N × 3C`: q, k, v of every token, grid order.
+    /// q, k, v of every token without their biases, feature-major per row
+    /// block: block `i` is `3C × rows_i` for grid tokens `i·ROW_BLOCK..`.
     qkv: Vec<f32>,
-    /// Per (window, head): `Kᵀ` (`hd × ws²`) then `V` (`ws² × hd`), padding included.
-    kv: Vec<f32>,
-    /// `N × C`: attention output, window order.
+    /// Per (window, head): `Q` (`ws² × hd`), `Kᵀ` (`hd × ws²`), `V` (`ws² × hd`),
+    /// biases added, padding included.
+    qkv_win: Vec<f32>,
+    /// `N × C`: attention output, window order, token-major.
     att: Vec<f32>,
-    /// `N × C`: projected attention output, window order.
+    /// Projected attention output without its bias, window order,
+    /// feature-major per row block (as `qkv`).
     proj: Vec<f32>,
+}
+
+/// Element `(f, t)` of a feature-major-per-row-block buffer of `n` tokens
+/// and `f_dim` features (see [`Buffers::qkv`]).
+#[inline(always)]
+fn blocked_index(f: usize, t: usize, n: usize, f_dim: usize) -> usize {
+    let (blk, r) = (t / ROW_BLOCK, t % ROW_BLOCK);
+    let rows = ROW_BLOCK.min(n - blk * ROW_BLOCK);
+    blk * ROW_BLOCK * f_dim + f * rows + r
+}
+
+/// `x[r, j] += yt[j, r] + bias[j]` for the `rows × c` rows of `x`, `yt` `c × rows`.
+fn add_transposed(x: &mut [f32], yt: &[f32], bias: Option<&[f32]>, rows: usize, c: usize) {
+    const J: usize = 16;
+    for j0 in (0..c).step_by(J) {
+        let j1 = (j0 + J).min(c);
+        for (r, xr) in x.chunks_exact_mut(c).enumerate().take(rows) {
+            for j in j0..j1 {
+                let b = bias.map_or(0.0, |b| b[j]);
+                xr[j] += yt[j * rows + r] + b;
+            }
+        }
+    }
 }
 
 impl Block {
@@ -217,10 +253,10 @@ impl Block {
         let (nh, hd) = (a.heads, c / a.heads);
         let win = Windows::new(g, self.window);
         let (ws, np) = (win.ws, win.ws * win.ws);
-
         let base = if self.window == 0 { 6 } else { 0 };
         let mut tp = std::time::Instant::now();
-        // qkv = norm1(x) · W_qkv + b, row blocks.
+
+        // qkvᵀ = W_qkv · norm1(x)ᵀ per row block (biases added when packing).
         let qkv = grow(&mut bufs.qkv, n * 3 * c);
         qkv.par_chunks_mut(ROW_BLOCK * 3 * c)
             .zip(x.par_chunks(ROW_BLOCK * c))
@@ -230,51 +266,120 @@ impl Block {
                     let t = grow(&mut s.a, src.len());
                     t.copy_from_slice(src);
                     self.norm1.normalize_rows(t)?;
-                    a.qkv.rows_into(t, rows, dst, 3 * c, true)
+                    a.qkv.rows_t_into(t, rows, dst)
                 })
             })?;
         let qkv = &bufs.qkv[..n * 3 * c];
+        if prof_on() {
+            prof_add(base, tp);
+            tp = std::time::Instant::now();
+        }
 
-        if prof_on() { prof_add(base + 0, tp); tp = std::time::Instant::now(); }
-        // Kᵀ and V of every (window, head); padded keys are a zero token's k, v (the biases).
+        // Q, Kᵀ, V of every (window, head), biases added; padded tokens are a
+        // zero token's q, k, v (the biases). With relative positions also
+        // rel_h, rel_w (`ws² × ws` each) of every query position.
         let bias = a.qkv.bias();
-        let kv = grow(&mut bufs.kv, win.count() * nh * 2 * np * hd);
-        kv.par_chunks_mut(2 * np * hd)
+        let rel_len = if a.rel.is_some() { 2 * np * ws } else { 0 };
+        let per = 3 * np * hd + rel_len;
+        let packed = grow(&mut bufs.qkv_win, win.count() * nh * per);
+        packed
+            .par_chunks_mut(per)
             .enumerate()
-            .for_each(|(wh, dst)| {
+            .try_for_each(|(wh, dst)| {
                 let (w, h) = (wh / nh, wh % nh);
-                let (kt, v) = dst.split_at_mut(np * hd);
-                for y in 0..ws {
-                    for xx in 0..ws {
-                        let p = y * ws + xx;
-                        let (ko, vo) = (c + h * hd, 2 * c + h * hd);
-                        let (k, vv): (&[f32], &[f32]) = match win.token(w, y, xx) {
-                            Some(t) => (
-                                &qkv[t * 3 * c + ko..t * 3 * c + ko + hd],
-                                &qkv[t * 3 * c + vo..t * 3 * c + vo + hd],
-                            ),
-                            None => match bias {
-                                Some(b) => (&b[ko..ko + hd], &b[vo..vo + hd]),
-                                None => (&[], &[]),
-                            },
-                        };
-                        if k.is_empty() {
-                            (0..hd).for_each(|d| kt[d * np + p] = 0.0);
-                            v[p * hd..(p + 1) * hd].fill(0.0);
-                        } else {
-                            for (d, &kd) in k.iter().enumerate() {
-                                kt[d * np + p] = kd;
+                let (q, rest) = dst.split_at_mut(np * hd);
+                let (kt, rest) = rest.split_at_mut(np * hd);
+                let (v, rel) = rest.split_at_mut(np * hd);
+                let (vh, vw) = win.valid(w);
+                for d in 0..hd {
+                    let f = [h * hd + d, c + h * hd + d, 2 * c + h * hd + d];
+                    let bq = bias.map_or(0.0, |b| b[f[0]]);
+                    let bk = bias.map_or(0.0, |b| b[f[1]]);
+                    let bv = bias.map_or(0.0, |b| b[f[2]]);
+                    for y in 0..ws {
+                        let p0 = y * ws;
+                        let valid = if y < vh { vw } else { 0 };
+                        if valid > 0 {
+                            let t0 = win.token(w, y, 0).unwrap_or(0);
+                            let (blk, r) = (t0 / ROW_BLOCK, t0 % ROW_BLOCK);
+                            if r + valid <= ROW_BLOCK {
+                                let rows = ROW_BLOCK.min(n - blk * ROW_BLOCK);
+                                let at = |fi: usize| {
+                                    let o = blk * ROW_BLOCK * 3 * c + fi * rows + r;
+                                    &qkv[o..o + valid]
+                                };
+                                for (xx, &val) in at(f[0]).iter().enumerate() {
+                                    q[(p0 + xx) * hd + d] = val + bq;
+                                }
+                                for (o, &val) in kt[d * np + p0..d * np + p0 + valid]
+                                    .iter_mut()
+                                    .zip(at(f[1]))
+                                {
+                                    *o = val + bk;
+                                }
+                                for (xx, &val) in at(f[2]).iter().enumerate() {
+                                    v[(p0 + xx) * hd + d] = val + bv;
+                                }
+                            } else {
+                                for xx in 0..valid {
+                                    let t = t0 + xx;
+                                    let p = p0 + xx;
+                                    q[p * hd + d] = qkv[blocked_index(f[0], t, n, 3 * c)] + bq;
+                                    kt[d * np + p] = qkv[blocked_index(f[1], t, n, 3 * c)] + bk;
+                                    v[p * hd + d] = qkv[blocked_index(f[2], t, n, 3 * c)] + bv;
+                                }
                             }
-                            v[p * hd..(p + 1) * hd].copy_from_slice(vv);
+                        }
+                        for p in p0 + valid..p0 + ws {
+                            q[p * hd + d] = bq;
+                            kt[d * np + p] = bk;
+                            v[p * hd + d] = bv;
                         }
                     }
                 }
-            });
-        let kv = &bufs.kv[..win.count() * nh * 2 * np * hd];
+                if let Some((th, tw)) = &a.rel {
+                    let (rh, rw) = rel.split_at_mut(np * ws);
+                    // Queries of one grid row share R_h's rows, those of one column R_w's.
+                    for y in 0..ws {
+                        matmul(
+                            &mut rh[y * ws * ws..],
+                            ws,
+                            false,
+                            MatRef::row_major(&q[y * ws * hd..], ws, hd),
+                            MatRef::row_major(&th[y * hd * ws..], hd, ws),
+                            Threads::Single,
+                        )?;
+                    }
+                    for xx in 0..ws {
+                        matmul(
+                            &mut rw[xx * ws..],
+                            ws * ws,
+                            false,
+                            MatRef {
+                                data: &q[xx * hd..],
+                                rows: ws,
+                                cols: hd,
+                                row_stride: ws * hd,
+                                col_stride: 1,
+                            },
+                            MatRef::row_major(&tw[xx * hd * ws..], hd, ws),
+                            Threads::Single,
+                        )?;
+                    }
+                }
+                Ok::<(), candle_core::Error>(())
+            })?;
+        let packed = &bufs.qkv_win[..win.count() * nh * per];
+        if prof_on() {
+            prof_add(base + 1, tp);
+            tp = std::time::Instant::now();
+        }
 
-        if prof_on() { prof_add(base + 1, tp); tp = std::time::Instant::now(); }
-        // Attention tasks: (window, band of its query rows), all heads; output in window order.
-        let band = (64 / ws).max(1).min(ws);
+        // Attention tasks: (window, band of at most QUERY_BLOCK queries), all
+        // heads; output in window order. Keys stream in chunks of whole key
+        // rows, at most KEY_CHUNK keys (online softmax; one chunk in windows).
+        let band = (QUERY_BLOCK / ws).clamp(1, ws);
+        let kc_rows = (KEY_CHUNK / ws).clamp(1, ws);
         let att = grow(&mut bufs.att, n * c);
         let mut tasks: Vec<(usize, usize, usize, &mut [f32])> = Vec::new();
         let mut rest = &mut att[..];
@@ -294,101 +399,151 @@ impl Block {
                 let (_, vw) = win.valid(w);
                 let m = rows * vw;
                 let q = grow(&mut s.a, m * hd);
-                let scores = grow(&mut s.b, m * np);
+                let scores = grow(&mut s.b, m * kc_rows * ws);
                 let (rh, rw) = if a.rel.is_some() {
                     (grow(&mut s.c, m * ws), grow(&mut s.d, m * ws))
                 } else {
                     (&mut s.c[..0], &mut s.d[..0])
                 };
-                let inv = grow(&mut s.e, m);
+                let o = grow(&mut s.e, m * hd);
+                let stats = grow(&mut s.f, 2 * m);
                 for h in 0..nh {
+                    let tq = std::time::Instant::now();
+                    let wh = &packed[(w * nh + h) * per..(w * nh + h + 1) * per];
+                    let (qp, rest) = wh.split_at(np * hd);
+                    let (kt, rest) = rest.split_at(np * hd);
+                    let v = &rest[..np * hd];
                     for (i, qi) in q.chunks_exact_mut(hd).enumerate() {
-                        let (y, xx) = (y0 + i / vw, i % vw);
-                        let t = win.token(w, y, xx).unwrap_or(0);
-                        qi.copy_from_slice(&qkv[t * 3 * c + h * hd..t * 3 * c + (h + 1) * hd]);
+                        let p = (y0 + i / vw) * ws + i % vw;
+                        qi.copy_from_slice(&qp[p * hd..(p + 1) * hd]);
                     }
-                    let kvh = &kv[(w * nh + h) * 2 * np * hd..(w * nh + h + 1) * 2 * np * hd];
-                    let (kt, v) = kvh.split_at(np * hd);
-                    matmul(
-                        scores,
-                        np,
-                        false,
-                        MatRef::row_major(q, m, hd),
-                        MatRef::row_major(kt, hd, np),
-                        Threads::Single,
-                    )?;
-                    if let Some((th, tw)) = &a.rel {
+                    if a.rel.is_some() {
+                        let (prh, prw) = wh[3 * np * hd..].split_at(np * ws);
                         for i in 0..m {
-                            let (y, xx) = (y0 + i / vw, i % vw);
-                            let qi = &q[i * hd..(i + 1) * hd];
-                            fastmath::rel_terms(
-                                qi,
-                                hd,
-                                &th[y * hd * ws..(y + 1) * hd * ws],
-                                ws,
-                                &mut rh[i * ws..(i + 1) * ws],
-                            );
-                            fastmath::rel_terms(
-                                qi,
-                                hd,
-                                &tw[xx * hd * ws..(xx + 1) * hd * ws],
-                                ws,
-                                &mut rw[i * ws..(i + 1) * ws],
-                            );
+                            let p = (y0 + i / vw) * ws + i % vw;
+                            rh[i * ws..(i + 1) * ws].copy_from_slice(&prh[p * ws..(p + 1) * ws]);
+                            rw[i * ws..(i + 1) * ws].copy_from_slice(&prw[p * ws..(p + 1) * ws]);
                         }
                     }
-                    fastmath::rel_softmax(scores, np, a.scale, ws, rh, rw, inv);
-                    let o = &mut dst[h * hd..];
-                    matmul(
-                        o,
-                        c,
-                        false,
-                        MatRef::row_major(scores, m, np),
-                        MatRef::row_major(v, np, hd),
-                        Threads::Single,
-                    )?;
-                    for (i, &z) in inv.iter().enumerate() {
-                        o[i * c..i * c + hd].iter_mut().for_each(|v| *v *= z);
+                    if prof_on() && ws > 32 {
+                        prof_add(13, tq);
+                    }
+                    let (maxes, sums) = stats.split_at_mut(m);
+                    maxes.fill(f32::NEG_INFINITY);
+                    sums.fill(0.0);
+                    o.fill(0.0);
+                    let mut ky = 0;
+                    while ky < ws {
+                        let kr = kc_rows.min(ws - ky);
+                        let (k0, nk) = (ky * ws, kr * ws);
+                        let tile = &mut scores[..m * nk];
+                        let tq = std::time::Instant::now();
+                        matmul(
+                            tile,
+                            nk,
+                            false,
+                            MatRef::row_major(q, m, hd),
+                            MatRef {
+                                data: &kt[k0..],
+                                rows: hd,
+                                cols: nk,
+                                row_stride: np,
+                                col_stride: 1,
+                            },
+                            Threads::Single,
+                        )?;
+                        if prof_on() && ws > 32 {
+                            prof_add(12, tq);
+                        }
+                        let tq = std::time::Instant::now();
+                        let terms = fastmath::ScoreTerms {
+                            scale: a.scale,
+                            rel_h: rh,
+                            rel_w: rw,
+                            kw: ws,
+                            kh0: ky,
+                        };
+                        fastmath::rel_softmax_chunk(tile, nk, terms, maxes, sums, o, hd);
+                        if prof_on() && ws > 32 {
+                            prof_add(14, tq);
+                        }
+                        let tq = std::time::Instant::now();
+                        matmul(
+                            o,
+                            hd,
+                            true,
+                            MatRef::row_major(tile, m, nk),
+                            MatRef::row_major(&v[k0 * hd..(k0 + nk) * hd], nk, hd),
+                            Threads::Single,
+                        )?;
+                        if prof_on() && ws > 32 {
+                            prof_add(15, tq);
+                        }
+                        ky += kr;
+                    }
+                    for ((d, orow), &l) in dst
+                        .chunks_exact_mut(c)
+                        .zip(o.chunks_exact(hd))
+                        .zip(sums.iter())
+                    {
+                        let z = 1.0 / l;
+                        for (dv, &ov) in d[h * hd..(h + 1) * hd].iter_mut().zip(orow) {
+                            *dv = ov * z;
+                        }
                     }
                 }
                 Ok::<(), candle_core::Error>(())
             })
         })?;
         let att = &bufs.att[..n * c];
+        if prof_on() {
+            prof_add(base + 2, tp);
+            tp = std::time::Instant::now();
+        }
 
-        if prof_on() { prof_add(base + 2, tp); tp = std::time::Instant::now(); }
-        // x += proj(att) + b, the projection in window order, added back in grid order.
-        let proj = grow(&mut bufs.proj, n * c);
-        proj.par_chunks_mut(ROW_BLOCK * c)
-            .zip(att.par_chunks(ROW_BLOCK * c))
-            .try_for_each(|(dst, src)| a.proj.rows_into(src, src.len() / c, dst, c, false))?;
-        let proj = &bufs.proj[..n * c];
+        // x += proj(att) + b: the product feature-major per row block of the
+        // window order, added back in grid order (fused when the orders agree).
         let pb = a.proj.bias();
-        let order = if self.window == 0 {
-            None
+        if self.window == 0 {
+            x.par_chunks_mut(ROW_BLOCK * c)
+                .zip(att.par_chunks(ROW_BLOCK * c))
+                .try_for_each(|(xs, src)| {
+                    with_scratch(|s| {
+                        let rows = src.len() / c;
+                        let yt = grow(&mut s.a, src.len());
+                        a.proj.rows_t_into(src, rows, yt)?;
+                        add_transposed(xs, yt, pb, rows, c);
+                        Ok::<(), candle_core::Error>(())
+                    })
+                })?;
         } else {
-            Some(win.order())
-        };
-        x.par_chunks_mut(ROW_BLOCK * c)
-            .enumerate()
-            .for_each(|(blk, xs)| {
-                for (r, xr) in xs.chunks_exact_mut(c).enumerate() {
-                    let t = blk * ROW_BLOCK + r;
-                    let src = order.as_ref().map_or(t, |o| o[t]);
-                    let yr = &proj[src * c..(src + 1) * c];
-                    match pb {
-                        Some(b) => {
-                            for ((xv, &yv), &bv) in xr.iter_mut().zip(yr).zip(b) {
-                                *xv += yv + bv;
-                            }
+            let proj = grow(&mut bufs.proj, n * c);
+            proj.par_chunks_mut(ROW_BLOCK * c)
+                .zip(att.par_chunks(ROW_BLOCK * c))
+                .try_for_each(|(dst, src)| a.proj.rows_t_into(src, src.len() / c, dst))?;
+            let proj = &bufs.proj[..n * c];
+            let order = win.order();
+            x.par_chunks_mut(ROW_BLOCK * c)
+                .enumerate()
+                .for_each(|(blk, xs)| {
+                    for (r, xr) in xs.chunks_exact_mut(c).enumerate() {
+                        let o = order[blk * ROW_BLOCK + r];
+                        let (pblk, pr) = (o / ROW_BLOCK, o % ROW_BLOCK);
+                        let prow = ROW_BLOCK.min(n - pblk * ROW_BLOCK);
+                        let tile = &proj[pblk * ROW_BLOCK * c..];
+                        for (j, xv) in xr.iter_mut().enumerate() {
+                            *xv += tile[j * prow + pr] + pb.map_or(0.0, |b| b[j]);
                         }
-                        None => xr.iter_mut().zip(yr).for_each(|(xv, &yv)| *xv += yv),
                     }
-                }
-            });
+                });
+        }
+        if prof_on() {
+            prof_add(base + 3, tp);
+            tp = std::time::Instant::now();
+        }
 
-        if prof_on() { prof_add(base + 3, tp); tp = std::time::Instant::now(); }
-        // x += lin2(gelu(lin1(norm2(x)))), all within each row block.
+        // x += lin2(gelu(lin1(norm2(x)))), all within each row block, the
+        // hidden activation feature-major.
         let hidden = self.lin1.out_dim();
         x.par_chunks_mut(ROW_BLOCK * c).try_for_each(|xs| {
             with_scratch(|s| {
@@ -396,25 +551,24 @@ impl Block {
                 let t = grow(&mut s.a, xs.len());
                 t.copy_from_slice(xs);
                 self.norm2.normalize_rows(t)?;
-                let hbuf = grow(&mut s.b, rows * hidden);
-                self.lin1.rows_into(t, rows, hbuf, hidden, true)?;
-                fastmath::gelu_erf_in_place(hbuf);
-                let y = grow(&mut s.c, xs.len());
-                self.lin2.rows_into(hbuf, rows, y, c, false)?;
-                match self.lin2.bias() {
-                    Some(b) => {
-                        for (xr, yr) in xs.chunks_exact_mut(c).zip(y.chunks_exact(c)) {
-                            for ((xv, &yv), &bv) in xr.iter_mut().zip(yr).zip(b) {
-                                *xv += yv + bv;
-                            }
-                        }
-                    }
-                    None => xs.iter_mut().zip(y.iter()).for_each(|(xv, &yv)| *xv += yv),
+                let ht = grow(&mut s.b, rows * hidden);
+                self.lin1.rows_t_into(t, rows, ht)?;
+                match self.lin1.bias() {
+                    Some(b) => ht
+                        .chunks_exact_mut(rows)
+                        .zip(b)
+                        .for_each(|(r, &bj)| fastmath::bias_gelu_in_place(r, bj)),
+                    None => fastmath::gelu_erf_in_place(ht),
                 }
+                let yt = grow(&mut s.c, xs.len());
+                self.lin2.t_t_into(ht, rows, yt)?;
+                add_transposed(xs, yt, self.lin2.bias(), rows, c);
                 Ok::<(), candle_core::Error>(())
             })
         })?;
-        if prof_on() { prof_add(base + 4, tp); }
+        if prof_on() {
+            prof_add(base + 4, tp);
+        }
         Ok(())
     }
 }
@@ -520,6 +674,8 @@ impl ImageEncoderViT {
                 let v: Vec<String> = names.iter().enumerate().map(|(i, nme)| format!("{nme} {:.3}", PROF[k + i].swap(0, std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9)).collect();
                 eprintln!("profile {kind}: {}", v.join(", "));
             }
+            let v: Vec<String> = ["qk", "relcopy", "softmax", "pv"].iter().enumerate().map(|(i, nme)| format!("{nme} {:.3}", PROF[12 + i].swap(0, std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9)).collect();
+            eprintln!("profile global attention (thread-seconds): {}", v.join(", "));
         }
         let tneck = std::time::Instant::now();
         let x = self.neck1.forward_channels_last(&self.neck0.forward(&x)?)?;
