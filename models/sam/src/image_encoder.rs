@@ -23,17 +23,6 @@ use rayon::prelude::*;
 use std::cell::RefCell;
 use tog_nn::gemm::{matmul, MatRef, Threads};
 
-// PROFILE-BEGIN
-static PROF: [std::sync::atomic::AtomicU64; 16] = [const { std::sync::atomic::AtomicU64::new(0) }; 16];
-fn prof_on() -> bool {
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| std::env::var_os("TOG_SAM_PROFILE").is_some())
-}
-fn prof_add(i: usize, t: std::time::Instant) {
-    PROF[i].fetch_add(t.elapsed().as_nanos() as u64, std::sync::atomic::Ordering::Relaxed);
-}
-// PROFILE-END
-
 /// Token rows per dense-layer task.
 const ROW_BLOCK: usize = 256;
 
@@ -253,8 +242,6 @@ impl Block {
         let (nh, hd) = (a.heads, c / a.heads);
         let win = Windows::new(g, self.window);
         let (ws, np) = (win.ws, win.ws * win.ws);
-        let base = if self.window == 0 { 6 } else { 0 };
-        let mut tp = std::time::Instant::now();
 
         // qkvᵀ = W_qkv · norm1(x)ᵀ per row block (biases added when packing).
         let qkv = grow(&mut bufs.qkv, n * 3 * c);
@@ -270,10 +257,6 @@ impl Block {
                 })
             })?;
         let qkv = &bufs.qkv[..n * 3 * c];
-        if prof_on() {
-            prof_add(base, tp);
-            tp = std::time::Instant::now();
-        }
 
         // Q, Kᵀ, V of every (window, head), biases added; padded tokens are a
         // zero token's q, k, v (the biases). With relative positions also
@@ -291,12 +274,17 @@ impl Block {
                 let (kt, rest) = rest.split_at_mut(np * hd);
                 let (v, rel) = rest.split_at_mut(np * hd);
                 let (vh, vw) = win.valid(w);
-                for d in 0..hd {
-                    let f = [h * hd + d, c + h * hd + d, 2 * c + h * hd + d];
-                    let bq = bias.map_or(0.0, |b| b[f[0]]);
-                    let bk = bias.map_or(0.0, |b| b[f[1]]);
-                    let bv = bias.map_or(0.0, |b| b[f[2]]);
-                    for y in 0..ws {
+                // 16 features at a time, so the rows of Q and V being written
+                // (one cache line per token) stay in L1.
+                for (d0, y) in (0..hd)
+                    .step_by(16)
+                    .flat_map(|d0| (0..ws).map(move |y| (d0, y)))
+                {
+                    for d in d0..(d0 + 16).min(hd) {
+                        let f = [h * hd + d, c + h * hd + d, 2 * c + h * hd + d];
+                        let bq = bias.map_or(0.0, |b| b[f[0]]);
+                        let bk = bias.map_or(0.0, |b| b[f[1]]);
+                        let bv = bias.map_or(0.0, |b| b[f[2]]);
                         let p0 = y * ws;
                         let valid = if y < vh { vw } else { 0 };
                         if valid > 0 {
@@ -370,10 +358,6 @@ impl Block {
                 Ok::<(), candle_core::Error>(())
             })?;
         let packed = &bufs.qkv_win[..win.count() * nh * per];
-        if prof_on() {
-            prof_add(base + 1, tp);
-            tp = std::time::Instant::now();
-        }
 
         // Attention tasks: (window, band of at most QUERY_BLOCK queries), all
         // heads; output in window order. Keys stream in chunks of whole key
@@ -408,7 +392,6 @@ impl Block {
                 let o = grow(&mut s.e, m * hd);
                 let stats = grow(&mut s.f, 2 * m);
                 for h in 0..nh {
-                    let tq = std::time::Instant::now();
                     let wh = &packed[(w * nh + h) * per..(w * nh + h + 1) * per];
                     let (qp, rest) = wh.split_at(np * hd);
                     let (kt, rest) = rest.split_at(np * hd);
@@ -425,9 +408,6 @@ impl Block {
                             rw[i * ws..(i + 1) * ws].copy_from_slice(&prw[p * ws..(p + 1) * ws]);
                         }
                     }
-                    if prof_on() && ws > 32 {
-                        prof_add(13, tq);
-                    }
                     let (maxes, sums) = stats.split_at_mut(m);
                     maxes.fill(f32::NEG_INFINITY);
                     sums.fill(0.0);
@@ -437,7 +417,6 @@ impl Block {
                         let kr = kc_rows.min(ws - ky);
                         let (k0, nk) = (ky * ws, kr * ws);
                         let tile = &mut scores[..m * nk];
-                        let tq = std::time::Instant::now();
                         matmul(
                             tile,
                             nk,
@@ -452,10 +431,6 @@ impl Block {
                             },
                             Threads::Single,
                         )?;
-                        if prof_on() && ws > 32 {
-                            prof_add(12, tq);
-                        }
-                        let tq = std::time::Instant::now();
                         let terms = fastmath::ScoreTerms {
                             scale: a.scale,
                             rel_h: rh,
@@ -464,10 +439,6 @@ impl Block {
                             kh0: ky,
                         };
                         fastmath::rel_softmax_chunk(tile, nk, terms, maxes, sums, o, hd);
-                        if prof_on() && ws > 32 {
-                            prof_add(14, tq);
-                        }
-                        let tq = std::time::Instant::now();
                         matmul(
                             o,
                             hd,
@@ -476,9 +447,6 @@ impl Block {
                             MatRef::row_major(&v[k0 * hd..(k0 + nk) * hd], nk, hd),
                             Threads::Single,
                         )?;
-                        if prof_on() && ws > 32 {
-                            prof_add(15, tq);
-                        }
                         ky += kr;
                     }
                     for ((d, orow), &l) in dst
@@ -496,10 +464,6 @@ impl Block {
             })
         })?;
         let att = &bufs.att[..n * c];
-        if prof_on() {
-            prof_add(base + 2, tp);
-            tp = std::time::Instant::now();
-        }
 
         // x += proj(att) + b: the product feature-major per row block of the
         // window order, added back in grid order (fused when the orders agree).
@@ -537,10 +501,6 @@ impl Block {
                     }
                 });
         }
-        if prof_on() {
-            prof_add(base + 3, tp);
-            tp = std::time::Instant::now();
-        }
 
         // x += lin2(gelu(lin1(norm2(x)))), all within each row block, the
         // hidden activation feature-major.
@@ -566,9 +526,6 @@ impl Block {
                 Ok::<(), candle_core::Error>(())
             })
         })?;
-        if prof_on() {
-            prof_add(base + 4, tp);
-        }
         Ok(())
     }
 }
@@ -652,14 +609,12 @@ impl ImageEncoderViT {
                 self.cfg.in_chans
             );
         }
-        let tpe = std::time::Instant::now();
         let mut x = self.patch_embed.forward(x)?;
         if let Some(p) = &self.pos_embed {
             x = x.broadcast_add(p)?;
         }
         let (b, g, _, ch) = x.dims4()?;
         let mut tokens = x.flatten_all()?.to_vec1::<f32>()?;
-        if prof_on() { eprintln!("profile patch_embed {:.3}", tpe.elapsed().as_secs_f64()); }
         let mut bufs = Buffers::default();
         for img in tokens.chunks_exact_mut(g * g * ch) {
             for blk in &self.blocks {
@@ -668,23 +623,11 @@ impl ImageEncoderViT {
         }
         drop(bufs);
         let x = Tensor::from_vec(tokens, (b, g, g, ch), x.device())?;
-        if prof_on() {
-            let names = ["qkv", "kvpack", "attn", "proj", "mlp"];
-            for (k, kind) in [(0, "windowed"), (6, "global")] {
-                let v: Vec<String> = names.iter().enumerate().map(|(i, nme)| format!("{nme} {:.3}", PROF[k + i].swap(0, std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9)).collect();
-                eprintln!("profile {kind}: {}", v.join(", "));
-            }
-            let v: Vec<String> = ["qk", "relcopy", "softmax", "pv"].iter().enumerate().map(|(i, nme)| format!("{nme} {:.3}", PROF[12 + i].swap(0, std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9)).collect();
-            eprintln!("profile global attention (thread-seconds): {}", v.join(", "));
-        }
-        let tneck = std::time::Instant::now();
         let x = self.neck1.forward_channels_last(&self.neck0.forward(&x)?)?;
         let x = x.permute((0, 3, 1, 2))?.contiguous()?.apply(&self.neck2)?;
         let x = self
             .neck3
             .forward_channels_last(&x.permute((0, 2, 3, 1))?.contiguous()?)?;
-        let out = x.permute((0, 3, 1, 2))?.contiguous();
-        if prof_on() { eprintln!("profile neck {:.3}", tneck.elapsed().as_secs_f64()); }
-        out
+        x.permute((0, 3, 1, 2))?.contiguous()
     }
 }
