@@ -228,3 +228,75 @@ impl Lin {
         })
     }
 }
+
+/// `nn.Linear` on plain row-major buffers, multiplied on the calling
+/// thread: the encoder splits its token rows over rayon itself and runs one
+/// single-threaded product per row block (see `image_encoder`). The weight
+/// is kept in PyTorch's `out × in` layout, which makes the transposed
+/// product `W · xᵀ` (`out × rows`, what [`Dense::rows_t_into`] computes) the
+/// direct one; `gemm` runs it 10–15% faster than `x · Wᵀ` on AVX-512.
+#[derive(Debug, Clone)]
+pub(crate) struct Dense {
+    w: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    in_dim: usize,
+    out_dim: usize,
+}
+
+impl Dense {
+    /// Loads `weight` (`out × in`) and, when `bias`, `bias` (`out`).
+    pub(crate) fn new(in_dim: usize, out_dim: usize, bias: bool, vb: VarBuilder) -> Result<Self> {
+        let w = vb.get((out_dim, in_dim), "weight")?;
+        let bias = if bias {
+            Some(vb.get(out_dim, "bias")?.to_vec1::<f32>()?)
+        } else {
+            None
+        };
+        Ok(Dense {
+            w: w.flatten_all()?.to_vec1::<f32>()?,
+            bias,
+            in_dim,
+            out_dim,
+        })
+    }
+
+    /// Output width.
+    pub(crate) fn out_dim(&self) -> usize {
+        self.out_dim
+    }
+
+    /// The bias, if any.
+    pub(crate) fn bias(&self) -> Option<&[f32]> {
+        self.bias.as_deref()
+    }
+
+    fn weight(&self) -> tog_nn::gemm::MatRef<'_> {
+        tog_nn::gemm::MatRef::row_major(&self.w, self.out_dim, self.in_dim)
+    }
+
+    /// `out = W · xᵀ` (no bias), `out_dim × rows` row-major, for the `rows`
+    /// rows of `x` (`rows × in_dim`, token-major). On the calling thread.
+    pub(crate) fn rows_t_into(&self, x: &[f32], rows: usize, out: &mut [f32]) -> Result<()> {
+        tog_nn::gemm::matmul(
+            out,
+            rows,
+            false,
+            self.weight(),
+            tog_nn::gemm::MatRef::row_major(x, rows, self.in_dim).t(),
+            tog_nn::gemm::Threads::Single,
+        )
+    }
+
+    /// `out = W · xt` (no bias), `out_dim × cols` row-major, for `xt`
+    /// (`in_dim × cols`, feature-major). On the calling thread.
+    pub(crate) fn t_t_into(&self, xt: &[f32], cols: usize, out: &mut [f32]) -> Result<()> {
+        tog_nn::gemm::matmul(
+            out,
+            cols,
+            false,
+            self.weight(),
+            tog_nn::gemm::MatRef::row_major(xt, self.in_dim, cols),
+            tog_nn::gemm::Threads::Single,
+        )
+    }
+}
