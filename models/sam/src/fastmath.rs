@@ -3,6 +3,7 @@
 //! at run time (`tog_nn::simd_dispatch!`). No fused multiply-adds are formed,
 //! so every instruction set gives the same bits.
 
+use tog_nn::fastmath::lane_fold;
 use tog_nn::simd_dispatch;
 
 /// `e^x` for f32 without branches or float→int casts (so loops over slices
@@ -132,23 +133,6 @@ simd_dispatch! {
     /// `x`, in place: for each column, `e^(v − max) / Σ` over the block's rows.
     /// Vectorises along the columns where a softmax over few elements would not.
     pub(crate) fn softmax_cols => softmax_cols_impl(x: &mut [f32], t: usize, n: usize)
-}
-
-/// `fold` of `x` into 16 interleaved lanes (element `i` into lane `i mod 16`)
-/// so the loop vectorises; the lanes are combined with the same `f`.
-#[inline(always)]
-fn lane_fold(x: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
-    let mut acc = [init; 16];
-    let mut chunks = x.chunks_exact(16);
-    for ch in &mut chunks {
-        for (a, &v) in acc.iter_mut().zip(ch) {
-            *a = f(*a, v);
-        }
-    }
-    for (a, &v) in acc.iter_mut().zip(chunks.remainder()) {
-        *a = f(*a, v);
-    }
-    acc.iter().fold(init, |a, &v| f(a, v))
 }
 
 /// What turns a raw score block `q·kᵀ` into attention logits: the scale and
