@@ -209,6 +209,73 @@ simd_dispatch! {
     pub(crate) fn rel_softmax_chunk => rel_softmax_chunk_impl(scores: &mut [f32], n: usize, t: ScoreTerms<'_>, maxes: &mut [f32], sums: &mut [f32], out: &mut [f32], hd: usize)
 }
 
+/// One row of full-resolution logits against the mask threshold `t` and the
+/// two stability cuts `hi ≥ t ≥ lo`: sets bit `x % 64` of `words[x / 64]`
+/// where `row[x] > t` (the other bits of those words are cleared) and
+/// returns the number of values `> hi` and `> lo` (NaN is above nothing).
+/// `words` must hold `row.len().div_ceil(64)` words.
+pub(crate) fn threshold_row(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]) -> (u64, u64) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { threshold_row_avx2(row, t, hi, lo, words) };
+    }
+    threshold_row_scalar(row, t, hi, lo, words)
+}
+
+fn threshold_row_scalar(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]) -> (u64, u64) {
+    let (mut above_hi, mut above_lo) = (0u64, 0u64);
+    for (word, px) in words.iter_mut().zip(row.chunks(64)) {
+        let (mut w, mut h, mut l) = (0u64, 0u64, 0u64);
+        for (i, &v) in px.iter().enumerate() {
+            w |= u64::from(v > t) << i;
+            h |= u64::from(v > hi) << i;
+            l |= u64::from(v > lo) << i;
+        }
+        *word = w;
+        above_hi += u64::from(h.count_ones());
+        above_lo += u64::from(l.count_ones());
+    }
+    (above_hi, above_lo)
+}
+
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn threshold_row_avx2(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]) -> (u64, u64) {
+    use std::arch::x86_64::*;
+    let full = row.len() / 64;
+    let (vt, vh, vl) = (_mm256_set1_ps(t), _mm256_set1_ps(hi), _mm256_set1_ps(lo));
+    let (mut above_hi, mut above_lo) = (0u64, 0u64);
+    for (c, word) in words.iter_mut().enumerate().take(full) {
+        let px = &row[c * 64..c * 64 + 64];
+        let (mut w, mut h, mut l) = (0u64, 0u64, 0u64);
+        for k in 0..8 {
+            // SAFETY: `px` holds 64 floats, so lanes 8k..8k+8 are in bounds.
+            let v = unsafe { _mm256_loadu_ps(px.as_ptr().add(8 * k)) };
+            // Ordered, non-signalling `>`: false for NaN, as Rust's `>`.
+            let mt = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(v, vt)) as u32 as u64;
+            let mh = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(v, vh)) as u32 as u64;
+            let ml = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(v, vl)) as u32 as u64;
+            w |= mt << (8 * k);
+            h |= mh << (8 * k);
+            l |= ml << (8 * k);
+        }
+        *word = w;
+        above_hi += u64::from(h.count_ones());
+        above_lo += u64::from(l.count_ones());
+    }
+    let (rh, rl) = threshold_row_scalar(
+        &row[full * 64..],
+        t,
+        hi,
+        lo,
+        words.get_mut(full..).unwrap_or(&mut []),
+    );
+    (above_hi + rh, above_lo + rl)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -232,6 +299,33 @@ mod tests {
 
     fn grid() -> Vec<f32> {
         (-4000..=4000).map(|i| i as f32 * 0.0025).collect()
+    }
+
+    #[test]
+    fn threshold_row_matches_the_plain_comparisons() {
+        for len in [1usize, 63, 64, 65, 130, 640] {
+            let mut row: Vec<f32> = (0..len)
+                .map(|i| ((i * 7919 % 97) as f32 - 48.0) * 0.05)
+                .collect();
+            if len > 3 {
+                row[3] = f32::NAN;
+                row[len - 1] = 0.0;
+            }
+            let (t, hi, lo) = (0.0f32, 1.0f32, -1.0f32);
+            let mut words = vec![u64::MAX; len.div_ceil(64)];
+            let (h, l) = threshold_row(&row, t, hi, lo, &mut words);
+            assert_eq!(h, row.iter().filter(|&&v| v > hi).count() as u64);
+            assert_eq!(l, row.iter().filter(|&&v| v > lo).count() as u64);
+            for (x, &v) in row.iter().enumerate() {
+                assert_eq!((words[x / 64] >> (x % 64)) & 1 == 1, v > t, "len {len} x {x}");
+            }
+            if len % 64 != 0 {
+                assert_eq!(words[len / 64] >> (len % 64), 0, "bits past the row are clear");
+            }
+            let mut scalar = vec![0u64; words.len()];
+            assert_eq!(threshold_row_scalar(&row, t, hi, lo, &mut scalar), (h, l));
+            assert_eq!(scalar, words);
+        }
     }
 
     #[test]

@@ -144,6 +144,23 @@ impl MaskDecoder {
         keys: &Tensor,
         outputs: &[usize],
     ) -> Result<Tensor> {
+        let (b, g) = (keys.dim(0)?, self.grid);
+        let out = self.upscale_planes(mask_tokens, keys, outputs)?;
+        Tensor::from_vec(
+            out,
+            (b, outputs.len(), 4 * g, 4 * g),
+            &candle_core::Device::Cpu,
+        )
+    }
+
+    /// [`MaskDecoder::upscale`]'s logits as one row-major buffer
+    /// `(B, |outputs|, 4g, 4g)`, for callers that read them on the CPU.
+    pub fn upscale_planes(
+        &self,
+        mask_tokens: &Tensor,
+        keys: &Tensor,
+        outputs: &[usize],
+    ) -> Result<Vec<f32>> {
         let b = keys.dim(0)?;
         let g = self.grid;
         let k = outputs.len();
@@ -173,6 +190,6 @@ impl MaskDecoder {
                     )
                 })
         })?;
-        Tensor::from_vec(out, (b, k, 4 * g, 4 * g), &candle_core::Device::Cpu)
+        Ok(out)
     }
 }

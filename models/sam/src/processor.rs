@@ -223,18 +223,50 @@ impl Axis {
 
 /// `Sam.postprocess_masks` for one low-res logit plane (`lh × lw`, 4g on a side):
 /// bilinear to `S × S`, crop to the resized input, bilinear to the original
-/// size. Only the intermediate pixels that the second resize reads are computed.
+/// size. Only the intermediate values that the second resize reads are computed.
 #[derive(Debug, Clone)]
 pub struct Upsampler {
     first_y: Axis,
-    first_x: Axis,
     second_y: Axis,
-    second_x: Axis,
-    need_cols: Vec<bool>,
-    s: usize,
+    /// The second resize's two source columns of each output column `x`
+    /// (`j = 0`: `second_x.i0[x]`, `j = 1`: `second_x.i1[x]`), traced back
+    /// through the first resize's width pass: low-res columns `lo[j][x]`,
+    /// `hi[j][x]` with weights `wlo[j][x]`, `whi[j][x]` (`first_x` at that
+    /// intermediate column).
+    lo: [Vec<usize>; 2],
+    hi: [Vec<usize>; 2],
+    wlo: [Vec<f32>; 2],
+    whi: [Vec<f32>; 2],
+    /// `second_x.w0`, `second_x.w1`.
+    sw0: Vec<f32>,
+    sw1: Vec<f32>,
     low: usize,
     /// `(h, w)` of the output.
     pub original_size: (usize, usize),
+}
+
+#[inline(always)]
+fn lerp_rows_impl(dst: &mut [f32], a: &[f32], wa: f32, b: &[f32], wb: f32) {
+    for ((d, &x), &y) in dst.iter_mut().zip(a).zip(b) {
+        *d = x * wa + y * wb;
+    }
+}
+
+tog_nn::simd_dispatch! {
+    /// `dst = a·wa + b·wb`, element by element (no fused multiply-add).
+    fn lerp_rows => lerp_rows_impl(dst: &mut [f32], a: &[f32], wa: f32, b: &[f32], wb: f32)
+}
+
+#[inline(always)]
+fn lerp_cols_impl(dst: &mut [f32], a: &[f32], wa: &[f32], b: &[f32], wb: &[f32]) {
+    for ((((d, &x), &u), &y), &v) in dst.iter_mut().zip(a).zip(wa).zip(b).zip(wb) {
+        *d = x * u + y * v;
+    }
+}
+
+tog_nn::simd_dispatch! {
+    /// `dst = a⊙wa + b⊙wb`, element by element (no fused multiply-add).
+    fn lerp_cols => lerp_cols_impl(dst: &mut [f32], a: &[f32], wa: &[f32], b: &[f32], wb: &[f32])
 }
 
 impl Upsampler {
@@ -245,22 +277,27 @@ impl Upsampler {
         input_size: (usize, usize),
         original_size: (usize, usize),
     ) -> Self {
-        let second_y = Axis::new(input_size.0, original_size.0);
         let second_x = Axis::new(input_size.1, original_size.1);
-        // The intermediate columns the second resize reads (its rows are
-        // made on demand, see `for_each_row`).
-        let mut need_cols = vec![false; s];
-        for (&i0, &i1) in second_x.i0.iter().zip(&second_x.i1) {
-            need_cols[i0] = true;
-            need_cols[i1] = true;
-        }
+        let first_x = Axis::new(low, s);
+        let trace = |cols: &[usize]| {
+            (
+                cols.iter().map(|&c| first_x.i0[c]).collect::<Vec<_>>(),
+                cols.iter().map(|&c| first_x.i1[c]).collect::<Vec<_>>(),
+                cols.iter().map(|&c| first_x.w0[c]).collect::<Vec<_>>(),
+                cols.iter().map(|&c| first_x.w1[c]).collect::<Vec<_>>(),
+            )
+        };
+        let (lo0, hi0, wlo0, whi0) = trace(&second_x.i0);
+        let (lo1, hi1, wlo1, whi1) = trace(&second_x.i1);
         Upsampler {
             first_y: Axis::new(low, s),
-            first_x: Axis::new(low, s),
-            second_y,
-            second_x,
-            need_cols,
-            s,
+            second_y: Axis::new(input_size.0, original_size.0),
+            lo: [lo0, lo1],
+            hi: [hi0, hi1],
+            wlo: [wlo0, wlo1],
+            whi: [whi0, whi1],
+            sw0: second_x.w0,
+            sw1: second_x.w1,
             low,
             original_size,
         }
@@ -275,48 +312,50 @@ impl Upsampler {
     }
 
     /// Calls `f(y, row)` for every full-resolution row of one low-res plane,
-    /// top to bottom, without materialising the plane: the `S × S`
-    /// intermediate is made one needed row at a time (and only at the
-    /// columns the second resize reads), and the last rows of the second
-    /// resize's width pass are kept for the next output rows. The arithmetic
-    /// is [`Upsampler::apply`]'s, in PyTorch's order.
+    /// top to bottom, without materialising the plane.
+    ///
+    /// The arithmetic is PyTorch's, value by value: the first resize's width
+    /// pass, its height pass, the second resize's width pass, its height
+    /// pass, each `a·w₀ + b·w₁`. Only the order of work differs: the width
+    /// pass of the first resize is evaluated once per low-res row, and only
+    /// at the intermediate columns the second resize reads, already in the
+    /// order it reads them (two planes, for its left and right source
+    /// column); the intermediate rows are then made on demand from
+    /// contiguous rows, and the last two are kept for the next output rows.
+    /// No step gathers from an intermediate row.
     pub fn for_each_row(&self, low_res: &[f32], mut f: impl FnMut(usize, &[f32])) {
         let (oh, ow) = self.original_size;
-        let (s, lw) = (self.s, self.low);
-        let (fx, fy, sx, sy) = (&self.first_x, &self.first_y, &self.second_x, &self.second_y);
-        // First resize, width pass: every low-res row at the needed S columns.
+        let lw = self.low;
+        let (fy, sy) = (&self.first_y, &self.second_y);
         let lh = low_res.len() / lw.max(1);
-        let mut wide = vec![0f32; lh * s];
         // Only the low-res rows the intermediate rows inside the resized
         // input read (3/4 of them for a 4:3 image).
         let used = match sy.i1.last() {
             Some(&r) => (fy.i1[r] + 1).min(lh),
             None => 0,
         };
-        for (src, dst) in low_res
-            .chunks_exact(lw)
-            .zip(wide.chunks_exact_mut(s))
-            .take(used)
-        {
-            for (c, d) in dst.iter_mut().enumerate() {
-                if self.need_cols[c] {
-                    *d = src[fx.i0[c]] * fx.w0[c] + src[fx.i1[c]] * fx.w1[c];
+        // wide[j]: row r holds the first resize's width pass of low-res row
+        // r at intermediate column second_x.i{j}[x], for x in 0..ow.
+        let mut wide = [vec![0f32; used * ow], vec![0f32; used * ow]];
+        for (j, plane) in wide.iter_mut().enumerate() {
+            let (lo, hi, wlo, whi) = (&self.lo[j], &self.hi[j], &self.wlo[j], &self.whi[j]);
+            for (src, dst) in low_res.chunks_exact(lw).zip(plane.chunks_exact_mut(ow)) {
+                for x in 0..ow {
+                    dst[x] = src[lo[x]] * wlo[x] + src[hi[x]] * whi[x];
                 }
             }
         }
-        // Intermediate row r (height pass of the first resize), then the
-        // second resize's width pass of it.
-        let mut big = vec![0f32; s];
+        // Intermediate row r (the first resize's height pass) at the two
+        // source columns of every output column, then the second resize's
+        // width pass of it.
+        let (mut b0, mut b1) = (vec![0f32; ow], vec![0f32; ow]);
         let mut second_row = |r: usize, out: &mut Vec<f32>| {
-            let (a, b) = (&wide[fy.i0[r] * s..][..s], &wide[fy.i1[r] * s..][..s]);
+            let (ra, rb) = (fy.i0[r] * ow, fy.i1[r] * ow);
             let (w0, w1) = (fy.w0[r], fy.w1[r]);
-            // All columns (unneeded ones are 0 in `wide`): a branch-free,
-            // vectorised pass.
-            for ((d, &x0), &x1) in big.iter_mut().zip(a).zip(b) {
-                *d = x0 * w0 + x1 * w1;
-            }
-            out.clear();
-            out.extend((0..ow).map(|x| big[sx.i0[x]] * sx.w0[x] + big[sx.i1[x]] * sx.w1[x]));
+            lerp_rows(&mut b0, &wide[0][ra..ra + ow], w0, &wide[0][rb..rb + ow], w1);
+            lerp_rows(&mut b1, &wide[1][ra..ra + ow], w0, &wide[1][rb..rb + ow], w1);
+            out.resize(ow, 0.0);
+            lerp_cols(out, &b0, &self.sw0, &b1, &self.sw1);
         };
         // The second resize reads intermediate rows in non-decreasing order:
         // keep the two latest.
@@ -345,11 +384,7 @@ impl Upsampler {
                     &rows[1].1
                 }
             };
-            let (a, b) = (get(r0), get(r1));
-            let (h0, h1) = (sy.w0[y], sy.w1[y]);
-            for (x, o) in out.iter_mut().enumerate() {
-                *o = a[x] * h0 + b[x] * h1;
-            }
+            lerp_rows(&mut out, get(r0), sy.w0[y], get(r1), sy.w1[y]);
             f(y, &out);
         }
     }
@@ -390,6 +425,68 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(five.contains("5-channel"), "{five}");
+    }
+
+    /// `postprocess_masks` written out plainly: the whole `S × S`
+    /// intermediate (width pass, then height pass), cropped, then the second
+    /// resize (width pass, then height pass).
+    fn upsample_plainly(
+        low: &[f32],
+        lw: usize,
+        s: usize,
+        input: (usize, usize),
+        orig: (usize, usize),
+    ) -> Vec<f32> {
+        let lh = low.len() / lw;
+        let (fx, fy) = (Axis::new(lw, s), Axis::new(lw, s));
+        let mut wide = vec![0f32; lh * s];
+        for r in 0..lh {
+            for c in 0..s {
+                wide[r * s + c] = low[r * lw + fx.i0[c]] * fx.w0[c] + low[r * lw + fx.i1[c]] * fx.w1[c];
+            }
+        }
+        let mut big = vec![0f32; s * s];
+        for r in 0..s {
+            for c in 0..s {
+                big[r * s + c] = wide[fy.i0[r] * s + c] * fy.w0[r] + wide[fy.i1[r] * s + c] * fy.w1[r];
+            }
+        }
+        let (sx, sy) = (Axis::new(input.1, orig.1), Axis::new(input.0, orig.0));
+        let mut mid = vec![0f32; input.0 * orig.1];
+        for r in 0..input.0 {
+            for x in 0..orig.1 {
+                mid[r * orig.1 + x] = big[r * s + sx.i0[x]] * sx.w0[x] + big[r * s + sx.i1[x]] * sx.w1[x];
+            }
+        }
+        let mut out = vec![0f32; orig.0 * orig.1];
+        for y in 0..orig.0 {
+            for x in 0..orig.1 {
+                out[y * orig.1 + x] = mid[sy.i0[y] * orig.1 + x] * sy.w0[y] + mid[sy.i1[y] * orig.1 + x] * sy.w1[y];
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn upsampler_gives_the_plain_two_resizes_bit_for_bit() {
+        // (low side, network side, resized input, original): SAM's 4:3 case
+        // scaled down, a portrait one, an upscaling second resize, a square one.
+        for (lw, s, input, orig) in [
+            (16usize, 64usize, (48usize, 64usize), (30usize, 40usize)),
+            (16, 64, (64, 36), (71, 40)),
+            (8, 32, (24, 32), (50, 67)),
+            (16, 64, (64, 64), (64, 64)),
+        ] {
+            let low: Vec<f32> = (0..lw * lw)
+                .map(|i| ((i * 7919 % 211) as f32 - 105.0) * 0.173)
+                .collect();
+            let up = Upsampler::new(lw, s, input, orig);
+            let got = up.apply(&low);
+            let want = upsample_plainly(&low, lw, s, input, orig);
+            assert_eq!(got.len(), want.len());
+            let same = got.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "{lw} {s} {input:?} {orig:?}");
+        }
     }
 
     #[test]

@@ -4,6 +4,7 @@ use super::grid::{
     build_all_layer_point_grids, generate_crop_boxes, is_box_near_crop_edge, CropBox,
 };
 use crate::error::{input, Result};
+use crate::fastmath::threshold_row;
 use crate::predictor::{ImageEmbedding, Prompt};
 use crate::processor::{apply_coords, RgbImage, Upsampler};
 use crate::prompt_encoder::PointLabel;
@@ -442,18 +443,26 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
             if selected.is_empty() {
                 continue;
             }
-            let idx = Tensor::from_vec(
-                selected.iter().map(|&b| b as u32).collect::<Vec<_>>(),
-                selected.len(),
-                emb.src.device(),
-            )?;
-            let low = model.mask_decoder.upscale(
-                &dec.mask_tokens.index_select(&idx, 0)?,
-                &dec.keys.index_select(&idx, 0)?,
-                &outputs,
-            )?;
-            let (lh, lw) = (low.dim(2)?, low.dim(3)?);
-            let planes = low.flatten_all()?.to_vec1::<f32>()?;
+            // Every prompt kept (as with pred_iou_thresh 0): no copy of the
+            // image-sized keys.
+            let (tokens, keys) = if selected.len() == chunk.len() {
+                (dec.mask_tokens.clone(), dec.keys.clone())
+            } else {
+                let idx = Tensor::from_vec(
+                    selected.iter().map(|&b| b as u32).collect::<Vec<_>>(),
+                    selected.len(),
+                    emb.src.device(),
+                )?;
+                (
+                    dec.mask_tokens.index_select(&idx, 0)?,
+                    dec.keys.index_select(&idx, 0)?,
+                )
+            };
+            let planes = model
+                .mask_decoder
+                .upscale_planes(&tokens, &keys, &outputs)?;
+            let lh = 4 * model.config.embedding_size();
+            let lw = lh;
             let up = Upsampler::new(lh, s, emb.input_size, emb.original_size);
             // (prompt, output) pairs in upstream's flatten(0, 1) order.
             let jobs: Vec<(usize, usize, usize)> = selected
@@ -495,15 +504,9 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         let wpr = BitMask::words_for_width(w);
         let mut words = vec![0u64; h * wpr];
         up.for_each_row(low_res, |y, row| {
-            inter += row.iter().filter(|&&v| v > hi).count() as u64;
-            union += row.iter().filter(|&&v| v > lo).count() as u64;
-            let dst = &mut words[y * wpr..(y + 1) * wpr];
-            for (word, px) in dst.iter_mut().zip(row.chunks(64)) {
-                *word = px
-                    .iter()
-                    .enumerate()
-                    .fold(0u64, |acc, (i, &v)| acc | (u64::from(v > t) << i));
-            }
+            let (h, l) = threshold_row(row, t, hi, lo, &mut words[y * wpr..(y + 1) * wpr]);
+            inter += h;
+            union += l;
         });
         let stability = inter as f32 / union as f32;
         // NaN (empty at the low cut) fails, as upstream's `>=` does.
