@@ -1,9 +1,11 @@
-//! Vectorisable elementwise math: libm's `expf` is a scalar call the
-//! compiler cannot vectorise, which made CLIP's QuickGELU and attention
-//! softmax, and DINO's, cost whole percents of a forward pass. The
-//! polynomial form below is branch-free, so loops over it compiled through
-//! [`crate::simd_dispatch!`] become AVX2 / AVX-512 code; it is accurate to a
-//! few ulp (the unit test bounds it against f64).
+//! Vectorisable elementwise math: libm's `expf` and `erff` are scalar calls
+//! the compiler cannot vectorise, which made CLIP's QuickGELU and attention
+//! softmax, DINO's and SAM's, and their exact GELUs, cost whole percents of a
+//! forward pass. The polynomial and rational forms below are branch-free, so
+//! loops over them compiled through [`crate::simd_dispatch!`] become AVX2 /
+//! AVX-512 code; they are accurate to a few ulp (the unit tests bound them
+//! against f64). No fused multiply-adds are formed, so every instruction set
+//! gives the same bits.
 
 /// `2^23 · 1.5`: adding it rounds an `f32` of magnitude < 2^22 to an integer.
 const ROUND_MAGIC: f32 = 12_582_912.0;
@@ -30,6 +32,60 @@ pub fn exp(x: f32) -> f32 {
     p = p * r + 0.5;
     let y = p * r * r + r + 1.0;
     y * f32::from_bits(((n_bits + 127) << 23) as u32)
+}
+
+/// `erf(x)` as a rational function of `x` on `[-4, 4]` (clamped outside, where
+/// |1 − |erf|| < 2·10⁻⁸), the minimax form XLA and Eigen use for `f32`;
+/// absolute error below 5·10⁻⁷ in f32 (PyTorch's CPU kernel, Abramowitz–Stegun
+/// 7.1.26 evaluated in f32, is off by up to 5.3·10⁻⁷ near 0), at half its cost.
+#[inline(always)]
+pub fn erf(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = -2.726_142_3e-10_f32;
+    p = p * x2 + 2.770_681_4e-8;
+    p = p * x2 + -2.101_024e-6;
+    p = p * x2 + -5.692_506_4e-5;
+    p = p * x2 + -7.349_906_3e-4;
+    p = p * x2 + -2.954_600_5e-3;
+    p = p * x2 + -1.609_603_3e-2;
+    let mut q = -1.456_607_2e-5_f32;
+    q = q * x2 + -2.133_740_6e-4;
+    q = q * x2 + -1.682_827e-3;
+    q = q * x2 + -7.373_329e-3;
+    q = q * x2 + -1.426_474e-2;
+    x * p / q
+}
+
+/// Exact (erf) GELU of one value, `½·x·(1 + erf(x/√2))` (PyTorch's `nn.GELU()`).
+#[inline(always)]
+pub fn gelu(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+#[inline(always)]
+fn gelu_impl(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = gelu(*v);
+    }
+}
+
+crate::simd_dispatch! {
+    /// In place `x = gelu(x)` ([`gelu`]), vectorised.
+    pub fn gelu_in_place => gelu_impl(x: &mut [f32])
+}
+
+#[inline(always)]
+fn gelu_shifted_impl(x: &mut [f32], bias: f32) {
+    for v in x.iter_mut() {
+        *v = gelu(*v + bias);
+    }
+}
+
+crate::simd_dispatch! {
+    /// In place `x = gelu(x + bias)` for one scalar `bias`: one feature row
+    /// of a transposed (`features × tokens`) pre-activation.
+    pub fn gelu_shifted_in_place => gelu_shifted_impl(x: &mut [f32], bias: f32)
 }
 
 /// `max` and `Σ` folds of `x` over 16 interleaved lanes (element `i` into lane
@@ -65,6 +121,52 @@ mod tests {
         assert!(worst < 4e-7, "max relative error {worst}");
         assert_eq!(exp(0.0), 1.0);
         assert!(exp(-1000.0) >= 0.0 && exp(-1000.0) < 1e-37);
+    }
+
+    /// erf by its Taylor series in f64 (|x| ≤ 4.5: cancellation costs < 8 of 16 digits).
+    fn erf_f64(x: f64) -> f64 {
+        let (mut term, mut sum, x2) = (x, x, x * x);
+        for n in 1..200 {
+            term *= -x2 / n as f64;
+            sum += term / (2 * n + 1) as f64;
+        }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
+    }
+
+    #[test]
+    fn erf_and_gelu_match_f64() {
+        let mut worst = 0.0f64;
+        for i in 0..20_000 {
+            let x = -4.5 + i as f32 * 9.0 / 20_000.0;
+            worst = worst.max((f64::from(erf(x)) - erf_f64(f64::from(x))).abs());
+        }
+        assert!(worst < 5e-7, "max |erf error| {worst}");
+        // |x| ≤ 6 keeps the Taylor oracle accurate (|x/√2| ≤ 4.3).
+        let mut x: Vec<f32> = (-222..=222).map(|i| i as f32 / 37.0).collect();
+        let want: Vec<f64> = x
+            .iter()
+            .map(|&v| 0.5 * f64::from(v) * (1.0 + erf_f64(f64::from(v) / 2f64.sqrt())))
+            .collect();
+        let mut scalar = x.clone();
+        gelu_impl(&mut scalar);
+        gelu_in_place(&mut x);
+        assert_eq!(
+            x, scalar,
+            "the SIMD build and the scalar one give the same bits"
+        );
+        for (a, b) in x.iter().zip(&want) {
+            assert!(
+                (f64::from(*a) - b).abs() < 1e-6 * b.abs().max(1.0),
+                "{a} vs {b}"
+            );
+        }
+        let mut tails = [-30.0f32, -9.0, 9.0, 30.0];
+        gelu_in_place(&mut tails);
+        assert_eq!(tails, [-0.0, -0.0, 9.0, 30.0]);
+        let mut shifted: Vec<f32> = (-50..50).map(|i| i as f32 * 0.1).collect();
+        let want: Vec<f32> = shifted.iter().map(|&v| gelu(v + 0.25)).collect();
+        gelu_shifted_in_place(&mut shifted, 0.25);
+        assert_eq!(shifted, want);
     }
 
     #[test]

@@ -1,82 +1,11 @@
-//! Branch-free f32 kernels for the mask decoder (exp, GELU, softmax) written
+//! Branch-free f32 kernels for SAM (softmaxes, the mask threshold) written
 //! so the compiler vectorises them, compiled for AVX-512F and AVX2 and picked
-//! at run time (`tog_nn::simd_dispatch!`). No fused multiply-adds are formed,
-//! so every instruction set gives the same bits.
+//! at run time (`tog_nn::simd_dispatch!`); `exp` and the exact GELU are
+//! `tog_nn::fastmath`'s. No fused multiply-adds are formed, so every
+//! instruction set gives the same bits.
 
-use tog_nn::fastmath::lane_fold;
+use tog_nn::fastmath::{exp as exp_f32, lane_fold};
 use tog_nn::simd_dispatch;
-
-/// `e^x` for f32 without branches or float→int casts (so loops over slices
-/// vectorise): Cody–Waite range reduction by `ln 2` and a degree-6
-/// polynomial (Cephes' `expf` coefficients), about 1 ulp; inputs are clamped
-/// to `[-87.3, 88.7]`.
-#[inline(always)]
-fn exp_f32(x: f32) -> f32 {
-    const SHIFTER: f32 = 12_582_912.0; // 1.5·2^23
-    let x = x.clamp(-87.3, 88.7);
-    // x / ln 2 rounded to the nearest integer k: the low mantissa bits of
-    // `kb` hold k in two's complement.
-    let kb = x * std::f32::consts::LOG2_E + SHIFTER;
-    let k = kb - SHIFTER;
-    let ki = (kb.to_bits() as i32).wrapping_sub(0x4B40_0000);
-    let r = x - k * 0.693_359_4 + k * 2.121_944_4e-4;
-    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
-        + 1.666_666_5e-1)
-        * r
-        + 0.5;
-    let e = p * r * r + r + 1.0;
-    e * f32::from_bits((ki.wrapping_add(127) as u32) << 23)
-}
-
-/// One GELU value (see [`gelu_erf_in_place`]).
-#[inline(always)]
-fn gelu_one(v: f32) -> f32 {
-    const P: f32 = 0.327_591_1;
-    const A: [f32; 5] = [
-        0.254_829_6,
-        -0.284_496_74,
-        1.421_413_7,
-        -1.453_152_1,
-        1.061_405_4,
-    ];
-    let z = v * std::f32::consts::FRAC_1_SQRT_2;
-    let a = z.abs();
-    let t = 1.0 / (P * a + 1.0);
-    let r = (((A[4] * t + A[3]) * t + A[2]) * t + A[1]) * t + A[0];
-    let erf_abs = 1.0 - r * t * exp_f32(-(z * z));
-    let erf = f32::from_bits(erf_abs.to_bits() | (z.to_bits() & 0x8000_0000));
-    v * 0.5 * (1.0 + erf)
-}
-
-#[inline(always)]
-fn gelu_impl(x: &mut [f32]) {
-    for v in x.iter_mut() {
-        *v = gelu_one(*v);
-    }
-}
-
-simd_dispatch! {
-    /// Exact (erf) GELU, `x · ½ · (1 + erf(x / √2))`, in place, with erf
-    /// evaluated as PyTorch's vectorised CPU kernel does for `nn.GELU()` on f32
-    /// (Abramowitz–Stegun 7.1.26: `1 − t·P(t)·e^{−z²}`, `t = 1 / (1 + 0.3275911·|z|)`,
-    /// absolute error below 1.5e-7), so results track the reference closely.
-    /// No fused multiply-adds are formed, so every instruction set gives the
-    /// same bits.
-    pub(crate) fn gelu_erf_in_place => gelu_impl(x: &mut [f32])
-}
-
-#[inline(always)]
-fn bias_gelu_impl(x: &mut [f32], bias: f32) {
-    for v in x.iter_mut() {
-        *v = gelu_one(*v + bias);
-    }
-}
-
-simd_dispatch! {
-    /// `x = gelu(x + bias)` in place, the GELU of [`gelu_erf_in_place`]: one
-    /// feature row of a transposed (`features × tokens`) pre-activation.
-    pub(crate) fn bias_gelu_in_place => bias_gelu_impl(x: &mut [f32], bias: f32)
-}
 
 #[inline(always)]
 fn softmax_rows_impl(x: &mut [f32], row: usize) {
@@ -95,7 +24,7 @@ fn softmax_rows_impl(x: &mut [f32], row: usize) {
 
 simd_dispatch! {
     /// Softmax of each row of `x` (rows of `row` elements), in place, with the
-    /// vectorisable [`exp_f32`]: `e^(v − max) / Σ`.
+    /// vectorisable `exp` of `tog_nn::fastmath`: `e^(v − max) / Σ`.
     pub(crate) fn softmax_rows => softmax_rows_impl(x: &mut [f32], row: usize)
 }
 
@@ -214,7 +143,13 @@ simd_dispatch! {
 /// where `row[x] > t` (the other bits of those words are cleared) and
 /// returns the number of values `> hi` and `> lo` (NaN is above nothing).
 /// `words` must hold `row.len().div_ceil(64)` words.
-pub(crate) fn threshold_row(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]) -> (u64, u64) {
+pub(crate) fn threshold_row(
+    row: &[f32],
+    t: f32,
+    hi: f32,
+    lo: f32,
+    words: &mut [u64],
+) -> (u64, u64) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
@@ -243,7 +178,13 @@ fn threshold_row_scalar(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn threshold_row_avx2(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]) -> (u64, u64) {
+unsafe fn threshold_row_avx2(
+    row: &[f32],
+    t: f32,
+    hi: f32,
+    lo: f32,
+    words: &mut [u64],
+) -> (u64, u64) {
     use std::arch::x86_64::*;
     let full = row.len() / 64;
     let (vt, vh, vl) = (_mm256_set1_ps(t), _mm256_set1_ps(hi), _mm256_set1_ps(lo));
@@ -281,26 +222,6 @@ unsafe fn threshold_row_avx2(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut 
 mod tests {
     use super::*;
 
-    /// erf by its Taylor series in f64: cancellation costs about z²/ln 10
-    /// digits, so it is good to ~1e-11 for |z| ≤ 3.6 (|x| ≤ 5 in GELU).
-    fn erf64(x: f64) -> f64 {
-        assert!(x.abs() <= 3.6);
-        let (mut term, mut sum) = (x, x);
-        for n in 1..200 {
-            term *= -x * x / n as f64;
-            let t = term / (2 * n + 1) as f64;
-            sum += t;
-            if t.abs() < 1e-17 * sum.abs() {
-                break;
-            }
-        }
-        sum * 2.0 / std::f64::consts::PI.sqrt()
-    }
-
-    fn grid() -> Vec<f32> {
-        (-4000..=4000).map(|i| i as f32 * 0.0025).collect()
-    }
-
     #[test]
     fn threshold_row_matches_the_plain_comparisons() {
         for len in [1usize, 63, 64, 65, 130, 640] {
@@ -317,57 +238,22 @@ mod tests {
             assert_eq!(h, row.iter().filter(|&&v| v > hi).count() as u64);
             assert_eq!(l, row.iter().filter(|&&v| v > lo).count() as u64);
             for (x, &v) in row.iter().enumerate() {
-                assert_eq!((words[x / 64] >> (x % 64)) & 1 == 1, v > t, "len {len} x {x}");
+                assert_eq!(
+                    (words[x / 64] >> (x % 64)) & 1 == 1,
+                    v > t,
+                    "len {len} x {x}"
+                );
             }
             if len % 64 != 0 {
-                assert_eq!(words[len / 64] >> (len % 64), 0, "bits past the row are clear");
+                assert_eq!(
+                    words[len / 64] >> (len % 64),
+                    0,
+                    "bits past the row are clear"
+                );
             }
             let mut scalar = vec![0u64; words.len()];
             assert_eq!(threshold_row_scalar(&row, t, hi, lo, &mut scalar), (h, l));
             assert_eq!(scalar, words);
-        }
-    }
-
-    #[test]
-    fn exp_is_within_two_ulp_of_f64() {
-        for x in grid().into_iter().map(|v| v * 8.0) {
-            let want = f64::from(x).exp();
-            let got = f64::from(exp_f32(x));
-            assert!(
-                ((got - want) / want).abs() < 2.5e-7,
-                "exp({x}) = {got}, f64 {want}"
-            );
-        }
-    }
-
-    #[test]
-    fn gelu_matches_exact_erf_gelu() {
-        let xs: Vec<f32> = (-2000..=2000).map(|i| i as f32 * 0.0025).collect();
-        let mut got = xs.clone();
-        gelu_erf_in_place(&mut got);
-        let mut scalar = xs.clone();
-        gelu_impl(&mut scalar);
-        assert_eq!(got, scalar, "SIMD and scalar paths give the same bits");
-        for (&x, &g) in xs.iter().zip(&got) {
-            let x = f64::from(x);
-            let want = x * 0.5 * (1.0 + erf64(x / std::f64::consts::SQRT_2));
-            // A&S 7.1.26 bounds |Δ erf| by 1.5e-7, so |Δ gelu| ≤ 0.75e-7·|x|,
-            // plus f32 rounding of the steps (a few ulp of values up to |x|).
-            let tol = 0.75e-7 * x.abs() + 3.0 * f64::from(f32::EPSILON) * x.abs().max(0.1);
-            assert!(
-                (f64::from(g) - want).abs() <= tol,
-                "gelu({x}) = {g}, exact {want}"
-            );
-        }
-        // Beyond |x| = 5, erfc(|x|/√2) < 6e-7: GELU is max(x, 0) to 3e-6·|x|.
-        let far: Vec<f32> = (1..=400)
-            .flat_map(|i| [5.0 + i as f32 * 0.1, -5.0 - i as f32 * 0.1])
-            .collect();
-        let mut got = far.clone();
-        gelu_erf_in_place(&mut got);
-        for (&x, &g) in far.iter().zip(&got) {
-            assert!((g - x.max(0.0)).abs() <= 3e-6 * x.abs(), "gelu({x}) = {g}");
-            assert!(g.is_finite());
         }
     }
 

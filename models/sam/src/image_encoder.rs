@@ -21,6 +21,7 @@ use candle_core::{DType, Result, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 use std::cell::RefCell;
+use tog_nn::fastmath::{gelu_in_place, gelu_shifted_in_place};
 use tog_nn::gemm::{matmul, MatRef, Threads};
 
 /// Token rows per dense-layer task.
@@ -517,8 +518,8 @@ impl Block {
                     Some(b) => ht
                         .chunks_exact_mut(rows)
                         .zip(b)
-                        .for_each(|(r, &bj)| fastmath::bias_gelu_in_place(r, bj)),
-                    None => fastmath::gelu_erf_in_place(ht),
+                        .for_each(|(r, &bj)| gelu_shifted_in_place(r, bj)),
+                    None => gelu_in_place(ht),
                 }
                 let yt = grow(&mut s.c, xs.len());
                 self.lin2.t_t_into(ht, rows, yt)?;

@@ -208,12 +208,12 @@ pub(crate) fn softmax_dim1(x: &Tensor) -> Result<Tensor> {
     Tensor::from_vec(v, x.shape(), x.device())
 }
 
-/// Exact (erf) GELU, as `nn.GELU()` (see [`fastmath::gelu_erf_in_place`]), over rayon.
+/// Exact (erf) GELU, as `nn.GELU()` (see [`tog_nn::fastmath::gelu`]), over rayon.
 pub(crate) fn gelu(x: &Tensor) -> Result<Tensor> {
     use rayon::prelude::*;
     let mut v = x.flatten_all()?.to_vec1::<f32>()?;
     v.par_chunks_mut(1 << 14)
-        .for_each(fastmath::gelu_erf_in_place);
+        .for_each(tog_nn::fastmath::gelu_in_place);
     Tensor::from_vec(v, x.shape(), x.device())
 }
 

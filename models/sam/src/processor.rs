@@ -352,8 +352,20 @@ impl Upsampler {
         let mut second_row = |r: usize, out: &mut Vec<f32>| {
             let (ra, rb) = (fy.i0[r] * ow, fy.i1[r] * ow);
             let (w0, w1) = (fy.w0[r], fy.w1[r]);
-            lerp_rows(&mut b0, &wide[0][ra..ra + ow], w0, &wide[0][rb..rb + ow], w1);
-            lerp_rows(&mut b1, &wide[1][ra..ra + ow], w0, &wide[1][rb..rb + ow], w1);
+            lerp_rows(
+                &mut b0,
+                &wide[0][ra..ra + ow],
+                w0,
+                &wide[0][rb..rb + ow],
+                w1,
+            );
+            lerp_rows(
+                &mut b1,
+                &wide[1][ra..ra + ow],
+                w0,
+                &wide[1][rb..rb + ow],
+                w1,
+            );
             out.resize(ow, 0.0);
             lerp_cols(out, &b0, &self.sw0, &b1, &self.sw1);
         };
@@ -442,26 +454,30 @@ mod tests {
         let mut wide = vec![0f32; lh * s];
         for r in 0..lh {
             for c in 0..s {
-                wide[r * s + c] = low[r * lw + fx.i0[c]] * fx.w0[c] + low[r * lw + fx.i1[c]] * fx.w1[c];
+                wide[r * s + c] =
+                    low[r * lw + fx.i0[c]] * fx.w0[c] + low[r * lw + fx.i1[c]] * fx.w1[c];
             }
         }
         let mut big = vec![0f32; s * s];
         for r in 0..s {
             for c in 0..s {
-                big[r * s + c] = wide[fy.i0[r] * s + c] * fy.w0[r] + wide[fy.i1[r] * s + c] * fy.w1[r];
+                big[r * s + c] =
+                    wide[fy.i0[r] * s + c] * fy.w0[r] + wide[fy.i1[r] * s + c] * fy.w1[r];
             }
         }
         let (sx, sy) = (Axis::new(input.1, orig.1), Axis::new(input.0, orig.0));
         let mut mid = vec![0f32; input.0 * orig.1];
         for r in 0..input.0 {
             for x in 0..orig.1 {
-                mid[r * orig.1 + x] = big[r * s + sx.i0[x]] * sx.w0[x] + big[r * s + sx.i1[x]] * sx.w1[x];
+                mid[r * orig.1 + x] =
+                    big[r * s + sx.i0[x]] * sx.w0[x] + big[r * s + sx.i1[x]] * sx.w1[x];
             }
         }
         let mut out = vec![0f32; orig.0 * orig.1];
         for y in 0..orig.0 {
             for x in 0..orig.1 {
-                out[y * orig.1 + x] = mid[sy.i0[y] * orig.1 + x] * sy.w0[y] + mid[sy.i1[y] * orig.1 + x] * sy.w1[y];
+                out[y * orig.1 + x] =
+                    mid[sy.i0[y] * orig.1 + x] * sy.w0[y] + mid[sy.i1[y] * orig.1 + x] * sy.w1[y];
             }
         }
         out
@@ -484,7 +500,10 @@ mod tests {
             let got = up.apply(&low);
             let want = upsample_plainly(&low, lw, s, input, orig);
             assert_eq!(got.len(), want.len());
-            let same = got.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits());
+            let same = got
+                .iter()
+                .zip(&want)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
             assert!(same, "{lw} {s} {input:?} {orig:?}");
         }
     }

@@ -17,11 +17,11 @@
 //! The arithmetic is upstream's, operation by operation (GEMM, bias, the
 //! two-pass mean/variance norm, GELU), up to f32 rounding order.
 
-use crate::fastmath::gelu_erf_in_place;
 use candle_core::{bail, Result, Tensor};
 use candle_nn::VarBuilder;
 use std::cell::RefCell;
 use tog_nn::dense::LayerNorm;
+use tog_nn::fastmath::gelu_in_place;
 use tog_nn::gemm::{matmul, MatRef, Threads};
 
 /// Weights of the upscaling path as plain row-major matrices.
@@ -133,7 +133,7 @@ impl Upscaler {
                 add_rows(y1, &self.b1);
                 // LayerNorm2d over each pixel's o1 channels.
                 self.norm.forward_in_place(y1)?;
-                gelu_erf_in_place(y1);
+                gelu_in_place(y1);
                 // Level 2: (4b, o1)·(o1, 4·o2) = (16b, o2).
                 matmul(
                     y2,
@@ -144,7 +144,7 @@ impl Upscaler {
                     Threads::Single,
                 )?;
                 add_rows(y2, &self.b2);
-                gelu_erf_in_place(y2);
+                gelu_in_place(y2);
                 // Masks: (16b, o2)·(o2, k).
                 matmul(
                     m,

@@ -11,12 +11,12 @@
 
 use crate::dino::attention::{attention, AttentionProbs, Shape};
 use crate::dino::config::DinoConfig;
-use crate::dino::math::gelu;
 use crate::dino::pos_embed::interpolate_patch_pos_embed;
 use candle_core::{bail, DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 use tog_nn::dense::{add_bias_assign, to_vec, LayerNorm, Linear};
+use tog_nn::fastmath::gelu_in_place as gelu;
 
 /// What to return from one block (builder: `BlockTap::new(11).key().cls_attention()`).
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
