@@ -138,27 +138,30 @@ simd_dispatch! {
     pub(crate) fn rel_softmax_chunk => rel_softmax_chunk_impl(scores: &mut [f32], n: usize, t: ScoreTerms<'_>, maxes: &mut [f32], sums: &mut [f32], out: &mut [f32], hd: usize)
 }
 
-/// One row of full-resolution logits against the mask threshold `t` and the
-/// two stability cuts `hi ≥ t ≥ lo`: sets bit `x % 64` of `words[x / 64]`
-/// where `row[x] > t` (the other bits of those words are cleared) and
-/// returns the number of values `> hi` and `> lo` (NaN is above nothing).
-/// `words` must hold `row.len().div_ceil(64)` words.
-pub(crate) fn threshold_row(
-    row: &[f32],
-    t: f32,
-    hi: f32,
-    lo: f32,
-    words: &mut [u64],
-) -> (u64, u64) {
+/// The mask threshold `t` and the two stability cuts `hi ≥ t ≥ lo` of
+/// [`threshold_row`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Cuts {
+    pub(crate) t: f32,
+    pub(crate) hi: f32,
+    pub(crate) lo: f32,
+}
+
+/// One row of full-resolution logits against [`Cuts`]: sets bit `x % 64` of
+/// `words[x / 64]` where `row[x] > t` (the other bits of those words are
+/// cleared) and returns the number of values `> hi` and `> lo` (NaN is above
+/// nothing). `words` must hold `row.len().div_ceil(64)` words.
+pub(crate) fn threshold_row(row: &[f32], cuts: Cuts, words: &mut [u64]) -> (u64, u64) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
-        return unsafe { threshold_row_avx2(row, t, hi, lo, words) };
+        return unsafe { threshold_row_avx2(row, cuts, words) };
     }
-    threshold_row_scalar(row, t, hi, lo, words)
+    threshold_row_scalar(row, cuts, words)
 }
 
-fn threshold_row_scalar(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]) -> (u64, u64) {
+fn threshold_row_scalar(row: &[f32], cuts: Cuts, words: &mut [u64]) -> (u64, u64) {
+    let Cuts { t, hi, lo } = cuts;
     let (mut above_hi, mut above_lo) = (0u64, 0u64);
     for (word, px) in words.iter_mut().zip(row.chunks(64)) {
         let (mut w, mut h, mut l) = (0u64, 0u64, 0u64);
@@ -178,14 +181,9 @@ fn threshold_row_scalar(row: &[f32], t: f32, hi: f32, lo: f32, words: &mut [u64]
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn threshold_row_avx2(
-    row: &[f32],
-    t: f32,
-    hi: f32,
-    lo: f32,
-    words: &mut [u64],
-) -> (u64, u64) {
+unsafe fn threshold_row_avx2(row: &[f32], cuts: Cuts, words: &mut [u64]) -> (u64, u64) {
     use std::arch::x86_64::*;
+    let Cuts { t, hi, lo } = cuts;
     let full = row.len() / 64;
     let (vt, vh, vl) = (_mm256_set1_ps(t), _mm256_set1_ps(hi), _mm256_set1_ps(lo));
     let (mut above_hi, mut above_lo) = (0u64, 0u64);
@@ -207,13 +205,8 @@ unsafe fn threshold_row_avx2(
         above_hi += u64::from(h.count_ones());
         above_lo += u64::from(l.count_ones());
     }
-    let (rh, rl) = threshold_row_scalar(
-        &row[full * 64..],
-        t,
-        hi,
-        lo,
-        words.get_mut(full..).unwrap_or(&mut []),
-    );
+    let rest = words.get_mut(full..).unwrap_or(&mut []);
+    let (rh, rl) = threshold_row_scalar(&row[full * 64..], cuts, rest);
     (above_hi + rh, above_lo + rl)
 }
 
@@ -233,8 +226,9 @@ mod tests {
                 row[len - 1] = 0.0;
             }
             let (t, hi, lo) = (0.0f32, 1.0f32, -1.0f32);
+            let cuts = Cuts { t, hi, lo };
             let mut words = vec![u64::MAX; len.div_ceil(64)];
-            let (h, l) = threshold_row(&row, t, hi, lo, &mut words);
+            let (h, l) = threshold_row(&row, cuts, &mut words);
             assert_eq!(h, row.iter().filter(|&&v| v > hi).count() as u64);
             assert_eq!(l, row.iter().filter(|&&v| v > lo).count() as u64);
             for (x, &v) in row.iter().enumerate() {
@@ -252,7 +246,7 @@ mod tests {
                 );
             }
             let mut scalar = vec![0u64; words.len()];
-            assert_eq!(threshold_row_scalar(&row, t, hi, lo, &mut scalar), (h, l));
+            assert_eq!(threshold_row_scalar(&row, cuts, &mut scalar), (h, l));
             assert_eq!(scalar, words);
         }
     }

@@ -348,26 +348,15 @@ impl Upsampler {
         // Intermediate row r (the first resize's height pass) at the two
         // source columns of every output column, then the second resize's
         // width pass of it.
-        let (mut b0, mut b1) = (vec![0f32; ow], vec![0f32; ow]);
+        let mut b = [vec![0f32; ow], vec![0f32; ow]];
         let mut second_row = |r: usize, out: &mut Vec<f32>| {
             let (ra, rb) = (fy.i0[r] * ow, fy.i1[r] * ow);
-            let (w0, w1) = (fy.w0[r], fy.w1[r]);
-            lerp_rows(
-                &mut b0,
-                &wide[0][ra..ra + ow],
-                w0,
-                &wide[0][rb..rb + ow],
-                w1,
-            );
-            lerp_rows(
-                &mut b1,
-                &wide[1][ra..ra + ow],
-                w0,
-                &wide[1][rb..rb + ow],
-                w1,
-            );
+            for (dst, plane) in b.iter_mut().zip(&wide) {
+                let (x0, x1) = (&plane[ra..ra + ow], &plane[rb..rb + ow]);
+                lerp_rows(dst, x0, fy.w0[r], x1, fy.w1[r]);
+            }
             out.resize(ow, 0.0);
-            lerp_cols(out, &b0, &self.sw0, &b1, &self.sw1);
+            lerp_cols(out, &b[0], &self.sw0, &b[1], &self.sw1);
         };
         // The second resize reads intermediate rows in non-decreasing order:
         // keep the two latest.

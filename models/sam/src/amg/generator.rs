@@ -4,7 +4,7 @@ use super::grid::{
     build_all_layer_point_grids, generate_crop_boxes, is_box_near_crop_edge, CropBox,
 };
 use crate::error::{input, Result};
-use crate::fastmath::threshold_row;
+use crate::fastmath::{threshold_row, Cuts};
 use crate::predictor::{ImageEmbedding, Prompt};
 use crate::processor::{apply_coords, RgbImage, Upsampler};
 use crate::prompt_encoder::PointLabel;
@@ -499,12 +499,16 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
         let (h, w) = up.original_size;
         let t = self.model.config.mask_threshold;
         let off = self.cfg.stability_score_offset;
-        let (hi, lo) = (t + off, t - off);
+        let cuts = Cuts {
+            t,
+            hi: t + off,
+            lo: t - off,
+        };
         let (mut inter, mut union) = (0u64, 0u64);
         let wpr = BitMask::words_for_width(w);
         let mut words = vec![0u64; h * wpr];
         up.for_each_row(low_res, |y, row| {
-            let (h, l) = threshold_row(row, t, hi, lo, &mut words[y * wpr..(y + 1) * wpr]);
+            let (h, l) = threshold_row(row, cuts, &mut words[y * wpr..(y + 1) * wpr]);
             inter += h;
             union += l;
         });
