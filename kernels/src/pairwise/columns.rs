@@ -297,6 +297,20 @@ pub(crate) struct Columns {
     data: Vec<u64>,
 }
 
+/// Calls `f` on each mask in order, asking the cache for the next one's box
+/// first (see [`prefetch_box`]).
+fn each_prefetched<'a>(
+    masks: &[(&'a BitMask, PixelBox)],
+    mut f: impl FnMut(&'a BitMask, PixelBox),
+) {
+    for (i, &(m, b)) in masks.iter().enumerate() {
+        if let Some(&(next, _)) = masks.get(i + 1) {
+            prefetch_box(next);
+        }
+        f(m, b);
+    }
+}
+
 /// A contiguous run of sorted masks, packed on its own (one thread's part).
 #[derive(Default)]
 struct Part {
@@ -312,14 +326,11 @@ impl Part {
             ..Part::default()
         };
         let mut scratch = Vec::new();
-        for (i, &(m, b)) in masks.iter().enumerate() {
-            if let Some(&(next, _)) = masks.get(i + 1) {
-                prefetch_box(next);
-            }
+        each_prefetched(masks, |m, b| {
             let before = p.ext.len();
             pack_into(m, b, &mut p.ext, &mut p.data, &mut scratch);
             p.ext_len.push(p.ext.len() - before);
-        }
+        });
         p
     }
 }
@@ -339,14 +350,11 @@ impl IvPart {
             ..IvPart::default()
         };
         let mut scratch = Vec::new();
-        for (i, &(m, b)) in masks.iter().enumerate() {
-            if let Some(&(next, _)) = masks.get(i + 1) {
-                prefetch_box(next);
-            }
+        each_prefetched(masks, |m, b| {
             let before = p.iv.len();
             let slots = pack_iv(m, b, &mut p.iv, &mut scratch).unwrap_or(0);
             p.slots.push((slots, p.iv.len() - before));
-        }
+        });
         p
     }
 }

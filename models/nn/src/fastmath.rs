@@ -34,6 +34,24 @@ pub fn exp(x: f32) -> f32 {
     y * f32::from_bits(((n_bits + 127) << 23) as u32)
 }
 
+#[inline(always)]
+fn softmax_rows_impl(x: &mut [f32], row: usize, scale: f32) {
+    for r in x.chunks_exact_mut(row.max(1)) {
+        let max = lane_fold(r, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
+        for v in r.iter_mut() {
+            *v = exp((*v - max) * scale);
+        }
+        let inv = 1.0 / lane_fold(r, 0.0, |a, v| a + v);
+        r.iter_mut().for_each(|v| *v *= inv);
+    }
+}
+
+crate::simd_dispatch! {
+    /// Softmax of each `row`-long row of `x` times `scale`, in place:
+    /// `e^((v − max)·scale) / Σ`, the max and the sum folded over 16 lanes.
+    pub fn softmax_rows => softmax_rows_impl(x: &mut [f32], row: usize, scale: f32)
+}
+
 /// `erf(x)` as a rational function of `x` on `[-4, 4]` (clamped outside, where
 /// |1 − |erf|| < 2·10⁻⁸), the minimax form XLA and Eigen use for `f32`;
 /// absolute error below 5·10⁻⁷ in f32 (PyTorch's CPU kernel, Abramowitz–Stegun

@@ -8,27 +8,6 @@ use tog_nn::fastmath::{exp as exp_f32, lane_fold};
 use tog_nn::simd_dispatch;
 
 #[inline(always)]
-fn softmax_rows_impl(x: &mut [f32], row: usize) {
-    for r in x.chunks_exact_mut(row) {
-        let m = r.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v));
-        for v in r.iter_mut() {
-            *v = exp_f32(*v - m);
-        }
-        let sum: f32 = r.iter().sum();
-        let inv = 1.0 / sum;
-        for v in r.iter_mut() {
-            *v *= inv;
-        }
-    }
-}
-
-simd_dispatch! {
-    /// Softmax of each row of `x` (rows of `row` elements), in place, with the
-    /// vectorisable `exp` of `tog_nn::fastmath`: `e^(v − max) / Σ`.
-    pub(crate) fn softmax_rows => softmax_rows_impl(x: &mut [f32], row: usize)
-}
-
-#[inline(always)]
 fn softmax_cols_impl(x: &mut [f32], t: usize, n: usize) {
     let mut m = vec![0f32; n];
     let mut sum = vec![0f32; n];
@@ -214,6 +193,7 @@ unsafe fn threshold_row_avx2(row: &[f32], cuts: Cuts, words: &mut [u64]) -> (u64
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use tog_nn::fastmath::softmax_rows;
 
     #[test]
     fn threshold_row_matches_the_plain_comparisons() {
@@ -259,7 +239,7 @@ mod tests {
             .collect();
         // Rows of n (softmax_rows) against f64.
         let mut rows = data.clone();
-        softmax_rows(&mut rows, n);
+        softmax_rows(&mut rows, n, 1.0);
         for (r, got) in data.chunks(n).zip(rows.chunks(n)) {
             let m = r
                 .iter()
@@ -274,7 +254,7 @@ mod tests {
         let mut cols = data.clone();
         softmax_cols(&mut cols, t, n);
         let mut tr: Vec<f32> = (0..n * t).map(|i| data[(i % t) * n + i / t]).collect();
-        softmax_rows(&mut tr, t);
+        softmax_rows(&mut tr, t, 1.0);
         for (i, v) in tr.iter().enumerate() {
             let (c, r) = (i / t, i % t);
             assert!((v - cols[r * n + c]).abs() < 1e-7);

@@ -191,7 +191,7 @@ pub(crate) fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
     if let Some(rows_per_task) = (1usize << 14).checked_div(row) {
         let rows_per_task = rows_per_task.max(1);
         v.par_chunks_mut(rows_per_task * row)
-            .for_each(|c| fastmath::softmax_rows(c, row));
+            .for_each(|c| tog_nn::fastmath::softmax_rows(c, row, 1.0));
     }
     Tensor::from_vec(v, x.shape(), x.device())
 }

@@ -1,6 +1,6 @@
 //! Multi-head scaled dot-product attention on a fused QKV activation.
 
-use crate::fastmath::{exp, lane_fold};
+use crate::fastmath::softmax_rows;
 use crate::gemm::{matmul, matmul_raw, MatRef, Threads};
 use candle_core::{bail, Result};
 use rayon::prelude::*;
@@ -72,7 +72,7 @@ pub fn multi_head_attention_into(qkv: &[f32], s: AttentionShape, out: &mut Vec<f
             for (i, row) in scores.chunks_mut(n).enumerate() {
                 let valid = if s.causal { i + 1 } else { n };
                 let (live, masked) = row.split_at_mut(valid);
-                softmax_row(live, scale);
+                softmax_rows(live, valid, scale);
                 masked.fill(0.0);
             }
             // The head's output goes straight into its columns of `out`.
@@ -100,22 +100,6 @@ struct OutHeads(*mut f32, usize);
 // SAFETY: only used for the disjoint per-head blocks of `multi_head_attention_into`.
 unsafe impl Send for OutHeads {}
 unsafe impl Sync for OutHeads {}
-
-/// `row = softmax(row · scale)` (max subtracted first), vectorised.
-#[inline(always)]
-fn softmax_row_impl(row: &mut [f32], scale: f32) {
-    let max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
-    for v in row.iter_mut() {
-        *v = exp((*v - max) * scale);
-    }
-    let inv = 1.0 / lane_fold(row, 0.0, |a, v| a + v);
-    row.iter_mut().for_each(|v| *v *= inv);
-}
-
-crate::simd_dispatch! {
-    /// One row's softmax (see [`softmax_row_impl`]).
-    fn softmax_row => softmax_row_impl(row: &mut [f32], scale: f32)
-}
 
 #[cfg(test)]
 mod tests {
