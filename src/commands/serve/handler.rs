@@ -12,6 +12,7 @@ use tog_engine::pipeline::Scene;
 use tog_engine::pose::DepthMap;
 
 use super::cache::SceneCache;
+use super::paths::{PathPolicy, Want};
 use super::request::{ErrorKind, Request, ServeError};
 use crate::commands::answer::{self, DepthInput, Extras};
 use crate::commands::framework_args::FrameworkArgs;
@@ -30,7 +31,7 @@ pub struct Handler<'a> {
     framework: &'a Framework,
     args: &'a FrameworkArgs,
     cache: SceneCache<CachedScene>,
-    version: Option<Value>,
+    paths: PathPolicy,
 }
 
 fn err(kind: ErrorKind, message: impl Into<String>) -> ServeError {
@@ -48,8 +49,9 @@ fn decode_base64(field: &str, text: &str) -> Result<Vec<u8>, ServeError> {
         })
 }
 
-/// Reads an image from a path or base64 bytes.
+/// Reads an image from a path (checked by `paths` first) or base64 bytes.
 fn read_image(
+    paths: &PathPolicy,
     what: &str,
     path: Option<&Path>,
     base64: Option<&str>,
@@ -59,9 +61,14 @@ fn read_image(
             ErrorKind::BadRequest,
             format!("give {what} or {what}_base64, not both"),
         )),
-        (Some(p), None) => image::open(p)
-            .map(Some)
-            .map_err(|e| err(ErrorKind::BadImage, format!("{what} {}: {e}", p.display()))),
+        (Some(p), None) => {
+            let bytes = paths
+                .read(what, p)
+                .map_err(|m| err(ErrorKind::BadImage, m))?;
+            image::load_from_memory(&bytes)
+                .map(Some)
+                .map_err(|e| err(ErrorKind::BadImage, format!("{what} {p:?}: {e}")))
+        }
         (None, Some(b)) => {
             let bytes = decode_base64(&format!("{what}_base64"), b)?;
             image::load_from_memory(&bytes).map(Some).map_err(|e| {
@@ -76,13 +83,19 @@ fn read_image(
 }
 
 impl<'a> Handler<'a> {
-    /// A handler caching up to `cache_scenes` scenes.
-    pub fn new(framework: &'a Framework, args: &'a FrameworkArgs, cache_scenes: usize) -> Self {
+    /// A handler caching up to `cache_scenes` scenes, reading the paths
+    /// requests name as `paths` allows.
+    pub fn new(
+        framework: &'a Framework,
+        args: &'a FrameworkArgs,
+        cache_scenes: usize,
+        paths: PathPolicy,
+    ) -> Self {
         Handler {
             framework,
             args,
             cache: SceneCache::new(cache_scenes),
-            version: None,
+            paths,
         }
     }
 
@@ -165,7 +178,28 @@ impl<'a> Handler<'a> {
     /// The request's scene: prepared from its image (and cached under its
     /// `scene_id`), or the cached scene of its `scene_id`.
     fn scene(&mut self, req: &Request) -> Result<Arc<CachedScene>, ServeError> {
-        let image = read_image("image", req.image.as_deref(), req.image_base64.as_deref())?;
+        // Every path is checked before any file is opened.
+        for (field, path) in [("image", &req.image), ("depth", &req.depth)] {
+            if let Some(p) = path {
+                self.paths
+                    .check(field, p, Want::File)
+                    .map_err(|m| err(ErrorKind::BadImage, m))?;
+            }
+        }
+        let segments = match &req.segments {
+            Some(p) => Some(
+                self.paths
+                    .check("segments", p, Want::FileOrFolder)
+                    .map_err(|m| err(ErrorKind::BadRequest, m))?,
+            ),
+            None => None,
+        };
+        let image = read_image(
+            &self.paths,
+            "image",
+            req.image.as_deref(),
+            req.image_base64.as_deref(),
+        )?;
         let Some(image) = image else {
             if req.depth.is_some() || req.depth_base64.is_some() || req.segments.is_some() {
                 return Err(err(
@@ -190,7 +224,7 @@ impl<'a> Handler<'a> {
         let depth = self.depth(req, image.dimensions())?;
         let scene = self
             .args
-            .prepare(self.framework, image, req.segments.as_deref())
+            .prepare(self.framework, image, segments.as_deref())
             .map_err(|e| err(ErrorKind::Failed, format!("processing the scene: {e:#}")))?;
         let cached = Arc::new(CachedScene {
             scene,
@@ -208,7 +242,12 @@ impl<'a> Handler<'a> {
     }
 
     fn depth(&self, req: &Request, dims: (u32, u32)) -> Result<Option<DepthInput>, ServeError> {
-        let Some(img) = read_image("depth", req.depth.as_deref(), req.depth_base64.as_deref())?
+        let Some(img) = read_image(
+            &self.paths,
+            "depth",
+            req.depth.as_deref(),
+            req.depth_base64.as_deref(),
+        )?
         else {
             return Ok(None);
         };
@@ -252,41 +291,9 @@ impl<'a> Handler<'a> {
         }))
     }
 
-    /// `GET /health`.
-    pub fn health(&self) -> Value {
-        json!({"status": "ok", "cached_scenes": self.cache.len()})
-    }
-
-    /// `GET /version`: tog's version, the framework, its stages and the
-    /// weights files with their sizes and SHA-256 (computed on the first call).
-    pub fn version(&mut self) -> Value {
-        if let Some(v) = &self.version {
-            return v.clone();
-        }
-        let weights: Vec<Value> = self
-            .framework
-            .weights()
-            .iter()
-            .map(|w| {
-                let files: Vec<Value> = w
-                    .files
-                    .iter()
-                    .map(|f| match crate::commands::weights::file_digest(f) {
-                        Ok((bytes, sha256)) => json!({"path": f, "bytes": bytes, "sha256": sha256}),
-                        Err(e) => json!({"path": f, "error": format!("{e:#}")}),
-                    })
-                    .collect();
-                json!({"id": w.id, "files": files})
-            })
-            .collect();
-        let v = json!({
-            "tog": env!("CARGO_PKG_VERSION"),
-            "framework": self.framework.name(),
-            "stages": self.framework.stages(),
-            "weights": weights,
-        });
-        self.version = Some(v.clone());
-        v
+    /// How many scenes are cached.
+    pub fn cached_scenes(&self) -> usize {
+        self.cache.len()
     }
 }
 

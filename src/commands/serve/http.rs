@@ -1,116 +1,325 @@
-//! HTTP/1.1 on a (loopback) address, with tiny_http: `POST /predict`,
-//! `GET /health`, `GET /version`.
+//! HTTP/1.1 on a (loopback) address: `POST /predict`, `GET /health`,
+//! `GET /version`.
+//!
+//! Threads: an acceptor; one thread per connection (at most
+//! [`MAX_CONNECTIONS`]), which reads its request whole before
+//! `--read-timeout-secs` (see [`wire`](super::wire)), answers `/health`,
+//! `/version` and every error itself, and hands `POST /predict` bodies to
+//! the prediction worker — the caller's thread — through a channel; the
+//! worker answers them one at a time in the order they arrived and never
+//! touches a socket. On a stop signal the worker finishes and answers the
+//! running request, every queued one gets `503 shutting_down`, the acceptor
+//! stops, and the server waits (at most the read timeout and a few seconds)
+//! for the connection threads to finish their answers.
 
-use std::io::Read;
-use std::net::SocketAddr;
-use std::sync::atomic::AtomicBool;
-use std::time::Duration;
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
-use anyhow::anyhow;
+use anyhow::{anyhow, Context};
 use serde_json::Value;
-use tiny_http::{Header, Method, Response, Server};
 
 use super::handler::{error_json, Handler};
 use super::request::{ErrorKind, ServeError};
+use super::state::{State, VersionInfo};
+use super::wire::{self, ReadError};
 use super::{stopping, Log};
 
-fn reply(request: tiny_http::Request, status: u16, body: &Value) {
-    let text = body.to_string() + "\n";
-    let mut response = Response::from_string(text).with_status_code(status);
-    if let Ok(h) = Header::from_bytes("Content-Type", "application/json") {
-        response = response.with_header(h);
-    }
-    // A client that went away gets no answer; the server goes on.
-    if let Err(e) = request.respond(response) {
-        eprintln!("tog serve: writing a response: {e}");
+/// The most connections served at once; more are answered `503 busy`.
+pub const MAX_CONNECTIONS: usize = 64;
+
+/// How the HTTP transport reads requests.
+#[derive(Debug, Clone, Copy)]
+pub struct Options {
+    /// The largest body accepted (`--max-request-bytes`).
+    pub limit: usize,
+    /// The time a client has to send a whole request (`--read-timeout-secs`);
+    /// also the longest a response may take to write.
+    pub read_timeout: Duration,
+}
+
+/// A prediction for the worker, and where its answer goes.
+struct Job {
+    what: String,
+    body: Vec<u8>,
+    reply: mpsc::Sender<(u16, Value)>,
+}
+
+/// What every connection thread shares.
+struct Shared {
+    opts: Options,
+    stop: Arc<AtomicBool>,
+    log: Arc<Log>,
+    state: State,
+    version: VersionInfo,
+    /// Open connections.
+    active: AtomicUsize,
+}
+
+/// An answer: its status, body, error kind and `Allow` header.
+struct Answer {
+    status: u16,
+    body: Value,
+    kind: Option<ErrorKind>,
+    allow: Option<&'static str>,
+}
+
+/// An error answer.
+fn error_answer(kind: ErrorKind, message: String) -> Answer {
+    let e = ServeError::new(kind, message);
+    Answer {
+        status: kind.http_status(),
+        body: error_json(Value::Null, &e),
+        kind: Some(kind),
+        allow: None,
     }
 }
 
-fn error_reply(request: tiny_http::Request, e: &ServeError) {
-    reply(request, e.kind.http_status(), &error_json(Value::Null, e))
+/// A 200 answer.
+fn ok(body: Value) -> Answer {
+    Answer {
+        status: 200,
+        body,
+        kind: None,
+        allow: None,
+    }
 }
 
-/// The body of `request`, at most `limit` bytes.
-fn body(request: &mut tiny_http::Request, limit: usize) -> Result<Vec<u8>, ServeError> {
-    let too_large = |n: String| {
-        ServeError::new(
-            ErrorKind::TooLarge,
-            format!("request body of {n} bytes is over the limit of {limit} (--max-request-bytes); send the image as a path, or raise the limit"),
-        )
+/// The answer to a request that comes while the server stops.
+fn shutting_down() -> Answer {
+    error_answer(
+        ErrorKind::ShuttingDown,
+        "the server is stopping (SIGTERM or SIGINT): the request was not run; send it to the next server".into(),
+    )
+}
+
+/// The paths the server has, and the method each takes.
+const ROUTES: [(&str, &str); 3] = [
+    ("/predict", "POST"),
+    ("/health", "GET"),
+    ("/version", "GET"),
+];
+
+/// The answer to `req` (a prediction runs through `jobs`).
+fn route(sh: &Shared, req: wire::HttpRequest, jobs: &mpsc::Sender<Job>) -> Answer {
+    let what = format!("{} {}", req.method, req.path);
+    let Some(&(path, allow)) = ROUTES.iter().find(|(p, _)| *p == req.path) else {
+        return error_answer(
+            ErrorKind::NotFound,
+            format!("no {what}: the server has POST /predict, GET /health and GET /version"),
+        );
     };
-    if let Some(n) = request.body_length() {
-        if n > limit {
-            return Err(too_large(n.to_string()));
+    if req.method != allow {
+        let m = format!("{} takes {allow}, not {}", req.path, req.method);
+        let mut a = error_answer(ErrorKind::MethodNotAllowed, m);
+        a.allow = Some(allow);
+        return a;
+    }
+    if stopping(&sh.stop) {
+        return shutting_down();
+    }
+    match path {
+        "/health" => ok(sh.state.health()),
+        "/version" => ok(sh.version.get()),
+        _ => {
+            let (tx, rx) = mpsc::channel();
+            sh.state.queued.fetch_add(1, Ordering::SeqCst);
+            let job = Job {
+                what,
+                body: req.body,
+                reply: tx,
+            };
+            if jobs.send(job).is_err() {
+                sh.state.queued.fetch_sub(1, Ordering::SeqCst);
+                return shutting_down();
+            }
+            match rx.recv() {
+                Ok((status, body)) => Answer {
+                    status,
+                    body,
+                    kind: None,
+                    allow: None,
+                },
+                // The worker stopped before it took the job: dropped unanswered.
+                Err(_) => shutting_down(),
+            }
         }
     }
-    let mut buf = Vec::new();
-    request
-        .as_reader()
-        .take(limit as u64 + 1)
-        .read_to_end(&mut buf)
-        .map_err(|e| ServeError::new(ErrorKind::BadRequest, format!("reading the body: {e}")))?;
-    if buf.len() > limit {
-        return Err(too_large(format!("more than {limit}")));
-    }
-    Ok(buf)
 }
 
-/// Serves HTTP on `addr` until a stop signal.
-pub fn serve(
-    addr: SocketAddr,
-    handler: &mut Handler<'_>,
-    limit: usize,
-    stop: &AtomicBool,
-) -> anyhow::Result<()> {
-    let server = Server::http(addr).map_err(|e| anyhow!("cannot listen on {addr}: {e}"))?;
-    match server.server_addr().to_ip() {
-        Some(a) => eprintln!("tog serve: listening on http://{a}"),
-        None => eprintln!("tog serve: listening on {addr}"),
-    }
-    let mut log = Log::default();
-    while !stopping(stop) {
-        let mut request = match server.recv_timeout(Duration::from_millis(100)) {
-            Ok(Some(r)) => r,
-            Ok(None) => continue,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            Err(e) => return Err(anyhow!("accepting HTTP requests: {e}")),
-        };
-        let what = format!("{} {}", request.method(), request.url());
-        let started = log.start(&what);
-        let path = request.url().split('?').next().unwrap_or("").to_string();
-        match (request.method(), path.as_str()) {
-            (Method::Get, "/health") => {
-                let v = handler.health();
-                reply(request, 200, &v);
-                log.done(started, None);
-            }
-            (Method::Get, "/version") => {
-                let v = handler.version();
-                reply(request, 200, &v);
-                log.done(started, None);
-            }
-            (Method::Post, "/predict") => match body(&mut request, limit) {
-                Ok(b) => {
-                    let (v, kind) = handler.respond(&b);
-                    reply(request, kind.map_or(200, ErrorKind::http_status), &v);
-                    log.done(started, kind);
-                }
-                Err(e) => {
-                    error_reply(request, &e);
-                    log.done(started, Some(e.kind));
-                }
-            },
-            _ => {
-                let e = ServeError::new(
-                    ErrorKind::NotFound,
-                    format!(
-                        "no {what}: the server has POST /predict, GET /health and GET /version"
-                    ),
-                );
-                error_reply(request, &e);
-                log.done(started, Some(e.kind));
+/// Serves one connection: reads its request, answers it, closes it.
+fn connection(sh: &Shared, stream: &TcpStream, peer: SocketAddr, jobs: &mpsc::Sender<Job>) {
+    let timeout = sh.opts.read_timeout;
+    let deadline = Instant::now() + timeout;
+    let limit = sh.opts.limit;
+    let mut drain = Instant::now() + Duration::from_secs(1);
+    let answer = match wire::read_request(stream, deadline, limit) {
+        Ok(req) => {
+            // The worker logs predictions; the rest is logged here.
+            if req.path == "/predict" && req.method == "POST" {
+                route(sh, req, jobs)
+            } else {
+                let started = sh.log.start(&format!("{} {}", req.method, req.path));
+                let a = route(sh, req, jobs);
+                sh.log.done(started, a.kind);
+                a
             }
         }
+        Err(ReadError::Closed) => return,
+        Err(ReadError::Timeout) => {
+            eprintln!(
+                "tog serve: dropping the connection from {peer}: no whole request within {} s (--read-timeout-secs)",
+                timeout.as_secs_f64()
+            );
+            let m = format!(
+                "the request did not arrive whole within {} s (--read-timeout-secs)",
+                timeout.as_secs_f64()
+            );
+            error_answer(ErrorKind::Timeout, m)
+        }
+        Err(ReadError::Malformed(m)) => error_answer(ErrorKind::BadRequest, m),
+        Err(ReadError::TooLarge(n)) => {
+            // Read (and drop) what the client still sends, so it gets the answer.
+            drain = drain.max(deadline);
+            let m = match n {
+                Some(n) => format!("request body of {n} bytes is over the limit of {limit} (--max-request-bytes); send the image as a path, or raise the limit"),
+                None => "the request head is over 64 KiB".to_string(),
+            };
+            error_answer(ErrorKind::TooLarge, m)
+        }
+    };
+    let extra: Vec<(&str, &str)> = answer.allow.iter().map(|a| ("Allow", *a)).collect();
+    let text = answer.body.to_string() + "\n";
+    // A client that went away gets no answer; the server goes on.
+    let sent = wire::respond(stream, answer.status, &extra, &text, timeout, Some(drain));
+    if let Err(e) = sent {
+        eprintln!("tog serve: writing a response to {peer}: {e}");
     }
-    Ok(())
+}
+
+/// Accepts connections until `closed`, each on its own thread.
+fn accept(
+    listener: TcpListener,
+    sh: Arc<Shared>,
+    jobs: mpsc::Sender<Job>,
+    closed: Arc<AtomicBool>,
+) {
+    while !closed.load(Ordering::SeqCst) {
+        let (stream, peer) = match listener.accept() {
+            Ok(c) => c,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            Err(e) => {
+                // Out of file descriptors, a connection reset before accept, ...
+                eprintln!("tog serve: accepting a connection: {e}");
+                std::thread::sleep(Duration::from_millis(100));
+                continue;
+            }
+        };
+        if stream.set_nonblocking(false).is_err() {
+            continue;
+        }
+        if sh.active.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
+            let a = error_answer(
+                ErrorKind::Busy,
+                format!("over {MAX_CONNECTIONS} connections are open; try again later"),
+            );
+            let text = a.body.to_string() + "\n";
+            let _ = wire::respond(&stream, a.status, &[], &text, Duration::from_secs(1), None);
+            continue;
+        }
+        sh.active.fetch_add(1, Ordering::SeqCst);
+        let (sh2, jobs2) = (sh.clone(), jobs.clone());
+        let spawned = std::thread::Builder::new()
+            .name("tog-serve-conn".into())
+            .spawn(move || {
+                connection(&sh2, &stream, peer, &jobs2);
+                sh2.active.fetch_sub(1, Ordering::SeqCst);
+            });
+        if let Err(e) = spawned {
+            eprintln!("tog serve: starting a connection thread: {e}");
+            sh.active.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+}
+
+/// Serves HTTP on `listener` until a stop signal.
+pub fn serve(
+    listener: TcpListener,
+    handler: &mut Handler<'_>,
+    version: VersionInfo,
+    opts: Options,
+    stop: &Arc<AtomicBool>,
+    log: &Arc<Log>,
+) -> anyhow::Result<()> {
+    let addr = listener.local_addr().context("the listening address")?;
+    listener
+        .set_nonblocking(true)
+        .context("setting up the listening socket")?;
+    let sh = Arc::new(Shared {
+        opts,
+        stop: stop.clone(),
+        log: log.clone(),
+        state: State::default(),
+        version,
+        active: AtomicUsize::new(0),
+    });
+    let (tx, rx) = mpsc::channel::<Job>();
+    let closed = Arc::new(AtomicBool::new(false));
+    let acceptor = {
+        let (sh, closed) = (sh.clone(), closed.clone());
+        std::thread::Builder::new()
+            .name("tog-serve-accept".into())
+            .spawn(move || accept(listener, sh, tx, closed))
+            .context("starting the acceptor thread")?
+    };
+    eprintln!("tog serve: listening on http://{addr}");
+    let result = loop {
+        if stopping(stop) {
+            break Ok(());
+        }
+        let job = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(j) => j,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break Err(anyhow!("the acceptor thread died")),
+        };
+        sh.state.queued.fetch_sub(1, Ordering::SeqCst);
+        sh.state.busy.store(true, Ordering::SeqCst);
+        let started = log.start(&job.what);
+        let (v, kind) = handler.respond(&job.body);
+        log.done(started, kind);
+        sh.state
+            .cached_scenes
+            .store(handler.cached_scenes(), Ordering::SeqCst);
+        sh.state.busy.store(false, Ordering::SeqCst);
+        // A client that went away: its connection thread is gone, nothing to do.
+        let _ = job
+            .reply
+            .send((kind.map_or(200, ErrorKind::http_status), v));
+    };
+    // Stopping: the queued requests are answered 503, new ones too.
+    let mut refused = 0;
+    while let Ok(job) = rx.try_recv() {
+        sh.state.queued.fetch_sub(1, Ordering::SeqCst);
+        let a = shutting_down();
+        let _ = job.reply.send((a.status, a.body));
+        refused += 1;
+    }
+    drop(rx);
+    if refused > 0 {
+        eprintln!("tog serve: {refused} queued request(s) answered 503 shutting_down");
+    }
+    closed.store(true, Ordering::SeqCst);
+    if acceptor.join().is_err() {
+        eprintln!("tog serve: the acceptor thread panicked");
+    }
+    let until = Instant::now() + opts.read_timeout + Duration::from_secs(5);
+    while sh.active.load(Ordering::SeqCst) > 0 && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    result
 }

@@ -70,7 +70,12 @@ fn read_lines(mut input: impl BufRead, limit: usize, tx: mpsc::Sender<Line>) {
 }
 
 /// Serves stdin until EOF or a stop signal.
-pub fn serve(handler: &mut Handler<'_>, limit: usize, stop: &AtomicBool) -> anyhow::Result<()> {
+pub fn serve(
+    handler: &mut Handler<'_>,
+    limit: usize,
+    stop: &AtomicBool,
+    log: &Log,
+) -> anyhow::Result<()> {
     let (tx, rx) = mpsc::channel();
     // The reader blocks in read(2); it is left behind when a signal stops the server.
     std::thread::spawn(move || {
@@ -78,9 +83,25 @@ pub fn serve(handler: &mut Handler<'_>, limit: usize, stop: &AtomicBool) -> anyh
         read_lines(stdin.lock(), limit, tx);
     });
     eprintln!("tog serve: reading JSON Lines requests on stdin");
-    let mut log = Log::default();
     loop {
         if stopping(stop) {
+            // The requests already read get an answer too.
+            while let Ok(line) = rx.try_recv() {
+                if matches!(&line, Line::Text(t) if t.iter().all(u8::is_ascii_whitespace)) {
+                    continue;
+                }
+                let id = match line {
+                    Line::Text(t) => serde_json::from_slice::<serde_json::Value>(&t)
+                        .ok()
+                        .and_then(|v| v.get("id").cloned()),
+                    Line::TooLong(_) => None,
+                };
+                let e = ServeError::new(
+                    ErrorKind::ShuttingDown,
+                    "the server is stopping (SIGTERM or SIGINT): the request was not run",
+                );
+                write_line(&error_json(id.unwrap_or_default(), &e))?;
+            }
             return Ok(());
         }
         let line = match rx.recv_timeout(Duration::from_millis(100)) {

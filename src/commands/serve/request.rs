@@ -17,7 +17,8 @@ pub struct Request {
     /// Caches the scene under this id (with an image), or queries the scene
     /// cached under it (without one).
     pub scene_id: Option<String>,
-    /// Path of the scene image (PNG or JPEG) on the server's file system.
+    /// Path of the scene image (PNG or JPEG) on the server's file system: a
+    /// regular file (under `--data-root` when one is given).
     pub image: Option<PathBuf>,
     /// The scene image's PNG or JPEG bytes, base64 (standard alphabet, padded).
     pub image_base64: Option<String>,
@@ -68,8 +69,16 @@ pub enum ErrorKind {
     UnknownTask,
     /// A stage failed on this scene.
     Failed,
-    /// An HTTP path or method the server does not have.
+    /// An HTTP path the server does not have.
     NotFound,
+    /// A method the HTTP path does not take (the `Allow` header says which does).
+    MethodNotAllowed,
+    /// The whole HTTP request did not arrive within `--read-timeout-secs`.
+    Timeout,
+    /// The server is stopping (SIGTERM / SIGINT): the request was not run.
+    ShuttingDown,
+    /// Too many open HTTP connections: try again later.
+    Busy,
 }
 
 impl ErrorKind {
@@ -81,6 +90,9 @@ impl ErrorKind {
             ErrorKind::UnknownScene | ErrorKind::NotFound => 404,
             ErrorKind::UnknownObject | ErrorKind::UnknownTask => 422,
             ErrorKind::Failed => 500,
+            ErrorKind::MethodNotAllowed => 405,
+            ErrorKind::Timeout => 408,
+            ErrorKind::ShuttingDown | ErrorKind::Busy => 503,
         }
     }
 }
