@@ -2,7 +2,12 @@
 //!
 //! JSON results go to stdout, human messages to stderr. Exit codes: 0 success,
 //! 1 an error (the message names what went wrong and how to fix it), 2 bad
-//! command-line usage (from clap).
+//! command-line usage (from clap). A stdout closed by its reader
+//! (`tog kb list kb | head -1`) is a normal end, not an error: see
+//! `commands::out`.
+
+// Results go through `commands::out`, which a closed stdout cannot crash.
+#![deny(clippy::print_stdout)]
 
 use std::process::ExitCode;
 
@@ -28,9 +33,9 @@ pub struct GlobalArgs {
     /// Directory holding model weights (overrides the hub cache).
     #[arg(long, global = true, env = "TOG_WEIGHTS_DIR")]
     pub weights_dir: Option<std::path::PathBuf>,
-    /// Worker threads for parallel work (default: all cores).
-    #[arg(long, global = true)]
-    pub threads: Option<usize>,
+    /// Worker threads for parallel work (default: all cores; at least 1).
+    #[arg(long, global = true, value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
 }
 
 /// Every `tog` command.
@@ -63,13 +68,22 @@ pub enum Command {
 }
 
 fn main() -> ExitCode {
+    // Library errors (candle's among them) capture a backtrace when
+    // RUST_BACKTRACE is set, and candle's `.pth` reader prints the errors it
+    // skips with their backtrace: ~125 lines per skipped tensor on a
+    // developer machine. tog's messages never show backtraces, so capturing
+    // them is switched off here unless RUST_LIB_BACKTRACE asks for them;
+    // panics still honour RUST_BACKTRACE. Set before any thread starts.
+    if std::env::var_os("RUST_LIB_BACKTRACE").is_none() {
+        std::env::set_var("RUST_LIB_BACKTRACE", "0");
+    }
     // Large tensors freed by one operation are reused by the next instead of
     // being unmapped and faulted in again (see tog_nn::alloc).
     tog_nn::alloc::reuse_freed_memory();
     let cli = Cli::parse();
     if let Some(n) = cli.global.threads {
         if let Err(err) = rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
+            .num_threads(usize::from(n))
             .build_global()
         {
             eprintln!("error: cannot set up {n} worker threads: {err}");
@@ -78,6 +92,8 @@ fn main() -> ExitCode {
     }
     match commands::run(cli) {
         Ok(code) => code,
+        // The reader of stdout went away (`| head -c1`): a normal end.
+        Err(err) if commands::out::is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::FAILURE

@@ -127,6 +127,14 @@ pub struct ReferenceView<'a> {
 pub trait AffordanceRecognizer: Send + Sync {
     /// Short name for traces and errors.
     fn name(&self) -> &str;
+    /// Why this recogniser cannot find `affordance` at all (a closed-set
+    /// detector without that class), or `None` when it can. The pipeline
+    /// records the reason as an `affordance_not_applicable` diagnostic
+    /// instead of calling [`Self::recognise`], so an evaluation counts the
+    /// trial apart rather than stopping.
+    fn not_applicable(&self, _affordance: &str) -> Option<String> {
+        None
+    }
     /// The task region in the target crop's frame (same size as `target.mask`).
     fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask>;
 }

@@ -102,6 +102,12 @@ pub enum DiagnosticCode {
     RecognizerNotApplicable,
     /// The task does not apply to the object (category scope, or a required affordance it lacks).
     TaskNotApplicable,
+    /// The affordance stage cannot find the task's affordance at all (a Mask R-CNN
+    /// trained without that class): the question is outside what the framework answers.
+    AffordanceNotApplicable,
+    /// The best recognition score is below `min_recognition_score`: the object
+    /// is taken to be absent from the scene, and no grasp is given.
+    TargetNotFound,
     /// The task's rule has no affordance, so affordance recognition was skipped (Q̂ = segment).
     RuleWithoutAffordance,
     /// The knowledge-base entry lacks the rule's affordance; a documented fallback was used.

@@ -15,7 +15,7 @@ use tog_engine::framework::{
     Framework, FrameworkConfig, MaskRcnnSpec, Preset, RecognizerSpec, SamModel, SamSpec,
     SegmenterSpec,
 };
-use tog_engine::kb::KnowledgeBase;
+use tog_engine::kb::{KnowledgeBase, ProblemKind};
 use tog_engine::pipeline::PipelineConfig;
 use tog_engine::pipeline::Scene;
 use tog_weights::Resolver;
@@ -110,6 +110,12 @@ pub struct StageArgs {
     /// Segmenter to run when no --segments are given.
     #[arg(long, value_enum)]
     pub segmenter: Option<SegmenterArg>,
+    /// Below this best recognition score the object counts as absent: a
+    /// `target_not_found` diagnostic and no grasp (default: off, as the paper,
+    /// which always takes the best segment). On the recogniser's scale: CLIP
+    /// and the classifier give probabilities, N-net negative distances.
+    #[arg(long, value_name = "SCORE", allow_negative_numbers = true)]
+    pub min_recognition_score: Option<f64>,
     /// SAM preset of the weights (default: vit-l).
     #[arg(long, value_enum)]
     pub sam_model: Option<SamModelArg>,
@@ -161,6 +167,20 @@ impl FrameworkArgs {
             .kb
             .source("give exactly one of --kb DIR, --kb-os-tog FILE, --kb-td-tog JSON")?;
         let (kb, problems) = common::load_kb(&source, self.tasks.as_deref())?;
+        // Two entries under one key make every question on it ambiguous:
+        // refuse, as `tog kb check` does, instead of picking one.
+        let duplicates: Vec<String> = problems
+            .iter()
+            .filter(|p| p.kind == ProblemKind::DuplicateKey)
+            .map(|p| format!("  {p}"))
+            .collect();
+        if !duplicates.is_empty() {
+            bail!(
+                "the knowledge base has duplicate keys, so a question on them is ambiguous:\n{}\n\
+                 rename or remove one entry of each (`tog kb check` lists every problem)",
+                duplicates.join("\n")
+            );
+        }
         if !problems.is_empty() {
             eprintln!(
                 "warning: the knowledge base has {} problem(s); entries with problems are skipped (run `tog kb check`)",
@@ -276,11 +296,17 @@ impl StageArgs {
                 )
             }
         };
-        let pipeline: PipelineConfig = match &self.pipeline_config {
+        let mut pipeline: PipelineConfig = match &self.pipeline_config {
             None => pipeline,
             Some(p) => serde_json::from_value(read_json(p, "pipeline configuration")?)
                 .with_context(|| format!("{}: not a pipeline configuration", p.display()))?,
         };
+        if let Some(min) = self.min_recognition_score {
+            if !min.is_finite() {
+                bail!("--min-recognition-score {min}: give a finite number");
+            }
+            pipeline.min_recognition_score = Some(min);
+        }
         Ok(FrameworkConfig {
             preset,
             segmenter,

@@ -14,6 +14,7 @@ pub mod framework_args;
 pub mod grasps;
 pub mod kb;
 pub mod maskrcnn;
+pub mod out;
 pub mod pose;
 pub mod predict;
 pub mod recognizer;

@@ -29,8 +29,9 @@ pub struct PoseArgs {
     /// Base ← camera transform JSON: a 4×4 row-major array, or `{"matrix": [[...], ...]}`.
     #[arg(long)]
     pub base_from_camera: Option<PathBuf>,
-    /// Side of the square window the robust (median) depth is taken over.
-    #[arg(long, default_value_t = 5)]
+    /// Side of the square window the robust (median) depth is taken over
+    /// (`--depth-window`, as in `tog predict`; `--window` is the old name).
+    #[arg(long = "depth-window", visible_alias = "window", default_value_t = 5)]
     pub window: usize,
 }
 

@@ -92,14 +92,31 @@ pub fn parse_query(q: &str) -> anyhow::Result<(String, String)> {
     }
 }
 
+/// One question of the command line and the flag(s) that asked it, so that an
+/// error names what the user typed (`--query "mug_05:pour"`, not `--task`).
+struct CliQuestion {
+    object: String,
+    task: String,
+    flag: String,
+}
+
 /// The questions of the command line, in order: --object/--task first.
-fn questions(args: &PredictArgs) -> anyhow::Result<Vec<(String, String)>> {
+fn questions(args: &PredictArgs) -> anyhow::Result<Vec<CliQuestion>> {
     let mut qs = Vec::new();
     if let (Some(o), Some(t)) = (&args.object, &args.task) {
-        qs.push((o.clone(), t.clone()));
+        qs.push(CliQuestion {
+            object: o.clone(),
+            task: t.clone(),
+            flag: format!("--object {o:?} --task {t:?}"),
+        });
     }
     for q in &args.queries {
-        qs.push(parse_query(q)?);
+        let (object, task) = parse_query(q)?;
+        qs.push(CliQuestion {
+            object,
+            task,
+            flag: format!("--query {q:?}"),
+        });
     }
     if qs.is_empty() {
         bail!("no question: give --object OBJECT --task TASK or --query OBJECT:TASK (repeatable)");
@@ -139,17 +156,14 @@ fn depth_input(args: &PredictArgs, dims: (u32, u32)) -> anyhow::Result<Option<De
 /// Runs `tog predict`.
 pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let questions = questions(&args)?;
-    let image = image::open(&args.image)
+    let image = tog_engine::imageio::open_image(&args.image)
         .with_context(|| format!("reading the scene image {}", args.image.display()))?
         .to_rgb8();
     let kb = args.framework.load_kb()?;
     // Fail on the questions before loading any model.
-    for (object, task) in &questions {
-        kb.entry(object)
-            .with_context(|| format!("--object {object:?}"))?;
-        kb.tasks()
-            .rule(task)
-            .with_context(|| format!("--task {task:?}"))?;
+    for q in &questions {
+        kb.entry(&q.object).with_context(|| q.flag.clone())?;
+        kb.tasks().rule(&q.task).with_context(|| q.flag.clone())?;
     }
     let config = args.framework.config()?;
     let framework = args.framework.build(&config, kb, global)?;
@@ -160,7 +174,7 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("processing the scene {}", args.image.display()))?;
     let several = !args.queries.is_empty();
     let mut records = Vec::new();
-    for (i, (object, task)) in questions.iter().enumerate() {
+    for (i, CliQuestion { object, task, .. }) in questions.iter().enumerate() {
         let trace = framework
             .query(&scene, object, task)
             .with_context(|| format!("grasping {object:?} for {task:?}"))?;
@@ -185,7 +199,7 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
                 .map(|p| if several { numbered(p, i) } else { p.clone() });
         if let Some(p) = &trace_file {
             let text = serde_json::to_string(&trace)?;
-            std::fs::write(p, text)
+            super::common::write_atomic(p, text.as_bytes())
                 .with_context(|| format!("writing the trace to {}", p.display()))?;
         }
         let extras = Extras {
@@ -197,7 +211,7 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     }
     if several {
         for r in &records {
-            println!("{}", serde_json::to_string(r)?);
+            super::out::print_line(&serde_json::to_string(r)?)?;
         }
     } else {
         for r in &records {

@@ -97,7 +97,7 @@ pub fn run(args: ScoreArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
             report.trials
         );
     }
-    print!("{}", report.to_markdown());
+    super::out::print(&report.to_markdown())?;
     if let Some(p) = &args.json_out {
         write_json(&report, p)?;
     }

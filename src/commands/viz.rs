@@ -30,7 +30,7 @@ pub fn run(args: VizArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let v = v.get("trace").cloned().unwrap_or(v);
     let trace: Trace = serde_json::from_value(v)
         .with_context(|| format!("{}: not a pipeline trace", args.trace.display()))?;
-    let image = image::open(&args.image)
+    let image = tog_engine::imageio::open_image(&args.image)
         .with_context(|| format!("reading the image {}", args.image.display()))?
         .to_rgb8();
     let written = write_overlays(&args.out, &image, &trace).with_context(|| {
@@ -41,6 +41,6 @@ pub fn run(args: VizArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         )
     })?;
     let paths: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
-    println!("{}", serde_json::json!({ "written": paths }));
+    super::out::print_line(&serde_json::json!({ "written": paths }).to_string())?;
     Ok(ExitCode::SUCCESS)
 }

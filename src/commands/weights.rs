@@ -15,6 +15,7 @@ use anyhow::Context;
 use serde_json::{json, Value};
 use tog_weights::{ModelEntry, ResolvedFiles, Resolver, MANIFEST};
 
+use super::out::print_line;
 use crate::GlobalArgs;
 
 pub mod sha256;
@@ -55,7 +56,7 @@ pub fn run(cmd: WeightsCommand, global: &GlobalArgs) -> anyhow::Result<ExitCode>
     let resolver = Resolver::new(global.weights_dir.clone());
     match cmd {
         WeightsCommand::List => {
-            println!("{}", serde_json::to_string_pretty(&list(&resolver))?);
+            print_line(&serde_json::to_string_pretty(&list(&resolver))?)?;
             Ok(ExitCode::SUCCESS)
         }
         WeightsCommand::Pull(args) => pull(&args, &resolver),
@@ -66,10 +67,9 @@ pub fn run(cmd: WeightsCommand, global: &GlobalArgs) -> anyhow::Result<ExitCode>
                 .map(|e| verify_entry(e, &resolver, !args.no_load))
                 .collect();
             let ok = reports.iter().all(|r| r["ok"] == Value::Bool(true));
-            println!(
-                "{}",
-                serde_json::to_string_pretty(&json!({ "ok": ok, "models": reports }))?
-            );
+            print_line(&serde_json::to_string_pretty(
+                &json!({ "ok": ok, "models": reports }),
+            )?)?;
             Ok(if ok {
                 ExitCode::SUCCESS
             } else {
@@ -139,12 +139,9 @@ fn pull(args: &PullArgs, resolver: &Resolver) -> anyhow::Result<ExitCode> {
         .iter()
         .map(|(f, p)| (f.clone(), json!(p)))
         .collect();
-    println!(
-        "{}",
-        serde_json::to_string_pretty(
-            &json!({ "id": entry.id, "repo": entry.repo, "files": paths })
-        )?
-    );
+    print_line(&serde_json::to_string_pretty(
+        &json!({ "id": entry.id, "repo": entry.repo, "files": paths }),
+    )?)?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -62,6 +62,15 @@ pub enum WeightsError {
         /// One clause per missing or mis-shaped tensor.
         details: String,
     },
+    /// Tensors the model uses hold NaN or infinite values: every output
+    /// would be garbage (or silently empty), so the load is refused.
+    #[error("{files}: {details}; the checkpoint is damaged or was saved from a diverged run: re-download it (`tog weights verify` checks the manifest's files) or re-export it")]
+    NonFinite {
+        /// The checkpoint files, `, `-separated.
+        files: String,
+        /// One clause per tensor with non-finite values.
+        details: String,
+    },
     /// Building the model failed for another reason.
     #[error("building the model from {files}: {source}")]
     Model {

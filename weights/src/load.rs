@@ -5,7 +5,10 @@
 //! mis-shaped tensor is recorded (a zero placeholder lets construction go on,
 //! so all problems are found in one pass) and turned into an error afterwards;
 //! the placeholder model is dropped. Tensors in the files that the model never
-//! asked for are listed as unused.
+//! asked for are listed as unused. A floating-point tensor the model uses
+//! that holds NaN or infinity is an error too (named with its file): such a
+//! network runs, but its outputs are NaN, which downstream filters turn into
+//! silent empty answers (a SAM of NaN weights "finds" no segment).
 
 use crate::error::{Result, WeightsError};
 use crate::keymap::KeyMap;
@@ -45,6 +48,17 @@ struct Record {
     used: BTreeSet<String>,
     missing: Vec<(String, Vec<usize>)>,
     mismatched: Vec<Mismatch>,
+    /// Used tensors with non-finite values: name, file index, how many values.
+    non_finite: Vec<(String, usize, usize)>,
+}
+
+/// How many values of `t` are NaN or infinite (0 for integer tensors).
+fn count_non_finite(t: &Tensor) -> candle_core::Result<usize> {
+    if !t.dtype().is_float() {
+        return Ok(0);
+    }
+    let v = t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?;
+    Ok(v.iter().filter(|x| !x.is_finite()).count())
 }
 
 struct Recording {
@@ -56,6 +70,18 @@ struct Recording {
 impl Recording {
     fn rec(&self) -> std::sync::MutexGuard<'_, Record> {
         self.record.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Records `name` (from file `file`) as used, and whether it holds
+    /// non-finite values.
+    fn use_tensor(&self, name: &str, file: usize, t: &Tensor) -> candle_core::Result<()> {
+        let bad = count_non_finite(t)?;
+        let mut rec = self.rec();
+        if bad > 0 && !rec.used.contains(name) {
+            rec.non_finite.push((name.to_string(), file, bad));
+        }
+        rec.used.insert(name.to_string());
+        Ok(())
     }
 }
 
@@ -84,8 +110,8 @@ impl SimpleBackend for Recording {
                 });
                 Tensor::zeros(s, dtype, dev)
             }
-            Some((_, t)) => {
-                self.rec().used.insert(name.to_string());
+            Some((f, t)) => {
+                self.use_tensor(name, *f, t)?;
                 t.to_dtype(dtype)?.to_device(dev)
             }
         }
@@ -93,8 +119,8 @@ impl SimpleBackend for Recording {
 
     fn get_unchecked(&self, name: &str, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
         match self.tensors.get(name) {
-            Some((_, t)) => {
-                self.rec().used.insert(name.to_string());
+            Some((f, t)) => {
+                self.use_tensor(name, *f, t)?;
                 t.to_dtype(dtype)?.to_device(dev)
             }
             None => {
@@ -347,6 +373,28 @@ fn build_recorded<M>(
         files: join(files),
         source,
     })?;
+    if !rec.non_finite.is_empty() {
+        const LISTED: usize = 6;
+        let n = rec.non_finite.len();
+        let mut details: Vec<String> = rec
+            .non_finite
+            .iter()
+            .take(LISTED)
+            .map(|(name, f, bad)| {
+                format!(
+                    "tensor {name} in {} has {bad} NaN or infinite value(s)",
+                    files[*f].display()
+                )
+            })
+            .collect();
+        if n > LISTED {
+            details.push(format!("… and {} more tensors", n - LISTED));
+        }
+        return Err(WeightsError::NonFinite {
+            files: join(files),
+            details: details.join("; "),
+        });
+    }
     let unused = names.difference(&rec.used).cloned().collect();
     Ok((
         model,

@@ -202,6 +202,16 @@ impl AffordanceRecognizer for MaskRcnnAffordance {
         MASKRCNN_NAME
     }
 
+    fn not_applicable(&self, affordance: &str) -> Option<String> {
+        self.model.label_of(affordance).is_none().then(|| {
+            format!(
+                "the task needs affordance {affordance:?}, which is not a class of this Mask R-CNN \
+                 (classes: {}); use a checkpoint trained with it to answer such questions",
+                self.model.classes.join(", ")
+            )
+        })
+    }
+
     fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask> {
         let Some(affordance) = reference.affordance else {
             return Ok(target.mask.clone());

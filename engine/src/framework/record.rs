@@ -61,13 +61,25 @@ pub struct QueryRecord {
 }
 
 /// A compact account of every stage's output: segment counts and areas,
-/// recognition scores, the chosen object's and task region's areas, the
+/// recognition scores (with the chosen segment's `score` and its `margin`
+/// over the runner-up), the chosen object's and task region's areas, the
 /// alignment, candidate counts and how the grasp was selected.
 pub fn summary(trace: &Trace) -> Value {
     let recognition = trace.recognition.as_ref().map(|r| {
+        let score = r.scores.get(r.chosen).copied();
+        // The margin to the runner-up: how sure the choice is (null with one segment).
+        let runner_up = r
+            .scores
+            .iter()
+            .enumerate()
+            .filter(|&(i, s)| i != r.chosen && s.is_finite())
+            .map(|(_, s)| *s)
+            .reduce(f64::max);
         json!({
             "chosen": r.chosen,
             "chosen_raw_index": trace.kept.get(r.chosen),
+            "score": score,
+            "margin": score.zip(runner_up).map(|(s, n)| s - n),
             "scores": r.scores,
         })
     });

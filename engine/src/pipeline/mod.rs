@@ -63,6 +63,12 @@ pub struct PipelineConfig {
     pub fallback: FallbackPolicy,
     /// Refuse tasks whose category scope excludes the object's category.
     pub enforce_task_scope: bool,
+    /// When set, a best recognition score below it means "the object is not
+    /// in the scene": the trace gets a `target_not_found` diagnostic and no
+    /// grasp. `None` (the default, as the paper) always takes the argmax.
+    /// The scale is the recogniser's own (CLIP and the classifier:
+    /// probabilities in [0, 1]; N-net: negative embedding distances).
+    pub min_recognition_score: Option<f64>,
 }
 
 impl Default for PipelineConfig {
@@ -73,6 +79,7 @@ impl Default for PipelineConfig {
             align: AlignConfig::default(),
             fallback: FallbackPolicy::ObjectMask,
             enforce_task_scope: true,
+            min_recognition_score: None,
         }
     }
 }
@@ -327,9 +334,29 @@ impl Pipeline {
             diag(&mut trace, DiagnosticCode::RecognizerNotApplicable, reason);
             return Ok(trace);
         }
+        if let Some(reason) = rule
+            .affordance()
+            .and_then(|a| self.affordance.not_applicable(a))
+        {
+            let msg = format!("{object}/{task}: {reason}");
+            diag(&mut trace, DiagnosticCode::AffordanceNotApplicable, msg);
+            return Ok(trace);
+        }
         let t = Instant::now();
         let chosen = self.recognise(scene, entry, &mut trace)?;
         trace.timings.recognize_s = t.elapsed().as_secs_f64();
+        if let (Some(min), Some(r)) = (self.config.min_recognition_score, &trace.recognition) {
+            let best = r.scores[r.chosen];
+            if best < min {
+                let msg = format!(
+                    "{object:?} not found: the best segment ({chosen}) scores {best:.4} with {:?}, \
+                     below min_recognition_score {min}",
+                    self.recognizer.name()
+                );
+                diag(&mut trace, DiagnosticCode::TargetNotFound, msg);
+                return Ok(trace);
+            }
+        }
         let target = &scene.segments[chosen];
         trace.object_mask = Some(target.mask.clone());
 

@@ -16,6 +16,10 @@ pub enum SamError {
     /// A feature of the reference that tog-sam does not implement.
     #[error("unsupported: {0}")]
     Unsupported(String),
+    /// The network produced NaN or infinite values (broken weights, or an
+    /// overflow): the text says which output.
+    #[error("non-finite output: {0}")]
+    NonFinite(String),
     /// A prompt was given before an image was set on the predictor.
     #[error("no image set: call `SamPredictor::set_image` first")]
     NoImage,

@@ -32,7 +32,7 @@ fn read_dir(dir: &Path, width: usize, height: usize) -> anyhow::Result<Vec<BitMa
     files
         .iter()
         .map(|f| {
-            let img = image::open(f)
+            let img = tog_engine::imageio::open_image(f)
                 .with_context(|| format!("reading the segment mask {}", f.display()))?
                 .to_luma8();
             if (img.width() as usize, img.height() as usize) != (width, height) {

@@ -3,7 +3,7 @@
 use super::grid::{
     build_all_layer_point_grids, generate_crop_boxes, is_box_near_crop_edge, CropBox,
 };
-use crate::error::{input, Result};
+use crate::error::{input, Result, SamError};
 use crate::fastmath::{threshold_row, Cuts};
 use crate::predictor::{ImageEmbedding, Prompt};
 use crate::processor::{apply_coords, RgbImage, Upsampler};
@@ -436,6 +436,14 @@ impl<'a> SamAutomaticMaskGenerator<'a> {
                 .mask_decoder
                 .decode_tokens(&emb.src, &emb.pe, &sparse)?;
             let iou = dec.iou.to_vec2::<f32>()?;
+            // NaN predicted IoUs would fail every threshold below and make a
+            // broken network look like a scene without objects.
+            if iou.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(SamError::NonFinite(
+                    "the mask decoder's predicted IoU is NaN or infinite; check the SAM checkpoint"
+                        .into(),
+                ));
+            }
             let passes = |v: f32| self.cfg.pred_iou_thresh <= 0.0 || v > self.cfg.pred_iou_thresh;
             let selected: Vec<usize> = (0..chunk.len())
                 .filter(|&b| outputs.iter().any(|&k| passes(iou[b][k])))
