@@ -318,6 +318,26 @@ fn lists_os_tog_and_td_tog_sources() {
     assert_eq!(l["entries"][0]["key"], json!("pan_02"));
     assert_eq!(l["entries"][0]["category"], json!("pan"));
     assert_eq!(l["entries"][0]["grasps"], json!(1));
+    // `--kb-images` as `tog predict` names it; `--images` (above) stays an alias.
+    let out = tog(&[
+        "kb",
+        "check",
+        "--td-tog",
+        p(&json_path),
+        "--kb-images",
+        p(&images),
+    ]);
+    assert_eq!(
+        stdout_json(&out)["ok"],
+        json!(true),
+        "{}",
+        common::stderr(&out)
+    );
+    let help = String::from_utf8_lossy(&tog(&["kb", "check", "--help"]).stdout).into_owned();
+    assert!(
+        help.contains("--kb-images") && help.contains("images"),
+        "{help}"
+    );
     let out = tog(&["kb", "check", "--td-tog", p(&json_path)]);
     assert_eq!(
         out.status.code(),

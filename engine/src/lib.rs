@@ -14,6 +14,7 @@
 pub mod adapters;
 pub mod error;
 pub mod framework;
+pub mod fsutil;
 pub mod kb;
 pub mod pipeline;
 pub mod pose;

@@ -201,27 +201,17 @@ pub fn render(image: &RgbImage, trace: &Trace) -> Result<Vec<(String, RgbImage)>
     ])
 }
 
-/// Writes `img` to `path` atomically: a temporary file in the same
-/// directory, then a rename, so a reader never sees a partial PNG.
+/// Writes `img` to `path` atomically ([`crate::fsutil::write_atomic`]): a
+/// reader never sees a partial PNG, concurrent writers never share a
+/// temporary file.
 pub fn write_png_atomic(path: &Path, img: &RgbImage) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .and_then(|n| n.to_str())
-        .unwrap_or("image.png");
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    let saved = img.save_with_format(&tmp, image::ImageFormat::Png);
-    if let Err(e) = saved {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(EngineError::Image {
+    let mut png = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut png, image::ImageFormat::Png)
+        .map_err(|e| EngineError::Image {
             path: path.to_path_buf(),
             message: e.to_string(),
-        });
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        EngineError::io(path, e)
-    })
+        })?;
+    crate::fsutil::write_atomic(path, png.get_ref())
 }
 
 /// Renders the overlays and writes them into `dir` (created if missing);

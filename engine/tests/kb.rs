@@ -376,3 +376,109 @@ fn add_refuses_a_manifest_of_another_version() {
     assert!(err.contains("version 1"), "{err}");
     assert_eq!(snapshot(&kb_dir), before);
 }
+
+#[test]
+fn concurrent_adds_from_threads_all_land() {
+    let tmp = tempfile::tempdir().unwrap();
+    let kb_dir = std::sync::Arc::new(tmp.path().join("new/kb"));
+    let n = 8;
+    let first = request(tmp.path(), "mug_00");
+    let barrier = std::sync::Arc::new(std::sync::Barrier::new(n));
+    let handles: Vec<_> = (0..n)
+        .map(|k| {
+            let (kb_dir, barrier) = (kb_dir.clone(), barrier.clone());
+            let req = AddRequest {
+                key: format!("mug_{k:02}"),
+                ..first.clone()
+            };
+            std::thread::spawn(move || {
+                barrier.wait();
+                add_entry(&kb_dir, &req).unwrap()
+            })
+        })
+        .collect();
+    for h in handles {
+        assert!(matches!(h.join().unwrap(), AddOutcome::Added(_)));
+    }
+    let kb = KnowledgeBase::open(&KbSource::Dir(kb_dir.to_path_buf())).unwrap();
+    assert_eq!(kb.len(), n);
+    let mut left: Vec<String> = std::fs::read_dir(&*kb_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    left.sort();
+    assert_eq!(left, ["entries", "kb.json"]);
+}
+
+#[test]
+fn stale_staging_is_removed_by_the_next_write_only() {
+    let tmp = tempfile::tempdir().unwrap();
+    let kb_dir = tmp.path().join("kb");
+    good_kb(&kb_dir);
+    std::fs::create_dir(kb_dir.join(".tog-add-gone_01-4242-17")).unwrap();
+    std::fs::write(kb_dir.join(".kb.json.AbC123.tmp"), "{\"entr").unwrap();
+    std::fs::write(kb_dir.join("kb.json.tmp"), "{").unwrap();
+    let before = snapshot(&kb_dir);
+    let check = tog_engine::kb::check_add(&kb_dir, &request(tmp.path(), "mug_01")).unwrap();
+    assert!(matches!(check, AddOutcome::Checked(_)));
+    assert_eq!(snapshot(&kb_dir), before, "a dry run removes nothing");
+    let added = add_entry(&kb_dir, &request(tmp.path(), "mug_01")).unwrap();
+    assert!(matches!(added, AddOutcome::Added(_)));
+    for gone in [
+        ".tog-add-gone_01-4242-17",
+        ".kb.json.AbC123.tmp",
+        "kb.json.tmp",
+    ] {
+        assert!(!kb_dir.join(gone).exists(), "{gone} left");
+    }
+    assert_eq!(
+        KnowledgeBase::open(&KbSource::Dir(kb_dir)).unwrap().len(),
+        3
+    );
+}
+
+#[test]
+fn a_field_given_twice_is_named_not_taken_for_another_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let kb_dir = tmp.path().join("kb");
+    let d = kb_dir.as_path();
+    good_kb(d);
+    // entries[1] says "cable_01" and then, by a slip, "hammer_04" again; its
+    // "grasps" of entries[0] twice too; and the top-level "format" twice.
+    let text = std::fs::read_to_string(d.join(MANIFEST_FILE)).unwrap();
+    let text = text
+        .replacen(
+            "\"key\": \"cable_01\"",
+            "\"key\": \"cable_01\", \"key\": \"hammer_04\"",
+            1,
+        )
+        .replacen("\"grasps\": [", "\"grasps\": [], \"grasps\": [", 1)
+        .replacen(
+            "\"format\": \"tog-kb\"",
+            "\"format\": \"tog-kb\", \"format\": \"tog-kb\"",
+            1,
+        );
+    std::fs::write(d.join(MANIFEST_FILE), &text).unwrap();
+    let problems = KnowledgeBase::check(&KbSource::Dir(d.to_path_buf()));
+    let fields: Vec<&str> = problems.iter().map(|p| p.field.as_str()).collect();
+    assert_eq!(
+        fields,
+        [
+            "format",
+            "entries[0] (hammer_04).grasps",
+            "entries[1] (hammer_04).key"
+        ],
+        "{problems:#?}"
+    );
+    assert!(problems.iter().all(|p| p.kind == ProblemKind::Malformed));
+    assert!(problems[2]
+        .message
+        .contains("\"cable_01\", then \"hammer_04\""));
+    assert!(!problems.iter().any(|p| p.kind == ProblemKind::DuplicateKey));
+    // An add refuses to rewrite such a manifest.
+    let req = request(tmp.path(), "mug_09");
+    let before = snapshot(d);
+    let err = add_entry(d, &req).unwrap_err();
+    assert!(err.to_string().contains("refusing to modify it"), "{err}");
+    assert_eq!(snapshot(d), before);
+}

@@ -56,8 +56,14 @@ pub struct ReadArgs {
     /// The knowledge base.
     #[command(flatten)]
     pub source: SourceArgs,
-    /// Image directory of a TD-TOG split (default: the JSON's directory).
-    #[arg(long, value_name = "DIR", requires = "td_tog")]
+    /// Image directory of a TD-TOG split (default: the JSON's directory); the
+    /// same flag as `tog predict --kb-images` (`--images` is its older name).
+    #[arg(
+        long = "kb-images",
+        visible_alias = "images",
+        value_name = "DIR",
+        requires = "td_tog"
+    )]
     pub images: Option<PathBuf>,
     /// Task-table JSON overriding the built-in tasks by name.
     #[arg(long, value_name = "FILE")]

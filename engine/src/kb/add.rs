@@ -1,37 +1,58 @@
 //! `tog kb add`: validate a new entry, then write it atomically.
 //!
 //! Order of work, so that a failure at any point leaves the directory as it
-//! was (byte for byte, and absent if it was absent):
-//! 1. read the manifest (if any) and validate the request completely —
+//! was (byte for byte, and absent if it was absent), and so that concurrent
+//! adds to one directory all land:
+//! 1. create `DIR` if absent and take its exclusive lock
+//!    ([`crate::fsutil::DirLock`]), held to the end: adds from any number of
+//!    processes run one after another;
+//! 2. read the manifest (if any) and validate the request completely —
 //!    nothing is written when any problem is found;
-//! 2. write the entry's PNGs into a fresh staging directory inside `DIR`
-//!    and `kb.json.tmp`, each fsynced;
-//! 3. rename the staging directory to `entries/<key>`, then `kb.json.tmp`
-//!    to `kb.json` (the commit point), and fsync the directory.
+//! 3. remove what killed adds left behind (`.tog-add-*` staging directories,
+//!    temporary manifests: under the lock none of them belongs to a live
+//!    add), write the entry's PNGs into a fresh staging directory inside
+//!    `DIR`, each fsynced;
+//! 4. rename the staging directory to `entries/<key>`, then put the new
+//!    manifest in place ([`crate::fsutil::replace_file`]: a uniquely named
+//!    fsynced temporary renamed over `kb.json`, the commit point), and fsync
+//!    the directory.
 //!
-//! [`check_add`] runs step 1 alone: the same validation, nothing written
-//! (what `tog kb add` without `--yes` uses when masks come from prompts).
+//! [`check_add`] runs step 2 alone (under a shared lock when `DIR` exists):
+//! the same validation, nothing written (what `tog kb add` without `--yes`
+//! uses when masks come from prompts).
 //!
-//! A failure in 2–3 undoes what was done (removes the staging directory,
-//! the temporary manifest, `entries/<key>`, an `entries/` or `DIR` it
-//! created). A crash between the two renames leaves an unreferenced
-//! `entries/<key>` directory and the old manifest, which is still valid.
+//! A failure in 3–4 undoes what was done (removes the staging directory,
+//! the temporary manifest, `entries/<key>`, an `entries/` it created). A
+//! crash between the two renames leaves an unreferenced `entries/<key>`
+//! directory and the old manifest, which is still valid; a crash before
+//! leaves staging files that the next add removes. Readers take no lock:
+//! they see the old manifest or the new one, and every file either names is
+//! complete.
+//!
+//! "Absent if it was absent" with concurrent creators: an add into a
+//! directory that does not exist validates first and creates nothing when
+//! rejected. Otherwise it creates `DIR` (its missing parents stay, as
+//! before); exactly one of several concurrent creators creates it, and that
+//! one, if its add then fails, removes `DIR` again only when `DIR` is empty
+//! — so an entry another add committed is never removed. An add waiting for
+//! the lock of a directory removed that way notices (the path no longer
+//! names the directory it locked) and starts over on a new one.
 
-use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use image::{DynamicImage, GrayImage, ImageFormat, RgbImage};
+use image::RgbImage;
 use serde_json::Value;
 use tog_kernels::BitMask;
 
+use super::commit::{EntryFiles, KbLock, Transaction};
 use super::manifest::{
-    read_manifest_value, vocabulary_and_tasks, ManifestEntry, MANIFEST_FILE, MANIFEST_FORMAT,
-    MANIFEST_VERSION,
+    first_repeated, read_manifest_value, vocabulary_and_tasks, ManifestEntry, MANIFEST_FILE,
+    MANIFEST_FORMAT, MANIFEST_VERSION,
 };
 use super::problem::{check_grasps, check_mask, is_valid_key, load_mask, load_rgb};
 use super::{Problem, ProblemKind, Problems};
 use crate::error::{EngineError, Result};
+use crate::fsutil::DirLock;
 use crate::tasks::TaskTable;
 
 /// Where one mask of a new entry comes from. Both kinds are validated the
@@ -131,24 +152,34 @@ pub enum AddOutcome {
 }
 
 /// Validates `req` against the knowledge base in `dir` (created with its
-/// `kb.json` if absent) and adds it atomically (see the module docs).
+/// `kb.json` if absent) and adds it atomically, holding the directory's
+/// exclusive lock throughout (see the module docs).
 /// I/O failures while writing are errors, after the directory was restored.
 pub fn add_entry(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
+    // Into a directory that does not exist: validate before creating it, so
+    // that a rejected add leaves it absent.
+    if !dir.exists() {
+        if let Prepared::Rejected(problems) = prepare(dir, req)? {
+            return Ok(AddOutcome::Rejected(problems));
+        }
+    }
+    let mut lock = KbLock::acquire(dir)?;
     let plan = match prepare(dir, req)? {
         Prepared::Ready(plan) => plan,
         Prepared::Rejected(problems) => return Ok(AddOutcome::Rejected(problems)),
     };
-    let mut tx = Transaction::new(dir);
-    let written = tx.run(
-        &plan.image,
-        &plan.mask,
-        &plan.affs,
-        &plan.rel_dir,
-        &req.key,
-        plan.manifest.as_bytes(),
-    );
-    match written {
-        Ok(()) => Ok(AddOutcome::Added(plan.record)),
+    lock.remove_stale();
+    let mut tx = Transaction::new(&lock);
+    let files = EntryFiles {
+        image: &plan.image,
+        mask: &plan.mask,
+        affs: &plan.affs,
+    };
+    match tx.run(&files, &plan.rel_dir, &req.key, plan.manifest.as_bytes()) {
+        Ok(()) => {
+            lock.keep_dir();
+            Ok(AddOutcome::Added(plan.record))
+        }
         Err(e) => {
             tx.rollback();
             Err(e)
@@ -158,8 +189,15 @@ pub fn add_entry(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
 
 /// Validates `req` exactly as [`add_entry`] does and writes nothing:
 /// [`AddOutcome::Checked`] with the record that would be written, or
-/// [`AddOutcome::Rejected`] with every problem.
+/// [`AddOutcome::Rejected`] with every problem. Holds the directory's shared
+/// lock while reading, so that it never sees an add half done (an entry
+/// directory placed, its manifest not yet).
 pub fn check_add(dir: &Path, req: &AddRequest) -> Result<AddOutcome> {
+    let _lock = if dir.is_dir() {
+        Some(DirLock::shared(dir)?)
+    } else {
+        None
+    };
     Ok(match prepare(dir, req)? {
         Prepared::Ready(plan) => AddOutcome::Checked(plan.record),
         Prepared::Rejected(problems) => AddOutcome::Rejected(problems),
@@ -182,11 +220,19 @@ enum Prepared {
     Rejected(Vec<Problem>),
 }
 
-/// Step 1 of the module docs: reads the manifest and validates `req`; writes nothing.
+/// Step 2 of the module docs: reads the manifest and validates `req`; writes nothing.
 fn prepare(dir: &Path, req: &AddRequest) -> Result<Prepared> {
     let manifest_path = dir.join(MANIFEST_FILE);
     let mut manifest = if manifest_path.exists() {
-        read_manifest_value(dir)?.1
+        let read = read_manifest_value(dir)?;
+        // Rewriting would silently keep only the last of the two values.
+        if let Some((field, message)) = first_repeated(&read) {
+            return Err(EngineError::format(
+                &manifest_path,
+                format!("{field}: {message}; refusing to modify it (a rewrite would drop the other values)"),
+            ));
+        }
+        read.value
     } else {
         let vocab: Vec<Value> = TaskTable::paper()
             .affordances()
@@ -354,142 +400,4 @@ fn prepare(dir: &Path, req: &AddRequest) -> Result<Prepared> {
         rel_dir,
         manifest: text,
     })))
-}
-
-/// What a write has done so far, to undo it.
-struct Transaction {
-    dir: PathBuf,
-    created_dir: bool,
-    staging: Option<PathBuf>,
-    tmp_manifest: Option<PathBuf>,
-    created_entries: bool,
-    placed: Option<PathBuf>,
-}
-
-impl Transaction {
-    fn new(dir: &Path) -> Self {
-        Transaction {
-            dir: dir.to_path_buf(),
-            created_dir: false,
-            staging: None,
-            tmp_manifest: None,
-            created_entries: false,
-            placed: None,
-        }
-    }
-
-    fn run(
-        &mut self,
-        image: &RgbImage,
-        mask: &BitMask,
-        affs: &[(String, BitMask)],
-        rel_dir: &str,
-        key: &str,
-        manifest: &[u8],
-    ) -> Result<()> {
-        let io = |p: &Path| {
-            let p = p.to_path_buf();
-            move |e| EngineError::io(p, e)
-        };
-        if !self.dir.exists() {
-            fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-            self.created_dir = true;
-        }
-        let nonce = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        let staging = self
-            .dir
-            .join(format!(".tog-add-{key}-{}-{nonce}", std::process::id()));
-        fs::create_dir(&staging).map_err(io(&staging))?;
-        self.staging = Some(staging.clone());
-        write_png(
-            &staging.join("image.png"),
-            DynamicImage::ImageRgb8(image.clone()),
-        )?;
-        write_png(
-            &staging.join("mask.png"),
-            DynamicImage::ImageLuma8(gray(mask)),
-        )?;
-        for (n, m) in affs {
-            write_png(
-                &staging.join(format!("aff_{n}.png")),
-                DynamicImage::ImageLuma8(gray(m)),
-            )?;
-        }
-        sync_dir(&staging)?;
-        let tmp = self.dir.join(format!("{MANIFEST_FILE}.tmp"));
-        self.tmp_manifest = Some(tmp.clone());
-        write_synced(&tmp, manifest)?;
-        let entries = self.dir.join("entries");
-        if !entries.exists() {
-            fs::create_dir(&entries).map_err(io(&entries))?;
-            self.created_entries = true;
-        }
-        let target = self.dir.join(rel_dir);
-        fs::rename(&staging, &target).map_err(io(&target))?;
-        self.staging = None;
-        self.placed = Some(target);
-        sync_dir(&entries)?;
-        let manifest_path = self.dir.join(MANIFEST_FILE);
-        fs::rename(&tmp, &manifest_path).map_err(io(&manifest_path))?;
-        self.tmp_manifest = None;
-        self.placed = None;
-        self.created_entries = false;
-        self.created_dir = false;
-        sync_dir(&self.dir)
-    }
-
-    /// Undoes everything `run` did; best effort (errors are ignored because
-    /// the original error is the one to report).
-    fn rollback(&mut self) {
-        if let Some(t) = self.tmp_manifest.take() {
-            let _ = fs::remove_file(t);
-        }
-        if let Some(p) = self.placed.take() {
-            let _ = fs::remove_dir_all(p);
-        }
-        if let Some(s) = self.staging.take() {
-            let _ = fs::remove_dir_all(s);
-        }
-        if self.created_entries {
-            let _ = fs::remove_dir(self.dir.join("entries"));
-        }
-        if self.created_dir {
-            let _ = fs::remove_dir_all(&self.dir);
-        }
-    }
-}
-
-fn gray(m: &BitMask) -> GrayImage {
-    m.to_gray()
-}
-
-fn write_png(path: &Path, img: DynamicImage) -> Result<()> {
-    let mut buf = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut buf, ImageFormat::Png)
-        .map_err(|e| EngineError::Image {
-            path: path.to_path_buf(),
-            message: format!("cannot encode PNG: {e}"),
-        })?;
-    write_synced(path, buf.get_ref())
-}
-
-fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut f = fs::File::create(path).map_err(|e| EngineError::io(path, e))?;
-    f.write_all(bytes).map_err(|e| EngineError::io(path, e))?;
-    f.sync_all().map_err(|e| EngineError::io(path, e))
-}
-
-/// Makes a directory's entries durable (Unix; a no-op elsewhere).
-fn sync_dir(dir: &Path) -> Result<()> {
-    #[cfg(unix)]
-    {
-        let f = fs::File::open(dir).map_err(|e| EngineError::io(dir, e))?;
-        f.sync_all().map_err(|e| EngineError::io(dir, e))?;
-    }
-    #[cfg(not(unix))]
-    let _ = dir;
-    Ok(())
 }

@@ -39,6 +39,9 @@ pub(crate) struct RawEntry {
     pub field: String,
     /// Whether the description already failed (a problem was recorded).
     pub broken: bool,
+    /// Whether the source gives the key field twice (a problem was
+    /// recorded): the key is ambiguous, so it is not compared with others'.
+    pub key_repeated: bool,
 }
 
 /// Reads and validates every entry; an entry with any problem is left out.
@@ -53,6 +56,7 @@ pub(crate) fn assemble(
     let firsts: Vec<Option<String>> = raws
         .iter()
         .map(|raw| match seen.get(&raw.key) {
+            _ if raw.key_repeated => None,
             Some(first) => Some(first.clone()),
             None => {
                 seen.insert(raw.key.clone(), raw.field.clone());

@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use super::assemble::{assemble, check_task_affordances, MaskSrc, RawEntry};
+use super::json::{self, DuplicateField};
 use super::{KbSource, KnowledgeBase, Loaded, ProblemKind, Problems};
 use crate::error::{EngineError, Result};
 use crate::tasks::TaskTable;
@@ -86,11 +87,22 @@ const ENTRY_FIELDS: [&str; 8] = [
 ];
 const TOP_FIELDS: [&str; 5] = ["format", "version", "affordances", "tasks", "entries"];
 
+/// `DIR/kb.json` parsed: its path, its value (JSON's reading: of a field
+/// given twice, the last) and every field given twice in one object.
+pub(crate) struct ManifestText {
+    /// The manifest's path.
+    pub path: PathBuf,
+    /// The parsed value, always an object.
+    pub value: Value,
+    /// Fields repeated within one object.
+    pub repeated: Vec<DuplicateField>,
+}
+
 /// Reads and parses `DIR/kb.json` as JSON (fatal errors only).
-pub(crate) fn read_manifest_value(dir: &Path) -> Result<(PathBuf, Value)> {
+pub(crate) fn read_manifest_value(dir: &Path) -> Result<ManifestText> {
     let path = dir.join(MANIFEST_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| EngineError::io(&path, e))?;
-    let value: Value = serde_json::from_str(&text)
+    let (value, repeated) = json::parse(&text)
         .map_err(|e| EngineError::format(&path, format!("not valid JSON: {e}")))?;
     if !value.is_object() {
         return Err(EngineError::format(
@@ -98,7 +110,32 @@ pub(crate) fn read_manifest_value(dir: &Path) -> Result<(PathBuf, Value)> {
             "the manifest must be a JSON object",
         ));
     }
-    Ok((path, value))
+    Ok(ManifestText {
+        path,
+        value,
+        repeated,
+    })
+}
+
+/// The field name of entry `i` in problems: `entries[3] (hammer_04)`.
+pub(crate) fn entry_field(i: usize, item: &Value) -> String {
+    let key_hint = item.get("key").and_then(Value::as_str).unwrap_or("?");
+    format!("entries[{i}] ({key_hint})")
+}
+
+/// The first field given twice in `m`, as a problem's field and message.
+pub(crate) fn first_repeated(m: &ManifestText) -> Option<(String, String)> {
+    let entries = m.value.get("entries").and_then(Value::as_array);
+    if let Some(items) = entries {
+        for (i, item) in items.iter().enumerate() {
+            if let Some((rest, d)) = json::within(&m.repeated, "entries", i).next() {
+                return Some((format!("{}{rest}", entry_field(i, item)), d.message()));
+            }
+        }
+    }
+    json::outside(&m.repeated, "entries")
+        .next()
+        .map(|(f, d)| (f, d.message()))
 }
 
 /// The vocabulary and task table a manifest declares, recording problems.
@@ -155,8 +192,15 @@ pub(crate) fn vocabulary_and_tasks(
 
 /// Loads a knowledge-base directory.
 pub(crate) fn load_dir(dir: &Path) -> Result<Loaded> {
-    let (path, value) = read_manifest_value(dir)?;
+    let ManifestText {
+        path,
+        value,
+        repeated,
+    } = read_manifest_value(dir)?;
     let mut problems = Problems::default();
+    for (field, d) in json::outside(&repeated, "entries") {
+        problems.push(&path, field, ProblemKind::Malformed, d.message());
+    }
     let Some(top) = value.as_object() else {
         return Err(EngineError::format(
             &path,
@@ -200,7 +244,8 @@ pub(crate) fn load_dir(dir: &Path) -> Result<Loaded> {
     match top.get("entries") {
         Some(Value::Array(items)) => {
             for (i, item) in items.iter().enumerate() {
-                raws.push(parse_entry(dir, &path, i, item, &mut problems));
+                let dups: Vec<_> = json::within(&repeated, "entries", i).collect();
+                raws.push(parse_entry(dir, &path, i, item, &dups, &mut problems));
             }
         }
         _ => problems.push(
@@ -218,18 +263,29 @@ pub(crate) fn load_dir(dir: &Path) -> Result<Loaded> {
     })
 }
 
+/// Entry `i` of the manifest at `path`; `repeated` holds the fields given
+/// twice inside it (paths from the entry).
 fn parse_entry(
     dir: &Path,
     path: &Path,
     i: usize,
     item: &Value,
+    repeated: &[(String, &DuplicateField)],
     problems: &mut Problems,
 ) -> RawEntry {
     let empty = Map::new();
     let obj = item.as_object().unwrap_or(&empty);
-    let key_hint = obj.get("key").and_then(Value::as_str).unwrap_or("?");
-    let field = format!("entries[{i}] ({key_hint})");
+    let field = entry_field(i, item);
     let before = problems.len();
+    for (rest, d) in repeated {
+        problems.push(
+            path,
+            format!("{field}{rest}"),
+            ProblemKind::Malformed,
+            d.message(),
+        );
+    }
+    let key_repeated = repeated.iter().any(|(rest, _)| rest == ".key");
     if !item.is_object() {
         problems.push(path, &field, ProblemKind::Malformed, "expected an object");
     }
@@ -313,6 +369,7 @@ fn parse_entry(
         origin: path.to_path_buf(),
         field,
         broken,
+        key_repeated,
     }
 }
 

@@ -31,6 +31,8 @@ use crate::tasks::{task_region, TaskDef, TaskRegion, TaskTable};
 
 mod add;
 mod assemble;
+mod commit;
+mod json;
 mod manifest;
 mod os_tog;
 pub mod preview;

@@ -16,6 +16,7 @@ use std::path::Path;
 use serde_json::Value;
 
 use super::assemble::{assemble, category_from_key, check_task_affordances, MaskSrc, RawEntry};
+use super::json::{self, DuplicateField};
 use super::{KbSource, KnowledgeBase, Loaded, ProblemKind, Problems};
 use crate::error::{EngineError, Result};
 use crate::tasks::{CategoryScope, TaskDef, TaskRule, TaskTable};
@@ -23,7 +24,7 @@ use crate::tasks::{CategoryScope, TaskDef, TaskRule, TaskTable};
 /// Loads an OS-TOG database JSON.
 pub(crate) fn load(path: &Path) -> Result<Loaded> {
     let text = std::fs::read_to_string(path).map_err(|e| EngineError::io(path, e))?;
-    let value: Value = serde_json::from_str(&text)
+    let (value, repeated) = json::parse(&text)
         .map_err(|e| EngineError::format(path, format!("not valid JSON: {e}")))?;
     let Some(top) = value.as_object() else {
         return Err(EngineError::format(
@@ -33,16 +34,20 @@ pub(crate) fn load(path: &Path) -> Result<Loaded> {
     };
     let dir = path.parent().unwrap_or(Path::new("."));
     let mut problems = Problems::default();
+    for (field, d) in json::outside(&repeated, "objects") {
+        problems.push(path, field, ProblemKind::Malformed, d.message());
+    }
     let mut raws = Vec::new();
     let mut vocabulary = BTreeSet::new();
     match top.get("objects") {
         Some(Value::Array(items)) => {
             for (i, item) in items.iter().enumerate() {
+                let dups: Vec<_> = json::within(&repeated, "objects", i).collect();
                 raws.push(parse_object(
                     dir,
                     path,
-                    i,
-                    item,
+                    (i, item),
+                    &dups,
                     &mut problems,
                     &mut vocabulary,
                 ));
@@ -109,11 +114,13 @@ pub(crate) fn load(path: &Path) -> Result<Loaded> {
     })
 }
 
+/// Object `i` of the database at `path`; `repeated` holds the fields given
+/// twice inside it (paths from the object).
 fn parse_object(
     dir: &Path,
     path: &Path,
-    i: usize,
-    item: &Value,
+    (i, item): (usize, &Value),
+    repeated: &[(String, &DuplicateField)],
     problems: &mut Problems,
     vocabulary: &mut BTreeSet<String>,
 ) -> RawEntry {
@@ -127,6 +134,15 @@ fn parse_object(
         "objects[{i}] ({})",
         if name.is_empty() { "?" } else { &name }
     );
+    for (rest, d) in repeated {
+        problems.push(
+            path,
+            format!("{field}{rest}"),
+            ProblemKind::Malformed,
+            d.message(),
+        );
+    }
+    let key_repeated = repeated.iter().any(|(rest, _)| rest == ".name");
     let mut text = |k: &str| -> String {
         match item.get(k).and_then(Value::as_str) {
             Some(s) if !s.is_empty() => s.to_string(),
@@ -188,5 +204,6 @@ fn parse_object(
         origin: path.to_path_buf(),
         field,
         broken: problems.len() != before,
+        key_repeated,
     }
 }

@@ -29,7 +29,7 @@ use crate::tasks::TaskTable;
 /// Loads a TD-TOG split as a knowledge base.
 pub(crate) fn load(json: &Path, images: &Path) -> Result<Loaded> {
     let text = std::fs::read_to_string(json).map_err(|e| EngineError::io(json, e))?;
-    let value: Value = serde_json::from_str(&text)
+    let (value, repeated) = super::json::parse(&text)
         .map_err(|e| EngineError::format(json, format!("not valid JSON: {e}")))?;
     let Some(top) = value.as_object() else {
         return Err(EngineError::format(
@@ -38,6 +38,9 @@ pub(crate) fn load(json: &Path, images: &Path) -> Result<Loaded> {
         ));
     };
     let mut problems = Problems::default();
+    for (field, d) in super::json::outside(&repeated, "") {
+        problems.push(json, field, ProblemKind::Malformed, d.message());
+    }
     let list = |name: &str, problems: &mut Problems| -> Vec<Value> {
         match top.get(name) {
             Some(Value::Array(a)) => a.clone(),
@@ -205,6 +208,7 @@ pub(crate) fn load(json: &Path, images: &Path) -> Result<Loaded> {
             origin: json.to_path_buf(),
             field,
             broken: problems.len() != before,
+            key_repeated: false,
         });
     }
     let entries = assemble(raws, &vocabulary, &mut problems);
