@@ -297,7 +297,7 @@ fn two_shards_merged_equal_one_unsharded_run() {
         assert_eq!(read(whole.join(f)), read(merged.join(f)), "{f}");
     }
     assert_eq!(lines(&merged.join("timings.jsonl")).len(), n1 + n2);
-    // The same shard twice is refused, as is a shard number beyond N.
+    // The same shard twice is refused.
     fails_with(
         &tog(&[
             "eval",
@@ -311,10 +311,15 @@ fn two_shards_merged_equal_one_unsharded_run() {
         ]),
         &["in both", "--shard"],
     );
-    fails_with(
-        &eval(d, &d.join("bad"), "os-tog", &["--shard", "3/2"]),
-        &["--shard", "K/N"],
-    );
+    // A shard number beyond N is a usage error (exit 2), named by clap.
+    let bad = eval(d, &d.join("bad"), "os-tog", &["--shard", "3/2"]);
+    assert_eq!(bad.status.code(), Some(2), "{}", common::stderr(&bad));
+    for n in ["--shard", "K/N"] {
+        assert!(common::stderr(&bad).contains(n), "{}", common::stderr(&bad));
+    }
+    // The merged run's fingerprint is the unsharded run's.
+    let fields = |run: &Path| read_json_file(&run.join("fingerprint.json"))["fields"].clone();
+    assert_eq!(fields(&whole), fields(&merged));
 }
 
 #[test]

@@ -63,6 +63,40 @@ pub enum EvalError {
         /// What went wrong.
         message: String,
     },
+    /// A trial of a run failed, which stopped the run there.
+    #[error(
+        "{pipeline} stopped at trial {position} of {total}: scene {scene} (image {image_id}), object {object} (annotation {annotation_id}), task {task}: {message}"
+    )]
+    Trial {
+        /// The pipeline's name.
+        pipeline: String,
+        /// 1-based position of the trial in the run's trial list.
+        position: usize,
+        /// Trials in the run.
+        total: usize,
+        /// The scene's image file (relative to the split directory).
+        scene: String,
+        /// The scene's image id.
+        image_id: i64,
+        /// The target object.
+        object: String,
+        /// The target's annotation id.
+        annotation_id: i64,
+        /// The task.
+        task: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// Another process holds a run directory's lock.
+    #[error(
+        "{dir} is in use: another process (a `tog eval` or `tog eval merge` into it) holds its lock {lock}; wait until it ends, or give another --out"
+    )]
+    Busy {
+        /// The run directory.
+        dir: PathBuf,
+        /// Its lock file.
+        lock: PathBuf,
+    },
     /// A kernel rejected its input.
     #[error(transparent)]
     Kernel(#[from] tog_kernels::KernelError),

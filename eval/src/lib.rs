@@ -18,7 +18,10 @@
 //! ([`predictions`], JSONL, resumable) → [`score::score`] → a
 //! [`report::Report`] (JSON via serde, [`report::Report::to_markdown`]);
 //! several runs' reports side by side: [`compare::Comparison`] (with a bar
-//! chart drawn by [`chart`]).
+//! chart drawn by [`chart`]). A run directory records what determines its
+//! predictions ([`fingerprint`]) and is written by one process at a time
+//! ([`run_dir::RunLock`]), so that records made with different settings
+//! are never mixed.
 //!
 //! Choices where the paper is silent: segmentation AP is class-agnostic by
 //! default (the paper's segmenters are); affordance F1 is a per-trial mean;
@@ -32,12 +35,14 @@ pub mod cocoeval;
 pub mod compare;
 pub mod engine_pipeline;
 pub mod error;
+pub mod fingerprint;
 mod json;
 pub mod metrics;
 pub mod mini;
 pub mod pipeline;
 pub mod predictions;
 pub mod report;
+pub mod run_dir;
 pub mod score;
 pub mod segm;
 pub mod shard;

@@ -192,6 +192,8 @@ pub fn run(
 /// pipeline reports them) to the JSON Lines file `timings_path`:
 /// `{"image_id", "annotation_id", "task", "timings": {...}}`. Timings live
 /// apart from the predictions so that two runs write identical predictions.
+/// An error that stops the run is an [`EvalError::Trial`]: it names the
+/// scene, the trial's position and its object and task.
 #[allow(clippy::too_many_arguments)]
 pub fn run_timed(
     ds: &Dataset,
@@ -244,32 +246,51 @@ pub fn run_timed(
     let mut ran = 0usize;
     let mut count = already_done;
     progress(count, trials.len());
-    for t in trials {
+    let name = pipeline.name().to_string();
+    for (i, t) in trials.iter().enumerate() {
         if done.contains(&t.key()) {
             continue;
         }
         if limit.is_some_and(|l| ran >= l) {
             break;
         }
+        // Whatever stops the run names the scene and the trial.
+        let stopped = |scene: &str, message: String| EvalError::Trial {
+            pipeline: name.clone(),
+            position: i + 1,
+            total: trials.len(),
+            scene: scene.to_string(),
+            image_id: t.image_id,
+            object: t.object.clone(),
+            annotation_id: t.annotation_id,
+            task: t.task.clone(),
+            message,
+        };
         let image = ds
             .image(t.image_id)
-            .ok_or_else(|| EvalError::Input(format!("{}: no such image", t.describe())))?;
+            .ok_or_else(|| stopped("(none)", "no such image in the annotation file".into()))?;
         let scene = Scene {
             dataset: ds,
             image,
             split_dir,
         };
-        let mut p = pipeline.predict(&scene, t)?;
+        let mut p = pipeline.predict(&scene, t).map_err(|e| {
+            let message = match e {
+                // Its own message names the trial already.
+                EvalError::Pipeline { message, .. } => message,
+                e => e.to_string(),
+            };
+            stopped(&image.file_name, message)
+        })?;
         if let Some(g) = &p.grasp {
             if ![g.cx, g.cy, g.w, g.h, g.theta_rad, g.score]
                 .iter()
                 .all(|v| v.is_finite())
             {
-                return Err(EvalError::Pipeline {
-                    pipeline: pipeline.name().to_string(),
-                    trial: t.describe(),
-                    message: format!("grasp has a non-finite field: {g:?}"),
-                });
+                return Err(stopped(
+                    &image.file_name,
+                    format!("grasp has a non-finite field: {g:?}"),
+                ));
             }
         }
         if let Some(s) = p
@@ -279,11 +300,10 @@ pub fn run_timed(
             .flatten()
             .find(|s| !s.score.is_finite())
         {
-            return Err(EvalError::Pipeline {
-                pipeline: pipeline.name().to_string(),
-                trial: t.describe(),
-                message: format!("a segment has a non-finite score {}", s.score),
-            });
+            return Err(stopped(
+                &image.file_name,
+                format!("a segment has a non-finite score {}", s.score),
+            ));
         }
         // A scene's segments go into its first record only (see `predictions`).
         if scenes_with_segments.contains(&t.image_id) {

@@ -3,7 +3,11 @@
 //! TOG accuracy per subsplit.
 //!
 //! Every number comes from a run's `report.json` (what `tog eval` scored);
-//! the framework's name and stages from its `framework.json`.
+//! the framework's name and stages from its `framework.json`. A run whose
+//! records were written by other frameworks or stages than its
+//! `framework.json` (and `fingerprint.json`) name is refused, as are runs
+//! whose fingerprints say they ran on different annotation files or task
+//! tables: their frameworks are expected to differ, their trials are not.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -12,7 +16,9 @@ use anyhow::{bail, Context};
 use serde::Deserialize;
 use tog_engine::types::StageNames;
 use tog_eval::compare::{Comparison, RunReport};
+use tog_eval::fingerprint::{describe_diffs, Fingerprint};
 use tog_eval::report::Report;
+use tog_eval::run_dir::{record_origins, stages_key, RecordOrigin};
 
 use super::common::write_atomic;
 use crate::GlobalArgs;
@@ -48,8 +54,82 @@ struct DatasetId {
     annotations_sha256: String,
 }
 
+/// Refuses a run directory whose records do not all come from the
+/// framework and stages its `framework.json` (and fingerprint) name.
+fn check_records(dir: &Path, about: &About, fp: Option<&Fingerprint>) -> anyhow::Result<()> {
+    let stages = serde_json::to_value(&about.stages).ok();
+    let want = RecordOrigin {
+        pipeline: about.framework.clone(),
+        stages: stages.as_ref().and_then(stages_key),
+    };
+    let shown = dir.display();
+    let fix = format!(
+        "run the framework again into a fresh --out (or the same `tog eval` command with --restart, which discards {shown}'s records)"
+    );
+    if let Some(fp) = fp {
+        let recorded = RecordOrigin {
+            pipeline: fp.get_str("pipeline").unwrap_or("(none)").to_string(),
+            stages: ["segmenter", "recognizer", "affordance", "proposer"]
+                .iter()
+                .map(|k| fp.get_str(&format!("stages.{k}")))
+                .collect::<Option<Vec<_>>>()
+                .map(|v| v.join("/")),
+        };
+        if recorded != want {
+            bail!(
+                "{shown}: framework.json names {want} but fingerprint.json {recorded}: the folder holds parts of two runs; {fix}"
+            );
+        }
+    }
+    let origins = record_origins(&dir.join("predictions.jsonl"))?;
+    let foreign: Vec<String> = origins
+        .iter()
+        .filter(|(o, _)| {
+            o.pipeline != want.pipeline || (o.stages.is_some() && o.stages != want.stages)
+        })
+        .map(|(o, (n, line))| format!("{n} record(s) of {o} (first on line {line})"))
+        .collect();
+    if !foreign.is_empty() {
+        let total: usize = origins.values().map(|(n, _)| n).sum();
+        bail!(
+            "{shown} mixes records of different frameworks: of its {total} records, {} — but its framework.json              names {want}, so its report would label them all {}; {fix}",
+            foreign.join(", "),
+            want.pipeline
+        );
+    }
+    Ok(())
+}
+
+/// Refuses runs whose fingerprints say they ran on different annotation
+/// files or task tables (their frameworks may differ: that is the point).
+fn check_same_trials(runs: &[(PathBuf, Option<Fingerprint>)]) -> anyhow::Result<()> {
+    let with: Vec<(&PathBuf, &Fingerprint)> = runs
+        .iter()
+        .filter_map(|(d, f)| f.as_ref().map(|f| (d, f)))
+        .collect();
+    let Some((first_dir, first)) = with.first() else {
+        return Ok(());
+    };
+    let compared =
+        |n: &str| n == "annotations.sha256" || n == "annotations.name" || n.starts_with("tasks");
+    for (dir, fp) in &with[1..] {
+        let diffs = first.diff(fp, &|n| !compared(n));
+        if !diffs.is_empty() {
+            bail!(
+                "{} and {} ran on different datasets or task tables ({} → {}):\n{}\nreport runs of one split and one                  task table together (one `tog report` per split)",
+                first_dir.display(),
+                dir.display(),
+                first_dir.display(),
+                dir.display(),
+                describe_diffs(&diffs)
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Reads one run directory.
-fn read_run(dir: &Path) -> anyhow::Result<RunReport> {
+fn read_run(dir: &Path) -> anyhow::Result<(RunReport, Option<Fingerprint>)> {
     let shown = dir.display();
     if !dir.exists() {
         bail!("{shown}: no such run directory (give the --out directory of a `tog eval --framework …` run)");
@@ -71,6 +151,8 @@ fn read_run(dir: &Path) -> anyhow::Result<RunReport> {
             fj.display()
         )
     })?;
+    let fp = Fingerprint::read(dir)?;
+    check_records(dir, &about, fp.as_ref())?;
     let rj = dir.join("report.json");
     if !rj.is_file() {
         bail!(
@@ -87,13 +169,21 @@ fn read_run(dir: &Path) -> anyhow::Result<RunReport> {
             rj.display()
         )
     })?;
-    Ok(RunReport {
-        framework: about.framework,
-        dir: dir.display().to_string(),
-        stages: about.stages,
-        dataset: about.dataset.map(|d| d.annotations_sha256),
-        report,
-    })
+    let dataset = about.dataset.map(|d| d.annotations_sha256).or_else(|| {
+        fp.as_ref()
+            .and_then(|f| f.get_str("annotations.sha256"))
+            .map(String::from)
+    });
+    Ok((
+        RunReport {
+            framework: about.framework,
+            dir: dir.display().to_string(),
+            stages: about.stages,
+            dataset,
+            report,
+        },
+        fp,
+    ))
 }
 
 fn png_bytes(img: &image::RgbImage) -> anyhow::Result<Vec<u8>> {
@@ -105,11 +195,15 @@ fn png_bytes(img: &image::RgbImage) -> anyhow::Result<Vec<u8>> {
 
 /// Runs `tog report`: the markdown on stdout; with --out / --chart, the files.
 pub fn run(args: ReportArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
-    let runs = args
+    let (runs, fps): (Vec<RunReport>, Vec<Option<Fingerprint>>) = args
         .runs
         .iter()
         .map(|d| read_run(d))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<anyhow::Result<Vec<_>>>()?
+        .into_iter()
+        .unzip();
+    let named: Vec<(PathBuf, Option<Fingerprint>)> = args.runs.iter().cloned().zip(fps).collect();
+    check_same_trials(&named)?;
     if let Some(out) = &args.out {
         let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
             (Ok(x), Ok(y)) => x == y,
