@@ -482,3 +482,32 @@ fn a_field_given_twice_is_named_not_taken_for_another_key() {
     assert!(err.to_string().contains("refusing to modify it"), "{err}");
     assert_eq!(snapshot(d), before);
 }
+
+#[test]
+fn an_os_tog_object_with_its_name_twice_is_named_as_such() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    rgb(d, "a.png", W, H);
+    mask(d, "a_m.png", W, H, [1, 1, 9, 9]);
+    let db = d.join("db.json");
+    let object = |name: &str| {
+        format!(
+            r#"{{"name": "{name}", "img_path": "a.png", "mask_path": "a_m.png", "affordances": []}}"#
+        )
+    };
+    let second = object("pan_02").replacen(
+        "\"name\": \"pan_02\"",
+        "\"name\": \"pan_02\", \"name\": \"pan_01\"",
+        1,
+    );
+    std::fs::write(
+        &db,
+        format!(r#"{{"objects": [{}, {second}]}}"#, object("pan_01")),
+    )
+    .unwrap();
+    let problems = KnowledgeBase::check(&KbSource::OsTog(db.clone()));
+    assert_eq!(problems.len(), 1, "{problems:#?}");
+    assert_eq!(problems[0].field, "objects[1] (pan_01).name");
+    assert_eq!(problems[0].file, db);
+    assert!(problems[0].message.contains("\"pan_02\", then \"pan_01\""));
+}

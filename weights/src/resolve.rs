@@ -193,7 +193,8 @@ impl Resolver {
         for file in entry.files() {
             let dest = dir.join(file);
             if !dest.is_file() {
-                let tmp = dir.join(format!(".{file}.part"));
+                // Unique per process: two concurrent pulls never write one file.
+                let tmp = dir.join(format!(".{file}.{}.part", std::process::id()));
                 let resp = ureq::get(&format!("{url}/{file}"))
                     .call()
                     .map_err(|e| err(file, &e))?;

@@ -5,16 +5,18 @@
 //! Three sources load into the same [`KnowledgeBase`]:
 //! - our own format ([`KbSource::Dir`]): a directory with a versioned
 //!   `kb.json` manifest and PNG image/masks, written by [`add_entry`]
-//!   (`tog kb add`) atomically — the masks from files or from a few clicks
-//!   on the image through SAM ([`prompted`], previews by [`preview`]);
+//!   (`tog kb add`) atomically and under the directory's exclusive lock, so
+//!   that concurrent adds all land — the masks from files or from a few
+//!   clicks on the image through SAM ([`prompted`], previews by [`preview`]);
 //! - the OS-TOG database JSON ([`KbSource::OsTog`]);
 //! - a TD-TOG reference split ([`KbSource::TdTog`]): COCO-extended
 //!   annotations plus an image directory, one entry per annotation.
 //!
 //! Loading is eager: every image and mask is decoded when the knowledge base
 //! is loaded, so every problem (missing file, unreadable image, size
-//! mismatch, empty mask, unknown affordance, duplicate key, bad grasp, task
-//! rule naming an unknown affordance) is found in one pass and reported
+//! mismatch, empty mask, unknown affordance, duplicate key, a JSON field
+//! given twice in one object, bad grasp, task rule naming an unknown
+//! affordance) is found in one pass and reported
 //! together ([`KnowledgeBase::load`] returns them all; [`KnowledgeBase::open`]
 //! refuses a knowledge base with any). A reference split of 120 scenes of
 //! 640×480 takes about 110 MB of RGB in memory. An entry with a problem is
