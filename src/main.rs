@@ -81,6 +81,12 @@ fn main() -> ExitCode {
     // being unmapped and faulted in again (see tog_nn::alloc).
     tog_nn::alloc::reuse_freed_memory();
     let cli = Cli::parse();
+    // `TOG_CHECK_ARGS=1 tog …` checks a command line (exit 0, or 2 with
+    // clap's message) without running it: for scripts, and for the test
+    // that keeps every command in the README valid.
+    if std::env::var_os("TOG_CHECK_ARGS").is_some_and(|v| v == "1") {
+        return ExitCode::SUCCESS;
+    }
     if let Some(n) = cli.global.threads {
         if let Err(err) = rayon::ThreadPoolBuilder::new()
             .num_threads(usize::from(n))

@@ -626,3 +626,57 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+#[test]
+fn standard_tog_on_the_readme_mini_dataset_finishes_with_not_applicable_trials() {
+    // The README's mini dataset (6 scenes, seed 0, 640×480) asks "screwing",
+    // whose affordance `screw` the tiny Mask R-CNN's classes lack.
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("M");
+    ok(&tog(&[
+        "dataset",
+        "mini",
+        p(&data),
+        "--scenes",
+        "6",
+        "--seed",
+        "0",
+    ]));
+    let out_dir = tmp.path().join("run");
+    ok(&common::frameworks::eval(
+        &data,
+        &out_dir,
+        "standard-tog",
+        &[],
+    ));
+    let records = common::frameworks::lines(&out_dir.join("predictions.jsonl"));
+    let code_of = |r: &Value| -> Vec<String> {
+        r["diagnostics"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|d| d["code"].as_str().unwrap().to_string())
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let aff: Vec<&Value> = records
+        .iter()
+        .filter(|r| code_of(r).iter().any(|c| c == "affordance_not_applicable"))
+        .collect();
+    assert!(!aff.is_empty(), "no trial needs a missing affordance");
+    for r in &aff {
+        assert_eq!(r["not_applicable"], true, "{r}");
+        assert_eq!(r["task"], "screwing", "{r}");
+    }
+    let na = records
+        .iter()
+        .filter(|r| r["not_applicable"] == true)
+        .count();
+    let report = common::read_json_file(&out_dir.join("report.json"));
+    assert_eq!(report["trials"].as_u64().unwrap() as usize, records.len());
+    assert_eq!(
+        report["trials_not_applicable"].as_u64().unwrap() as usize,
+        na
+    );
+}

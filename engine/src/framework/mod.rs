@@ -187,6 +187,13 @@ impl Framework {
         self.pipeline.query(scene, &self.kb, object, task)
     }
 
+    /// The tasks this framework cannot answer at all, with the reason (a
+    /// Mask R-CNN without the task's affordance class); see
+    /// [`Pipeline::unanswerable_tasks`].
+    pub fn unanswerable_tasks(&self) -> Vec<(String, String)> {
+        self.pipeline.unanswerable_tasks(&self.kb)
+    }
+
     /// The answer record of `trace` (what `tog predict` prints per query).
     pub fn record(&self, trace: &Trace) -> QueryRecord {
         QueryRecord {

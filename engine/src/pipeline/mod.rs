@@ -423,6 +423,21 @@ impl Pipeline {
         Ok(trace)
     }
 
+    /// The tasks of `kb`'s table whose affordance this pipeline's affordance
+    /// stage cannot find at all, with the reason: their questions are
+    /// answered `affordance_not_applicable` (checked once, before a run).
+    pub fn unanswerable_tasks(&self, kb: &KnowledgeBase) -> Vec<(String, String)> {
+        kb.tasks()
+            .tasks()
+            .iter()
+            .filter_map(|t| {
+                let a = t.rule.affordance()?;
+                let why = self.affordance.not_applicable(a)?;
+                Some((t.name.clone(), why))
+            })
+            .collect()
+    }
+
     /// Scores the kept segments for `entry` and returns the argmax (first on ties).
     fn recognise(&self, scene: &Scene, entry: &KbEntry, trace: &mut Trace) -> Result<usize> {
         let scores = self.recognizer.score(&scene.features, entry)?;
