@@ -12,7 +12,7 @@
 //! stops, and the server waits (at most the read timeout and a few seconds)
 //! for the connection threads to finish their answers.
 
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::Arc;
@@ -154,9 +154,13 @@ fn connection(sh: &Shared, stream: &TcpStream, peer: SocketAddr, jobs: &mpsc::Se
     let timeout = sh.opts.read_timeout;
     let deadline = Instant::now() + timeout;
     let limit = sh.opts.limit;
-    let mut drain = Instant::now() + Duration::from_secs(1);
+    // After an error the client may still be sending: what it sends is read
+    // and dropped for a while, so that closing does not reset the
+    // connection before it reads the answer.
+    let mut drain = Some(Instant::now() + Duration::from_secs(1));
     let answer = match wire::read_request(stream, deadline, limit) {
         Ok(req) => {
+            drain = None;
             // The worker logs predictions; the rest is logged here.
             if req.path == "/predict" && req.method == "POST" {
                 route(sh, req, jobs)
@@ -182,7 +186,7 @@ fn connection(sh: &Shared, stream: &TcpStream, peer: SocketAddr, jobs: &mpsc::Se
         Err(ReadError::Malformed(m)) => error_answer(ErrorKind::BadRequest, m),
         Err(ReadError::TooLarge(n)) => {
             // Read (and drop) what the client still sends, so it gets the answer.
-            drain = drain.max(deadline);
+            drain = drain.map(|d| d.max(deadline));
             let m = match n {
                 Some(n) => format!("request body of {n} bytes is over the limit of {limit} (--max-request-bytes); send the image as a path, or raise the limit"),
                 None => "the request head is over 64 KiB".to_string(),
@@ -193,26 +197,27 @@ fn connection(sh: &Shared, stream: &TcpStream, peer: SocketAddr, jobs: &mpsc::Se
     let extra: Vec<(&str, &str)> = answer.allow.iter().map(|a| ("Allow", *a)).collect();
     let text = answer.body.to_string() + "\n";
     // A client that went away gets no answer; the server goes on.
-    let sent = wire::respond(stream, answer.status, &extra, &text, timeout, Some(drain));
+    let sent = wire::respond(stream, answer.status, &extra, &text, timeout, drain);
     if let Err(e) = sent {
         eprintln!("tog serve: writing a response to {peer}: {e}");
     }
 }
 
-/// Accepts connections until `closed`, each on its own thread.
+/// Accepts connections until `closed` (then woken by a connection of its
+/// own), each on its own thread.
 fn accept(
     listener: TcpListener,
     sh: Arc<Shared>,
     jobs: mpsc::Sender<Job>,
     closed: Arc<AtomicBool>,
 ) {
-    while !closed.load(Ordering::SeqCst) {
-        let (stream, peer) = match listener.accept() {
+    loop {
+        let accepted = listener.accept();
+        if closed.load(Ordering::SeqCst) {
+            return;
+        }
+        let (stream, peer) = match accepted {
             Ok(c) => c,
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                std::thread::sleep(Duration::from_millis(20));
-                continue;
-            }
             Err(e) => {
                 // Out of file descriptors, a connection reset before accept, ...
                 eprintln!("tog serve: accepting a connection: {e}");
@@ -220,9 +225,6 @@ fn accept(
                 continue;
             }
         };
-        if stream.set_nonblocking(false).is_err() {
-            continue;
-        }
         if sh.active.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
             let a = error_answer(
                 ErrorKind::Busy,
@@ -247,6 +249,19 @@ fn accept(
     }
 }
 
+/// The address a connection to the listening address `addr` goes to (the
+/// loopback address for a wildcard one).
+fn wake_address(addr: SocketAddr) -> SocketAddr {
+    let mut a = addr;
+    if a.ip().is_unspecified() {
+        a.set_ip(match a {
+            SocketAddr::V4(_) => Ipv4Addr::LOCALHOST.into(),
+            SocketAddr::V6(_) => Ipv6Addr::LOCALHOST.into(),
+        });
+    }
+    a
+}
+
 /// Serves HTTP on `listener` until a stop signal.
 pub fn serve(
     listener: TcpListener,
@@ -257,9 +272,6 @@ pub fn serve(
     log: &Arc<Log>,
 ) -> anyhow::Result<()> {
     let addr = listener.local_addr().context("the listening address")?;
-    listener
-        .set_nonblocking(true)
-        .context("setting up the listening socket")?;
     let sh = Arc::new(Shared {
         opts,
         stop: stop.clone(),
@@ -270,13 +282,17 @@ pub fn serve(
     });
     let (tx, rx) = mpsc::channel::<Job>();
     let closed = Arc::new(AtomicBool::new(false));
-    let acceptor = {
+    let (accept_done, acceptor) = mpsc::channel::<()>();
+    {
         let (sh, closed) = (sh.clone(), closed.clone());
         std::thread::Builder::new()
             .name("tog-serve-accept".into())
-            .spawn(move || accept(listener, sh, tx, closed))
-            .context("starting the acceptor thread")?
-    };
+            .spawn(move || {
+                accept(listener, sh, tx, closed);
+                let _ = accept_done.send(());
+            })
+            .context("starting the acceptor thread")?;
+    }
     eprintln!("tog serve: listening on http://{addr}");
     let result = loop {
         if stopping(stop) {
@@ -314,8 +330,10 @@ pub fn serve(
         eprintln!("tog serve: {refused} queued request(s) answered 503 shutting_down");
     }
     closed.store(true, Ordering::SeqCst);
-    if acceptor.join().is_err() {
-        eprintln!("tog serve: the acceptor thread panicked");
+    // Wakes the acceptor, blocked in accept(2), with a connection of our own.
+    let _ = TcpStream::connect_timeout(&wake_address(addr), Duration::from_secs(1));
+    if acceptor.recv_timeout(Duration::from_secs(2)).is_err() {
+        eprintln!("tog serve: the acceptor thread did not stop; leaving it");
     }
     let until = Instant::now() + opts.read_timeout + Duration::from_secs(5);
     while sh.active.load(Ordering::SeqCst) > 0 && Instant::now() < until {

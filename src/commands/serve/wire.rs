@@ -109,8 +109,15 @@ fn header<'h>(headers: &'h [(String, String)], name: &str) -> Option<&'h str> {
         .map(|(_, v)| v.as_str())
 }
 
-/// Parses the head `text`: the method, the path and the headers (names in lower case).
-fn parse_head(text: &[u8]) -> Result<(String, String, Vec<(String, String)>), ReadError> {
+/// A request head: the method, the path and the headers (names in lower case).
+struct Head {
+    method: String,
+    path: String,
+    headers: Vec<(String, String)>,
+}
+
+/// Parses the head `text`.
+fn parse_head(text: &[u8]) -> Result<Head, ReadError> {
     let bad = |m: &str| ReadError::Malformed(m.to_string());
     let text = std::str::from_utf8(text).map_err(|_| bad("the request head is not UTF-8"))?;
     let mut lines = text.split("\r\n");
@@ -132,7 +139,11 @@ fn parse_head(text: &[u8]) -> Result<(String, String, Vec<(String, String)>), Re
         headers.push((name.trim().to_ascii_lowercase(), value.trim().to_string()));
     }
     let path = target.split('?').next().unwrap_or("").to_string();
-    Ok((method.to_string(), path, headers))
+    Ok(Head {
+        method: method.to_string(),
+        path,
+        headers,
+    })
 }
 
 /// Reads one request from `stream`, whole, before `deadline`; a body over
@@ -158,7 +169,11 @@ pub fn read_request(
             return Err(ReadError::TooLarge(None));
         }
     };
-    let (method, path, headers) = parse_head(&c.buf[..head_end])?;
+    let Head {
+        method,
+        path,
+        headers,
+    } = parse_head(&c.buf[..head_end])?;
     c.pos = head_end + 4;
     let chunked = match header(&headers, "transfer-encoding") {
         None => false,
@@ -289,10 +304,9 @@ mod tests {
 
     #[test]
     fn heads_parse_with_lower_case_names_and_no_query() {
-        let (m, p, h) =
-            parse_head(b"POST /predict?x=1 HTTP/1.1\r\nContent-Length: 5\r\nHost: a").unwrap();
-        assert_eq!((m.as_str(), p.as_str()), ("POST", "/predict"));
-        assert_eq!(header(&h, "content-length"), Some("5"));
+        let h = parse_head(b"POST /predict?x=1 HTTP/1.1\r\nContent-Length: 5\r\nHost: a").unwrap();
+        assert_eq!((h.method.as_str(), h.path.as_str()), ("POST", "/predict"));
+        assert_eq!(header(&h.headers, "content-length"), Some("5"));
         assert!(parse_head(b"hello").is_err());
         assert!(parse_head(b"GET / HTTP/2\r\n").is_err());
     }
