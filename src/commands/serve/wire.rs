@@ -224,7 +224,12 @@ pub fn read_request(
             }
         }
     } else if let Some(n) = length {
-        body.extend_from_slice(c.take(n)?);
+        // The body stays in the buffer it was read into (no second copy).
+        c.buf.reserve((c.pos + n).saturating_sub(c.buf.len()));
+        c.take(n)?;
+        body = std::mem::take(&mut c.buf);
+        body.truncate(c.pos);
+        body.drain(..c.pos - n);
     }
     Ok(HttpRequest { method, path, body })
 }
@@ -309,5 +314,59 @@ mod tests {
         assert_eq!(header(&h.headers, "content-length"), Some("5"));
         assert!(parse_head(b"hello").is_err());
         assert!(parse_head(b"GET / HTTP/2\r\n").is_err());
+    }
+
+    /// `raw` sent to a fresh loopback connection, read by `read_request`.
+    fn read_raw(raw: &'static [u8], limit: usize) -> Result<HttpRequest, ReadError> {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let client = std::thread::spawn(move || {
+            let mut s = TcpStream::connect(addr).unwrap();
+            s.write_all(raw).unwrap();
+            // Held open (a stalled client) until the server side is done.
+            let mut sink = Vec::new();
+            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            let _ = s.read_to_end(&mut sink);
+            sink
+        });
+        let (server, _) = listener.accept().unwrap();
+        let r = read_request(&server, Instant::now() + Duration::from_millis(500), limit);
+        drop(server);
+        let sent_back = client.join().unwrap();
+        if raw
+            .windows(12)
+            .any(|w| w.eq_ignore_ascii_case(b"100-continue"))
+        {
+            assert!(sent_back.starts_with(b"HTTP/1.1 100 Continue"));
+        }
+        r
+    }
+
+    #[test]
+    fn bodies_by_length_or_chunks_and_the_limits() {
+        let r = read_raw(b"POST /p HTTP/1.1\r\nContent-Length: 5\r\n\r\nhello", 10).unwrap();
+        assert_eq!(r.body, b"hello");
+        let r = read_raw(
+            b"POST /p HTTP/1.1\r\nTransfer-Encoding: chunked\r\nExpect: 100-continue\r\n\r\n3\r\nhel\r\n2;x=1\r\nlo\r\n0\r\n\r\n",
+            10,
+        )
+        .unwrap();
+        assert_eq!(r.body, b"hello");
+        assert!(matches!(
+            read_raw(b"POST /p HTTP/1.1\r\nContent-Length: 50\r\n\r\nhello", 10),
+            Err(ReadError::TooLarge(Some(50)))
+        ));
+        assert!(matches!(
+            read_raw(b"POST /p HTTP/1.1\r\nContent-Length: 9\r\n\r\nhello", 10),
+            Err(ReadError::Timeout)
+        ));
+        assert!(matches!(
+            read_raw(b"GET /p HTTP/1.1\r\nHost", 10),
+            Err(ReadError::Timeout)
+        ));
+        assert!(matches!(
+            read_raw(b"POST /p HTTP/1.1\r\nTransfer-Encoding: gzip\r\n\r\n", 10),
+            Err(ReadError::Malformed(_))
+        ));
     }
 }
