@@ -216,5 +216,21 @@ mod tests {
             .check("image", &dir.path().join("nope.png"), Want::File)
             .unwrap_err();
         assert!(e.contains("No such file"), "{e}");
+        #[cfg(unix)]
+        {
+            // A FIFO among the masks of a folder is refused before any is opened.
+            let fifo = dir.path().join("m.png");
+            let st = std::process::Command::new("mkfifo")
+                .arg(&fifo)
+                .status()
+                .unwrap();
+            assert!(st.success());
+            let e = policy
+                .check("segments", dir.path(), Want::FileOrFolder)
+                .unwrap_err();
+            assert!(e.contains("m.png: a FIFO"), "{e}");
+            let e = policy.check("image", &fifo, Want::File).unwrap_err();
+            assert!(e.contains("a FIFO"), "{e}");
+        }
     }
 }
