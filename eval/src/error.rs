@@ -63,30 +63,10 @@ pub enum EvalError {
         /// What went wrong.
         message: String,
     },
-    /// A trial of a run failed, which stopped the run there.
-    #[error(
-        "{pipeline} stopped at trial {position} of {total}: scene {scene} (image {image_id}), object {object} (annotation {annotation_id}), task {task}: {message}"
-    )]
-    Trial {
-        /// The pipeline's name.
-        pipeline: String,
-        /// 1-based position of the trial in the run's trial list.
-        position: usize,
-        /// Trials in the run.
-        total: usize,
-        /// The scene's image file (relative to the split directory).
-        scene: String,
-        /// The scene's image id.
-        image_id: i64,
-        /// The target object.
-        object: String,
-        /// The target's annotation id.
-        annotation_id: i64,
-        /// The task.
-        task: String,
-        /// What went wrong.
-        message: String,
-    },
+    /// A trial of a run failed, which stopped the run there (boxed: the
+    /// details would make every `Result` of the crate large).
+    #[error("{0}")]
+    Trial(Box<TrialFailure>),
     /// Another process holds a run directory's lock.
     #[error(
         "{dir} is in use: another process (a `tog eval` or `tog eval merge` into it) holds its lock {lock}; wait until it ends, or give another --out"
@@ -103,6 +83,47 @@ pub enum EvalError {
     /// The engine rejected its input.
     #[error(transparent)]
     Engine(#[from] tog_engine::EngineError),
+}
+
+/// Where a run stopped and why: the scene and the trial, by name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TrialFailure {
+    /// The pipeline's name.
+    pub pipeline: String,
+    /// 1-based position of the trial in the run's trial list.
+    pub position: usize,
+    /// Trials in the run.
+    pub total: usize,
+    /// The scene's image file (relative to the split directory).
+    pub scene: String,
+    /// The scene's image id.
+    pub image_id: i64,
+    /// The target object.
+    pub object: String,
+    /// The target's annotation id.
+    pub annotation_id: i64,
+    /// The task.
+    pub task: String,
+    /// What went wrong.
+    pub message: String,
+}
+
+impl std::fmt::Display for TrialFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} stopped at trial {} of {}: scene {} (image {}), object {} (annotation {}), task {}: {}",
+            self.pipeline,
+            self.position,
+            self.total,
+            self.scene,
+            self.image_id,
+            self.object,
+            self.annotation_id,
+            self.task,
+            self.message
+        )
+    }
 }
 
 /// Result alias of the evaluator.

@@ -48,4 +48,4 @@ pub mod segm;
 pub mod shard;
 pub mod trials;
 
-pub use error::{EvalError, Result};
+pub use error::{EvalError, Result, TrialFailure};

@@ -14,6 +14,7 @@ use tog_engine::types::Grasp;
 use tog_kernels::rle::Rle;
 
 use crate::annotations::{Dataset, Image};
+use crate::error::TrialFailure;
 use crate::predictions::{self, PredSegment, TrialPrediction};
 use crate::trials::{Trial, TrialKey};
 use crate::{EvalError, Result};
@@ -255,16 +256,18 @@ pub fn run_timed(
             break;
         }
         // Whatever stops the run names the scene and the trial.
-        let stopped = |scene: &str, message: String| EvalError::Trial {
-            pipeline: name.clone(),
-            position: i + 1,
-            total: trials.len(),
-            scene: scene.to_string(),
-            image_id: t.image_id,
-            object: t.object.clone(),
-            annotation_id: t.annotation_id,
-            task: t.task.clone(),
-            message,
+        let stopped = |scene: &str, message: String| {
+            EvalError::Trial(Box::new(TrialFailure {
+                pipeline: name.clone(),
+                position: i + 1,
+                total: trials.len(),
+                scene: scene.to_string(),
+                image_id: t.image_id,
+                object: t.object.clone(),
+                annotation_id: t.annotation_id,
+                task: t.task.clone(),
+                message,
+            }))
         };
         let image = ds
             .image(t.image_id)

@@ -204,8 +204,9 @@ pub fn shard_field(shard: Option<Shard>) -> String {
     shard.map_or_else(|| "all".to_string(), |s| format!("{}/{}", s.index, s.count))
 }
 
-/// Refuses to add records to `out` when its records were made with other
-/// settings (`diffs` non-empty) or by a tog that recorded none.
+/// Refuses to add records to `out` when its recorded fingerprint `old`
+/// differs from `new` (with `partial`, only in the fields `new` already
+/// has), or when there is none (records of a tog that recorded no settings).
 fn refuse_mixing(
     out: &Path,
     old: Option<&Fingerprint>,
@@ -241,7 +242,7 @@ fn refuse_mixing(
     )
 }
 
-/// The records a run needs its pipeline for, and what it records about it.
+/// A built pipeline and what the run records about it.
 struct Built {
     pipeline: Box<dyn Pipeline>,
     /// `framework.json` (framework runs).
