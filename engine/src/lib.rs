@@ -15,6 +15,7 @@ pub mod adapters;
 pub mod error;
 pub mod framework;
 pub mod fsutil;
+pub mod imageio;
 pub mod kb;
 pub mod pipeline;
 pub mod pose;

@@ -160,12 +160,16 @@ impl Pipeline for EnginePipeline {
             grasp: trace.grasp,
             segments: Some(segments),
             segments_before_ssf: Some(segments_before_ssf),
-            // Standard-TOG on a category its classifier does not know:
-            // reported, not scored as a failure.
-            not_applicable: trace
-                .diagnostics
-                .iter()
-                .any(|d| d.code == DiagnosticCode::RecognizerNotApplicable),
+            // Standard-TOG on a category its classifier does not know, or a
+            // task whose affordance its Mask R-CNN lacks: reported, not
+            // scored as a failure.
+            not_applicable: trace.diagnostics.iter().any(|d| {
+                matches!(
+                    d.code,
+                    DiagnosticCode::RecognizerNotApplicable
+                        | DiagnosticCode::AffordanceNotApplicable
+                )
+            }),
             meta: trace_meta(&trace),
             timings: serde_json::to_value(trace.timings).ok(),
         })

@@ -186,7 +186,7 @@ impl Report {
         if self.trials_not_applicable > 0 {
             let _ = writeln!(
                 s,
-                "{} trials not applicable to this pipeline (its classifier does not know the category): left out of the metrics below.\n",
+                "{} trials not applicable to this pipeline (its classifier does not know the category, or its affordance stage lacks the task's affordance): left out of the metrics below.\n",
                 self.trials_not_applicable
             );
         }

@@ -114,8 +114,8 @@ pub fn read_depth(
     scale: f64,
     aligned_to: Option<(u32, u32)>,
 ) -> anyhow::Result<DepthMap> {
-    let img =
-        image::open(path).with_context(|| format!("reading the depth image {}", path.display()))?;
+    let img = tog_engine::imageio::open_image(path)
+        .with_context(|| format!("reading the depth image {}", path.display()))?;
     let image::DynamicImage::ImageLuma16(d) = img else {
         bail!(
             "{}: expected a 16-bit grayscale PNG, got {:?}",
@@ -140,15 +140,15 @@ pub fn read_depth(
 
 /// Prints a value as pretty JSON on stdout.
 pub fn print_json<T: Serialize + ?Sized>(v: &T) -> anyhow::Result<()> {
-    println!("{}", serde_json::to_string_pretty(v)?);
+    super::out::print_line(&serde_json::to_string_pretty(v)?)?;
     Ok(())
 }
 
-/// Writes a value as pretty JSON (with a trailing newline) to a file.
+/// Writes a value as pretty JSON (with a trailing newline) to a file, atomically.
 pub fn write_json<T: Serialize + ?Sized>(v: &T, path: &Path) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(v)
         .with_context(|| format!("serialising {}", path.display()))?;
-    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+    write_atomic(path, (text + "\n").as_bytes())
 }
 
 /// Writes `bytes` to `path` atomically ([`tog_engine::fsutil::write_atomic`]:

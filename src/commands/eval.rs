@@ -551,6 +551,12 @@ fn framework_pipeline(
     for n in framework.stage_notes() {
         eprintln!("note: {n}");
     }
+    // Checked once, before the first trial: tasks whose affordance the
+    // affordance stage lacks (Standard-TOG's Mask R-CNN classes). Their
+    // trials are recorded `not_applicable` and the run goes on.
+    for (task, why) in framework.unanswerable_tasks() {
+        eprintln!("note: trials of task {task:?} will be recorded not_applicable: {why}");
+    }
     let about = serde_json::json!({
         "framework": framework.name(),
         "stages": framework.stages(),

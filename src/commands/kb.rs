@@ -447,7 +447,7 @@ fn prompted_masks(
     object_prompt: Option<ClickPrompt>,
     affordance_prompts: &[(String, ClickPrompt)],
 ) -> anyhow::Result<Prompted> {
-    let image = image::open(&args.image)
+    let image = tog_engine::imageio::open_image(&args.image)
         .with_context(|| format!("reading the reference image {}", args.image.display()))?
         .to_rgb8();
     let size = (image.width() as usize, image.height() as usize);

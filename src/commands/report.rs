@@ -242,6 +242,6 @@ pub fn run(args: ReportArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     for n in &cmp.notes {
         eprintln!("note: {n}");
     }
-    print!("{md}");
+    super::out::print(&md)?;
     Ok(ExitCode::SUCCESS)
 }

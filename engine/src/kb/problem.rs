@@ -118,7 +118,7 @@ fn open_image(path: &Path, field: &str, problems: &mut Problems) -> Option<image
         problems.push(path, field, ProblemKind::MissingFile, "file does not exist");
         return None;
     }
-    match image::open(path) {
+    match crate::imageio::open_image(path) {
         Ok(img) => Some(img),
         Err(e) => {
             problems.push(

@@ -11,8 +11,10 @@
 //! relative to the server's working directory, and the message says what is
 //! wrong (missing, a FIFO, a folder, ...).
 //!
-//! The check runs before the open; a file swapped for a FIFO between the two
-//! (by someone who can write under the root) is not covered.
+//! The check runs before the open, and image and depth files are opened
+//! without blocking and checked again on the open file, so a file swapped
+//! for a FIFO between the two is refused as well. (The masks of a segments
+//! folder are checked before they are read, not again after.)
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -152,10 +154,28 @@ impl PathPolicy {
         Ok(canon)
     }
 
-    /// The bytes of the regular file `path` of `field`, checked first.
+    /// The bytes of the regular file `path` of `field`, checked first. The
+    /// file is opened without blocking (`O_NONBLOCK`: a FIFO opens at once)
+    /// and checked again on the open descriptor, so a file swapped for a FIFO
+    /// or a device after [`Self::check`] is refused too, never waited on.
     pub fn read(&self, field: &str, path: &Path) -> Result<Vec<u8>, String> {
+        use std::io::Read;
+        use std::os::unix::fs::OpenOptionsExt;
         let canon = self.check(field, path, Want::File)?;
-        fs::read(&canon).map_err(|e| self.refuse(field, path, Want::File, &e.to_string()))
+        let refuse = |e: &str| self.refuse(field, path, Want::File, e);
+        let mut f = fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK)
+            .open(&canon)
+            .map_err(|e| refuse(&e.to_string()))?;
+        let meta = f.metadata().map_err(|e| refuse(&e.to_string()))?;
+        if !meta.file_type().is_file() {
+            return Err(refuse(kind_name(meta.file_type())));
+        }
+        let mut bytes = Vec::with_capacity(meta.len() as usize);
+        f.read_to_end(&mut bytes)
+            .map_err(|e| refuse(&e.to_string()))?;
+        Ok(bytes)
     }
 }
 
