@@ -88,6 +88,24 @@ pub(crate) fn outside<'a>(
     })
 }
 
+/// Records each of an element's `repeated` fields as a malformed-field
+/// problem of `path` under `field` (the element's own name in messages).
+pub(crate) fn report_repeated(
+    problems: &mut super::Problems,
+    path: &std::path::Path,
+    field: &str,
+    repeated: &[(String, &DuplicateField)],
+) {
+    for (rest, d) in repeated {
+        problems.push(
+            path,
+            format!("{field}{rest}"),
+            super::ProblemKind::Malformed,
+            d.message(),
+        );
+    }
+}
+
 /// Longest value text quoted in a [`DuplicateField`].
 const QUOTE_MAX: usize = 40;
 

@@ -277,14 +277,7 @@ fn parse_entry(
     let obj = item.as_object().unwrap_or(&empty);
     let field = entry_field(i, item);
     let before = problems.len();
-    for (rest, d) in repeated {
-        problems.push(
-            path,
-            format!("{field}{rest}"),
-            ProblemKind::Malformed,
-            d.message(),
-        );
-    }
+    json::report_repeated(problems, path, &field, repeated);
     let key_repeated = repeated.iter().any(|(rest, _)| rest == ".key");
     if !item.is_object() {
         problems.push(path, &field, ProblemKind::Malformed, "expected an object");

@@ -134,14 +134,7 @@ fn parse_object(
         "objects[{i}] ({})",
         if name.is_empty() { "?" } else { &name }
     );
-    for (rest, d) in repeated {
-        problems.push(
-            path,
-            format!("{field}{rest}"),
-            ProblemKind::Malformed,
-            d.message(),
-        );
-    }
+    json::report_repeated(problems, path, &field, repeated);
     let key_repeated = repeated.iter().any(|(rest, _)| rest == ".name");
     let mut text = |k: &str| -> String {
         match item.get(k).and_then(Value::as_str) {
