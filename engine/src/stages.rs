@@ -123,6 +123,20 @@ pub struct ReferenceView<'a> {
     pub rotation_deg: f64,
 }
 
+/// Which segment of which prepared scene an affordance stage is asked about:
+/// the key under which a stage may keep per-target work (AffCorrs: the
+/// target's DINO descriptors) for further questions on the same segment.
+/// `scene` is [`crate::pipeline::Scene::id`], unique in the process (not a
+/// content hash), so entries of a dropped scene are never hit again and age
+/// out of the stage's bounded cache.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TargetKey {
+    /// The scene's id.
+    pub scene: u64,
+    /// Index of the segment among the scene's kept segments.
+    pub segment: usize,
+}
+
 /// Transfers the reference task region onto the target crop (`c_Q̂`).
 pub trait AffordanceRecognizer: Send + Sync {
     /// Short name for traces and errors.
@@ -137,6 +151,17 @@ pub trait AffordanceRecognizer: Send + Sync {
     }
     /// The task region in the target crop's frame (same size as `target.mask`).
     fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask>;
+    /// [`Self::recognise`] on the kept segment `key` of a prepared scene,
+    /// which the pipeline calls: a stage may reuse work on the same target
+    /// across questions. The result must equal [`Self::recognise`]'s.
+    fn recognise_target(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+        _key: TargetKey,
+    ) -> Result<BitMask> {
+        self.recognise(reference, target)
+    }
 }
 
 /// Whether a proposer's candidates depend on the target segment.

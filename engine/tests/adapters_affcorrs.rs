@@ -161,3 +161,69 @@ fn cached_reference_features_are_reused() {
     assert!(m3.is_empty());
     assert!(diags.iter().any(|d| d.contains("empty")), "{diags:?}");
 }
+
+#[test]
+fn a_further_question_on_a_segment_reuses_its_features_and_answers_the_same() {
+    use tog_engine::pipeline::crop::CropConfig;
+    use tog_engine::stages::{ReferenceView, SegmentCrop, TargetKey};
+    // Caches of one entry each: the bounds are what they say.
+    let a = affcorrs().with_cache_sizes(1, 1);
+    let obj = rect(40, 40, 200, 140);
+    let mut img = RgbImage::from_pixel(W as u32, H as u32, Rgb([20, 20, 20]));
+    paint(&mut img, &obj, [180, 90, 40]);
+    paint(&mut img, &rect(40, 40, 120, 140), [60, 120, 200]);
+    let crop = SegmentCrop::from_mask(&img, &obj, CropConfig::default()).unwrap();
+    let g = crop.geometry;
+    let entry = KbEntry {
+        key: "box_01".into(),
+        category: "box".into(),
+        subcategory: "box_01".into(),
+        description: String::new(),
+        image_path: PathBuf::new(),
+        image: img.clone(),
+        object_mask: obj.clone(),
+        affordances: BTreeMap::new(),
+        grasps: vec![],
+    };
+    let view = |task: BitMask| ReferenceView {
+        entry: &entry,
+        affordance: Some("grasp"),
+        excludes: false,
+        image: crop.image.clone(),
+        object_mask: crop.mask.clone(),
+        task_mask: task,
+        rotation_deg: 0.0,
+    };
+    let left = view(g.crop_mask(&rect(40, 40, 120, 140)).unwrap());
+    let right = view(g.crop_mask(&rect(120, 40, 200, 140)).unwrap());
+    let key = TargetKey {
+        scene: 7,
+        segment: 0,
+    };
+    // Two tasks on one target: the cached features give what a fresh
+    // computation gives, task for task.
+    for v in [&left, &right, &left] {
+        let fresh = a.transfer(v, &crop).unwrap();
+        let kept = a.transfer_target(v, &crop, key).unwrap();
+        assert_eq!(fresh, kept);
+    }
+    assert_eq!(a.cached_targets(), 1);
+    // Another segment evicts the first (cap 1), and answers alike.
+    let other = TargetKey {
+        scene: 7,
+        segment: 1,
+    };
+    assert_eq!(
+        a.transfer_target(&left, &crop, other).unwrap(),
+        a.transfer(&left, &crop).unwrap()
+    );
+    assert_eq!(a.cached_targets(), 1);
+    assert_eq!(a.cached_references(), 1);
+    // Caches of size 0 keep nothing.
+    let none = affcorrs().with_cache_sizes(0, 0);
+    assert_eq!(
+        none.transfer_target(&left, &crop, key).unwrap(),
+        a.transfer(&left, &crop).unwrap()
+    );
+    assert_eq!((none.cached_targets(), none.cached_references()), (0, 0));
+}

@@ -10,12 +10,23 @@
 //! it is not clipped to the segment unless [`AffCorrsAffordance::clip_to_target`]
 //! is set.
 //!
-//! DINO features of a reference view are cached by content (the view is the
-//! rotated reference crop, so a knowledge-base entry has at most one view per
-//! alignment angle): repeated queries on the same entry reuse them.
+//! Two bounded caches keep DINO work across questions (least recently used
+//! evicted; each entry is one image's log-binned descriptors, rows · cols ·
+//! 6,528 f32 — about 104 MB for a 256² crop at AffCorrs' stride 4, 63 × 63
+//! patches — plus its saliency):
+//! - reference views by content ([`DEFAULT_REFERENCE_CACHE`] entries): the
+//!   view is the rotated reference crop, so a knowledge-base entry has at
+//!   most one view per alignment angle, and every task on it shares it;
+//! - targets by [`TargetKey`] ([`DEFAULT_TARGET_CACHE`] entries): a further
+//!   question on a segment of a prepared scene (the same object, another
+//!   task) skips the target's DINO pass and costs only part matching and
+//!   the CRF.
+//!
+//! Both hold exactly what would be recomputed, so answers are the same with
+//! or without them.
 
 use std::collections::hash_map::DefaultHasher;
-use std::collections::HashMap;
+use std::collections::VecDeque;
 use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -27,7 +38,7 @@ use tog_kernels::BitMask;
 use tog_weights::{KeyMap, LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
-use crate::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop};
+use crate::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop, TargetKey};
 
 /// Manifest id of DINO ViT-S/8 (timm's safetensors copy).
 pub const DINO_WEIGHTS_ID: &str = "dino-vits8";
@@ -93,8 +104,60 @@ fn resolve_dino(resolver: &Resolver) -> Result<Vec<PathBuf>> {
     )))
 }
 
-/// Reference features by content hash.
-type FeatureCache = HashMap<u64, Arc<ImageFeatures>>;
+/// Reference views whose features [`AffCorrsAffordance`] keeps by default.
+pub const DEFAULT_REFERENCE_CACHE: usize = 4;
+/// Target segments whose features [`AffCorrsAffordance`] keeps by default.
+pub const DEFAULT_TARGET_CACHE: usize = 4;
+
+/// A map of at most `cap` entries, least recently used evicted (a linear
+/// scan: the caps are a handful).
+#[derive(Debug)]
+struct Lru<K, V> {
+    cap: usize,
+    items: VecDeque<(K, V)>,
+}
+
+impl<K: PartialEq, V: Clone> Lru<K, V> {
+    fn new(cap: usize) -> Self {
+        Self {
+            cap,
+            items: VecDeque::new(),
+        }
+    }
+
+    fn get(&mut self, k: &K) -> Option<V> {
+        let i = self.items.iter().position(|(key, _)| key == k)?;
+        let item = self.items.remove(i)?;
+        let v = item.1.clone();
+        self.items.push_back(item);
+        Some(v)
+    }
+
+    fn put(&mut self, k: K, v: V) {
+        self.items.retain(|(key, _)| *key != k);
+        self.items.push_back((k, v));
+        while self.items.len() > self.cap {
+            self.items.pop_front();
+        }
+    }
+}
+
+type FeatureCache<K> = Mutex<Lru<K, Arc<ImageFeatures>>>;
+
+/// The features in `cache` under `key`, else computed by `compute` and kept.
+fn cached<K: PartialEq>(
+    cache: &FeatureCache<K>,
+    key: K,
+    compute: impl FnOnce() -> Result<ImageFeatures>,
+) -> Result<Arc<ImageFeatures>> {
+    let poisoned = || stage_err("feature cache lock poisoned");
+    if let Some(f) = cache.lock().map_err(|_| poisoned())?.get(&key) {
+        return Ok(f);
+    }
+    let f = Arc::new(compute()?);
+    cache.lock().map_err(|_| poisoned())?.put(key, f.clone());
+    Ok(f)
+}
 
 /// AffCorrs one-shot part transfer.
 #[derive(Debug)]
@@ -104,7 +167,8 @@ pub struct AffCorrsAffordance {
     pub foreground: TargetForeground,
     /// Intersect the result with the target segment's crop mask.
     pub clip_to_target: bool,
-    cache: Mutex<FeatureCache>,
+    references: FeatureCache<u64>,
+    targets: FeatureCache<TargetKey>,
 }
 
 fn bitmask_to_mask(m: &BitMask) -> Result<Mask> {
@@ -123,8 +187,18 @@ impl AffCorrsAffordance {
             affcorrs,
             foreground: TargetForeground::default(),
             clip_to_target: false,
-            cache: Mutex::new(HashMap::new()),
+            references: Mutex::new(Lru::new(DEFAULT_REFERENCE_CACHE)),
+            targets: Mutex::new(Lru::new(DEFAULT_TARGET_CACHE)),
         }
+    }
+
+    /// The same, keeping at most `references` reference views' and
+    /// `targets` target segments' features (0 keeps none; see the module docs
+    /// for their size).
+    pub fn with_cache_sizes(mut self, references: usize, targets: usize) -> Self {
+        self.references = Mutex::new(Lru::new(references));
+        self.targets = Mutex::new(Lru::new(targets));
+        self
     }
 
     /// Loads a DINO of shape `cfg` (ViT-S/8 for the manifest's weights:
@@ -169,26 +243,28 @@ impl AffCorrsAffordance {
         let mut h = DefaultHasher::new();
         view.image.dimensions().hash(&mut h);
         view.image.as_raw().hash(&mut h);
-        let key = h.finish();
-        let poisoned = || stage_err("feature cache lock poisoned");
-        if let Some(f) = self.cache.lock().map_err(|_| poisoned())?.get(&key) {
-            return Ok(f.clone());
-        }
-        let f = Arc::new(
+        cached(&self.references, h.finish(), || {
             self.affcorrs
                 .features(&view.image, false)
-                .map_err(stage_err)?,
-        );
-        self.cache
-            .lock()
-            .map_err(|_| poisoned())?
-            .insert(key, f.clone());
-        Ok(f)
+                .map_err(stage_err)
+        })
+    }
+
+    fn target_features(&self, target: &SegmentCrop) -> Result<ImageFeatures> {
+        let saliency = self.foreground == TargetForeground::Saliency;
+        self.affcorrs
+            .features(&target.image, saliency)
+            .map_err(stage_err)
     }
 
     /// Reference views whose features are cached.
     pub fn cached_references(&self) -> usize {
-        self.cache.lock().map_or(0, |c| c.len())
+        self.references.lock().map_or(0, |c| c.items.len())
+    }
+
+    /// Target segments whose features are cached.
+    pub fn cached_targets(&self) -> usize {
+        self.targets.lock().map_or(0, |c| c.items.len())
     }
 
     /// Runs the transfer and returns the part mask in the crop frame with
@@ -198,12 +274,30 @@ impl AffCorrsAffordance {
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
     ) -> Result<(BitMask, Vec<String>)> {
+        let tgt = self.target_features(target)?;
+        self.transfer_on(reference, target, &tgt)
+    }
+
+    /// [`Self::transfer`] on the kept segment `key` of a prepared scene, its
+    /// features kept for the next question on it (see the module docs).
+    pub fn transfer_target(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+        key: TargetKey,
+    ) -> Result<(BitMask, Vec<String>)> {
+        let tgt = cached(&self.targets, key, || self.target_features(target))?;
+        self.transfer_on(reference, target, &tgt)
+    }
+
+    fn transfer_on(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+        tgt: &ImageFeatures,
+    ) -> Result<(BitMask, Vec<String>)> {
         let source = self.reference_features(reference)?;
         let saliency = self.foreground == TargetForeground::Saliency;
-        let tgt = self
-            .affcorrs
-            .features(&target.image, saliency)
-            .map_err(stage_err)?;
         let part = bitmask_to_mask(&reference.task_mask)?;
         let seg = bitmask_to_mask(&target.mask)?;
         let t = self
@@ -211,7 +305,7 @@ impl AffCorrsAffordance {
             .transfer(
                 &source,
                 std::slice::from_ref(&part),
-                &tgt,
+                tgt,
                 (!saliency).then_some(&seg),
             )
             .map_err(stage_err)?;
@@ -236,6 +330,15 @@ impl AffordanceRecognizer for AffCorrsAffordance {
 
     fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask> {
         Ok(self.transfer(reference, target)?.0)
+    }
+
+    fn recognise_target(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+        key: TargetKey,
+    ) -> Result<BitMask> {
+        Ok(self.transfer_target(reference, target, key)?.0)
     }
 }
 

@@ -26,7 +26,7 @@ use crate::error::{EngineError, Result};
 use crate::kb::{KbEntry, KnowledgeBase};
 use crate::stages::{
     AffordanceRecognizer, GraspProposer, ObjectRecognizer, ProposalScope, ReferenceView,
-    SceneFeatures, SegmentCrop, Segmenter,
+    SceneFeatures, SegmentCrop, Segmenter, TargetKey,
 };
 use crate::tasks::{task_region, RegionBranch, TaskRule};
 use crate::types::{
@@ -84,9 +84,13 @@ impl Default for PipelineConfig {
     }
 }
 
+/// The source of [`Scene::id`].
+static NEXT_SCENE_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+
 /// The scene-level results shared by every query on one image.
 #[derive(Debug)]
 pub struct Scene {
+    id: u64,
     image: RgbImage,
     raw: Vec<Segment>,
     ssf: Vec<SsfDecision>,
@@ -100,6 +104,11 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// A number no other scene of this process has: the key (with a segment
+    /// index) of the work stages keep per target ([`crate::stages::TargetKey`]).
+    pub fn id(&self) -> u64 {
+        self.id
+    }
     /// The scene image.
     pub fn image(&self) -> &RgbImage {
         &self.image
@@ -232,6 +241,7 @@ impl Pipeline {
             self.recognizer.prepare(&image, &segments, &crops)?
         };
         Ok(Scene {
+            id: NEXT_SCENE_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             image,
             raw,
             ssf: decisions,
@@ -508,7 +518,11 @@ impl Pipeline {
             rotation_deg: aligned.trace.chosen_deg,
         };
         trace.alignment = Some(aligned.trace);
-        let crop_q = self.affordance.recognise(&view, target)?;
+        let key = TargetKey {
+            scene: scene.id,
+            segment: chosen,
+        };
+        let crop_q = self.affordance.recognise_target(&view, target, key)?;
         if crop_q.dims() != target.mask.dims() {
             return Err(stage_err(
                 self.affordance.name(),
