@@ -8,7 +8,8 @@
 #     as the native run, the wall times (`timings`) removed: the demo byte for
 #     byte; the networks' records byte for byte, or — where the SIMD path
 #     changes f32 rounding, as CLIP's on a CPU without AVX2 — equal in every
-#     field except the recognition scores, which must agree within the
+#     field except the recognition scores (with the chosen one's `score`
+#     and its `margin`), which must agree within the
 #     encoder parity tier (1e-4 abs + 1e-3 rel; the chosen segment, masks
 #     and grasp stay exact).
 # Part of CI (.ci/run). Needs `qemu-x86_64` (Debian/Ubuntu: apt-get install qemu-user)
@@ -45,15 +46,18 @@ untimed() { sed -E 's/"timings":\{[^}]*\},?//'; }
 # except for recognition scores within tolerance; fails otherwise.
 within_tier() {
     jq -e -n --slurpfile a "$1" --slurpfile b "$2" '
-        def scores: .summary.recognition.scores // [];
-        def rest: del(.summary.recognition.scores);
+        def scores: [(.summary.recognition.scores // [])[], (.summary.recognition.score // empty),
+                     (.summary.recognition.margin // empty)];
+        def rest: del(.summary.recognition.scores, .summary.recognition.score, .summary.recognition.margin);
         ($a | length) == ($b | length) and ($a | length) > 0
         and ([range(0; $a | length)] | all(. as $i | ($a[$i] | rest) == ($b[$i] | rest)
             and ($a[$i] | scores | length) == ($b[$i] | scores | length)
             and ([$a[$i] | scores, ($b[$i] | scores)] | transpose
                  | all(((.[0] - .[1]) | fabs) <= 1e-4 + 1e-3 * (.[0] | fabs)))))' >/dev/null || return 1
     jq -n --slurpfile a "$1" --slurpfile b "$2" \
-        '[range(0; $a | length) as $i | [$a[$i].summary.recognition.scores // [], $b[$i].summary.recognition.scores // []]
+        'def scores: [(.summary.recognition.scores // [])[], (.summary.recognition.score // empty),
+                     (.summary.recognition.margin // empty)];
+         [range(0; $a | length) as $i | [$a[$i] | scores, ($b[$i] | scores)]
           | transpose[] | ((.[0] - .[1]) | fabs)] | max // 0'
 }
 tmp=$(mktemp -d)
