@@ -115,6 +115,21 @@ fn affcorrs_runs_as_the_affordance_stage_and_caches_reference_features() {
     assert_eq!(t2.task_region, t.task_region, "deterministic");
 }
 
+/// A knowledge-base entry of `img` whose object is `obj`.
+fn box_entry(img: &RgbImage, obj: &BitMask) -> KbEntry {
+    KbEntry {
+        key: "box_01".into(),
+        category: "box".into(),
+        subcategory: "box_01".into(),
+        description: String::new(),
+        image_path: PathBuf::new(),
+        image: img.clone(),
+        object_mask: obj.clone(),
+        affordances: BTreeMap::new(),
+        grasps: vec![],
+    }
+}
+
 #[test]
 fn cached_reference_features_are_reused() {
     use tog_engine::pipeline::crop::CropConfig;
@@ -125,17 +140,7 @@ fn cached_reference_features_are_reused() {
     paint(&mut img, &obj, [180, 90, 40]);
     let crop = SegmentCrop::from_mask(&img, &obj, CropConfig::default()).unwrap();
     let g = crop.geometry;
-    let entry = KbEntry {
-        key: "box_01".into(),
-        category: "box".into(),
-        subcategory: "box_01".into(),
-        description: String::new(),
-        image_path: PathBuf::new(),
-        image: img.clone(),
-        object_mask: obj.clone(),
-        affordances: BTreeMap::new(),
-        grasps: vec![],
-    };
+    let entry = box_entry(&img, &obj);
     let half = g.crop_mask(&rect(40, 40, 120, 140)).unwrap();
     let view = ReferenceView {
         entry: &entry,
@@ -174,17 +179,7 @@ fn a_further_question_on_a_segment_reuses_its_features_and_answers_the_same() {
     paint(&mut img, &rect(40, 40, 120, 140), [60, 120, 200]);
     let crop = SegmentCrop::from_mask(&img, &obj, CropConfig::default()).unwrap();
     let g = crop.geometry;
-    let entry = KbEntry {
-        key: "box_01".into(),
-        category: "box".into(),
-        subcategory: "box_01".into(),
-        description: String::new(),
-        image_path: PathBuf::new(),
-        image: img.clone(),
-        object_mask: obj.clone(),
-        affordances: BTreeMap::new(),
-        grasps: vec![],
-    };
+    let entry = box_entry(&img, &obj);
     let view = |task: BitMask| ReferenceView {
         entry: &entry,
         affordance: Some("grasp"),
