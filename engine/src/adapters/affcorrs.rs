@@ -19,8 +19,8 @@
 //!   most one view per alignment angle, and every task on it shares it;
 //! - targets by [`TargetKey`] ([`DEFAULT_TARGET_CACHE`] entries): a further
 //!   question on a segment of a prepared scene (the same object, another
-//!   task) skips the target's DINO pass and costs only part matching and
-//!   the CRF.
+//!   task) skips the target's DINO pass and its clustering
+//!   ([`AffCorrs::prepare_target`]) and costs only part scores and the CRF.
 //!
 //! Both hold exactly what would be recomputed, so answers are the same with
 //! or without them.
@@ -33,7 +33,7 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device};
 use tog_affcorrs::dino::{Dino, DinoConfig};
-use tog_affcorrs::transfer::{AffCorrs, AffCorrsConfig, ImageFeatures, Mask};
+use tog_affcorrs::transfer::{AffCorrs, AffCorrsConfig, ImageFeatures, Mask, PreparedTarget};
 use tog_kernels::BitMask;
 use tog_weights::{KeyMap, LoadReport, Resolver};
 
@@ -142,14 +142,21 @@ impl<K: PartialEq, V: Clone> Lru<K, V> {
     }
 }
 
-type FeatureCache<K> = Mutex<Lru<K, Arc<ImageFeatures>>>;
+type FeatureCache<K, V = ImageFeatures> = Mutex<Lru<K, Arc<V>>>;
 
-/// The features in `cache` under `key`, else computed by `compute` and kept.
-fn cached<K: PartialEq>(
-    cache: &FeatureCache<K>,
+/// A target's features and its task-independent matching state.
+#[derive(Debug)]
+struct Target {
+    features: ImageFeatures,
+    prepared: PreparedTarget,
+}
+
+/// The value in `cache` under `key`, else computed by `compute` and kept.
+fn cached<K: PartialEq, V>(
+    cache: &FeatureCache<K, V>,
     key: K,
-    compute: impl FnOnce() -> Result<ImageFeatures>,
-) -> Result<Arc<ImageFeatures>> {
+    compute: impl FnOnce() -> Result<V>,
+) -> Result<Arc<V>> {
     let poisoned = || stage_err("feature cache lock poisoned");
     if let Some(f) = cache.lock().map_err(|_| poisoned())?.get(&key) {
         return Ok(f);
@@ -168,7 +175,7 @@ pub struct AffCorrsAffordance {
     /// Intersect the result with the target segment's crop mask.
     pub clip_to_target: bool,
     references: FeatureCache<u64>,
-    targets: FeatureCache<TargetKey>,
+    targets: FeatureCache<TargetKey, Target>,
 }
 
 fn bitmask_to_mask(m: &BitMask) -> Result<Mask> {
@@ -250,11 +257,20 @@ impl AffCorrsAffordance {
         })
     }
 
-    fn target_features(&self, target: &SegmentCrop) -> Result<ImageFeatures> {
+    /// The target's features and prepared matching state (its foreground and
+    /// clusters): everything about it that no task changes.
+    fn target(&self, target: &SegmentCrop) -> Result<Target> {
         let saliency = self.foreground == TargetForeground::Saliency;
-        self.affcorrs
+        let features = self
+            .affcorrs
             .features(&target.image, saliency)
-            .map_err(stage_err)
+            .map_err(stage_err)?;
+        let seg = bitmask_to_mask(&target.mask)?;
+        let prepared = self
+            .affcorrs
+            .prepare_target(&features, (!saliency).then_some(&seg))
+            .map_err(stage_err)?;
+        Ok(Target { features, prepared })
     }
 
     /// Reference views whose features are cached.
@@ -274,7 +290,7 @@ impl AffCorrsAffordance {
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
     ) -> Result<(BitMask, Vec<String>)> {
-        let tgt = self.target_features(target)?;
+        let tgt = self.target(target)?;
         self.transfer_on(reference, target, &tgt)
     }
 
@@ -286,7 +302,7 @@ impl AffCorrsAffordance {
         target: &SegmentCrop,
         key: TargetKey,
     ) -> Result<(BitMask, Vec<String>)> {
-        let tgt = cached(&self.targets, key, || self.target_features(target))?;
+        let tgt = cached(&self.targets, key, || self.target(target))?;
         self.transfer_on(reference, target, &tgt)
     }
 
@@ -294,19 +310,17 @@ impl AffCorrsAffordance {
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
-        tgt: &ImageFeatures,
+        tgt: &Target,
     ) -> Result<(BitMask, Vec<String>)> {
         let source = self.reference_features(reference)?;
-        let saliency = self.foreground == TargetForeground::Saliency;
         let part = bitmask_to_mask(&reference.task_mask)?;
-        let seg = bitmask_to_mask(&target.mask)?;
         let t = self
             .affcorrs
-            .transfer(
+            .transfer_prepared(
                 &source,
                 std::slice::from_ref(&part),
-                tgt,
-                (!saliency).then_some(&seg),
+                &tgt.features,
+                &tgt.prepared,
             )
             .map_err(stage_err)?;
         let (w, h) = target.mask.dims();

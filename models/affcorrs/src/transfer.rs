@@ -25,7 +25,7 @@ use crate::crf::{affcorrs_params, argmax_labels, DenseCrf2d};
 use crate::descriptor::{cls_saliency, interleave_heads, log_bin};
 use crate::dino::{AttentionProbs, BlockTap, Dino};
 use crate::error::{AffCorrsError, Result};
-use crate::matching::{part_scores, target_clusters, GridDescriptors, MatchConfig};
+use crate::matching::{part_scores, target_clusters, GridDescriptors, MatchConfig, TargetClusters};
 
 /// ImageNet statistics (the extractor's for DINO models).
 const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -149,6 +149,15 @@ pub struct ImageFeatures {
     pub saliency: Option<Vec<f32>>,
     /// Findings (a constant saliency map, …).
     pub diagnostics: Vec<String>,
+}
+
+/// A target's task-independent matching state ([`AffCorrs::prepare_target`]).
+#[derive(Debug, Clone)]
+pub struct PreparedTarget {
+    /// The target's foreground on its patch grid.
+    pub foreground: Mask,
+    /// Its foreground and background clusters.
+    pub clusters: TargetClusters,
 }
 
 /// The part masks of one transfer, at the target's load size.
@@ -308,6 +317,7 @@ impl AffCorrs {
 
     /// Transfers `parts` (masks of `source`'s size) from `source` to `target`.
     /// `target_mask` (of `target`'s size) replaces the saliency foreground when given.
+    /// The same as [`Self::prepare_target`] then [`Self::transfer_prepared`].
     pub fn transfer(
         &self,
         source: &ImageFeatures,
@@ -315,17 +325,20 @@ impl AffCorrs {
         target: &ImageFeatures,
         target_mask: Option<&Mask>,
     ) -> Result<Transfer> {
-        let (sl_w, sl_h) = (
-            source.loaded.width() as usize,
-            source.loaded.height() as usize,
-        );
-        let (tl_w, tl_h) = (
-            target.loaded.width() as usize,
-            target.loaded.height() as usize,
-        );
-        let (srows, scols) = source.grid;
+        let prepared = self.prepare_target(target, target_mask)?;
+        self.transfer_prepared(source, parts, target, &prepared)
+    }
+
+    /// The target's work that no source or part changes: its foreground on
+    /// the patch grid (`target_mask`, else thresholded saliency) and its
+    /// foreground/background clusters. Keep it to answer further questions
+    /// on the same target with [`Self::transfer_prepared`].
+    pub fn prepare_target(
+        &self,
+        target: &ImageFeatures,
+        target_mask: Option<&Mask>,
+    ) -> Result<PreparedTarget> {
         let (trows, tcols) = target.grid;
-        let mut diagnostics = target.diagnostics.clone();
         let foreground = match (target_mask, &target.saliency) {
             // The reference resizes the given mask straight to the patch grid.
             (Some(m), _) => m.resize_nearest(tcols, trows),
@@ -340,6 +353,48 @@ impl AffCorrs {
                 ))
             }
         };
+        let tgt = GridDescriptors {
+            data: &target.descriptors,
+            rows: trows,
+            cols: tcols,
+            dim: target.dim,
+        };
+        let clusters = target_clusters(&tgt, &foreground.data, &self.cfg.matching)?;
+        Ok(PreparedTarget {
+            foreground,
+            clusters,
+        })
+    }
+
+    /// [`Self::transfer`] on a target prepared by [`Self::prepare_target`]
+    /// (from the same `target` features): the same result.
+    pub fn transfer_prepared(
+        &self,
+        source: &ImageFeatures,
+        parts: &[Mask],
+        target: &ImageFeatures,
+        prepared: &PreparedTarget,
+    ) -> Result<Transfer> {
+        let (sl_w, sl_h) = (
+            source.loaded.width() as usize,
+            source.loaded.height() as usize,
+        );
+        let (tl_w, tl_h) = (
+            target.loaded.width() as usize,
+            target.loaded.height() as usize,
+        );
+        let (srows, scols) = source.grid;
+        let (trows, tcols) = target.grid;
+        let fg = &prepared.foreground;
+        if (fg.width, fg.height) != (tcols, trows) {
+            return Err(AffCorrsError::Input(format!(
+                "the prepared target's grid {}x{} is not the target's {tcols}x{trows}: prepare it from these features",
+                fg.width, fg.height
+            )));
+        }
+        let clusters = &prepared.clusters;
+        let mut diagnostics = target.diagnostics.clone();
+        diagnostics.extend(clusters.diagnostics.iter().cloned());
         let part_grids: Vec<Vec<bool>> = parts
             .iter()
             .map(|p| {
@@ -348,21 +403,13 @@ impl AffCorrs {
                     .data
             })
             .collect();
-        let tgt = GridDescriptors {
-            data: &target.descriptors,
-            rows: trows,
-            cols: tcols,
-            dim: target.dim,
-        };
         let src = GridDescriptors {
             data: &source.descriptors,
             rows: srows,
             cols: scols,
             dim: source.dim,
         };
-        let clusters = target_clusters(&tgt, &foreground.data, &self.cfg.matching)?;
-        diagnostics.extend(clusters.diagnostics.iter().cloned());
-        let scores = part_scores(&src, &part_grids, &clusters, &self.cfg.matching)?;
+        let scores = part_scores(&src, &part_grids, clusters, &self.cfg.matching)?;
         let rgb = target.loaded.as_raw();
         let mut out = Vec::with_capacity(scores.len());
         for (k, s) in scores.into_iter().enumerate() {
@@ -380,7 +427,7 @@ impl AffCorrs {
         }
         Ok(Transfer {
             parts: out,
-            foreground,
+            foreground: prepared.foreground.clone(),
             diagnostics,
         })
     }
