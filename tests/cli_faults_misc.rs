@@ -530,13 +530,8 @@ fn recognition_reports_its_score_and_margin_and_can_refuse_a_low_score() {
     strict.extend(["--min-recognition-score".into(), format!("{}", score + 1.0)]);
     let v = ok_json(&run(&strict));
     assert!(v["grasp"].is_null(), "{v}");
-    let codes: Vec<&str> = v["diagnostics"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|d| d["code"].as_str().unwrap())
-        .collect();
-    assert!(codes.contains(&"target_not_found"), "{codes:?}");
+    let codes = common::diagnostic_codes(&v);
+    assert!(codes.iter().any(|c| c == "target_not_found"), "{codes:?}");
     // At or below it: as without the flag.
     let mut lax = base;
     lax.extend(["--min-recognition-score".into(), format!("{}", score - 1.0)]);
@@ -650,19 +645,13 @@ fn standard_tog_on_the_readme_mini_dataset_finishes_with_not_applicable_trials()
         &[],
     ));
     let records = common::frameworks::lines(&out_dir.join("predictions.jsonl"));
-    let code_of = |r: &Value| -> Vec<String> {
-        r["diagnostics"]
-            .as_array()
-            .map(|a| {
-                a.iter()
-                    .map(|d| d["code"].as_str().unwrap().to_string())
-                    .collect()
-            })
-            .unwrap_or_default()
-    };
     let aff: Vec<&Value> = records
         .iter()
-        .filter(|r| code_of(r).iter().any(|c| c == "affordance_not_applicable"))
+        .filter(|r| {
+            common::diagnostic_codes(r)
+                .iter()
+                .any(|c| c == "affordance_not_applicable")
+        })
         .collect();
     assert!(!aff.is_empty(), "no trial needs a missing affordance");
     for r in &aff {

@@ -12,29 +12,14 @@ mod common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use common::server::{root, Server, DEMO};
 use common::{fixture_path, p};
 use serde_json::{json, Value};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The demo's framework flags (given masks, mean colour: no weights).
-const DEMO: &[&str] = &[
-    "--kb",
-    "examples/demo/kb",
-    "--segments",
-    "examples/demo/segments",
-    "--recognizer",
-    "mean-colour",
-];
-
-use common::server::Server;
 
 fn agent() -> ureq::Agent {
     ureq::AgentBuilder::new()

@@ -9,26 +9,12 @@
 mod common;
 
 use std::io::{BufRead, BufReader, Write};
-use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use common::server::{root, Server, DEMO};
 use common::{fixture_path, ok_json, p};
 use serde_json::{json, Value};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The demo's framework flags (given masks, mean colour: no weights).
-const DEMO: &[&str] = &[
-    "--kb",
-    "examples/demo/kb",
-    "--segments",
-    "examples/demo/segments",
-    "--recognizer",
-    "mean-colour",
-];
 
 fn tog(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_tog"))
@@ -64,8 +50,6 @@ fn untimed(v: &Value) -> Value {
     }
     v
 }
-
-use common::server::Server;
 
 fn demo_request(id: u64, scene_id: Option<&str>) -> Value {
     json!({

@@ -17,12 +17,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let kb = KnowledgeBase::open(&KbSource::Dir(kb.into()))?;
     let tog = Framework::new(&config, kb, &tog_weights::Resolver::new(None))?;
-    let image = image::open(image)?.to_rgb8();
+    let image = tog_engine::imageio::open_image(image.as_ref())?.to_rgb8();
     let mut files: Vec<_> = std::fs::read_dir(masks)?.collect::<Result<_, _>>()?;
     files.sort_by_key(|e| e.path());
-    let masks = files
-        .iter()
-        .map(|e| Ok(BitMask::from_gray(&image::open(e.path())?.to_luma8())));
+    let masks = files.iter().map(|e| {
+        Ok(BitMask::from_gray(
+            &tog_engine::imageio::open_image(&e.path())?.to_luma8(),
+        ))
+    });
     let scene = tog.prepare_with_masks(image, masks.collect::<Result<_, image::ImageError>>()?)?;
     for task in ["handover", "hitting"] {
         let trace = tog.query(&scene, "hammer_01", task)?;

@@ -80,7 +80,7 @@ impl EnginePipeline {
         if !matches!(&self.cache, Some((c, _)) if *c == id) {
             self.cache = None;
             let path: PathBuf = scene.rgb_path();
-            let rgb = image::open(&path)
+            let rgb = tog_engine::imageio::open_image(&path)
                 .map_err(|e| {
                     self.fail(
                         trial,

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use tog_engine::framework::WeightsInfo;
 use tog_engine::framework::{
-    AffCorrsSpec, AffordanceSpec, FrameworkBuilder, FrameworkConfig, ProposerSpec, RecognizerSpec,
-    SegmenterSpec,
+    AffCorrsSpec, AffordanceSpec, Framework, FrameworkBuilder, FrameworkConfig, ProposerSpec,
+    RecognizerSpec, SegmenterSpec,
 };
 use tog_engine::kb::KnowledgeBase;
 use tog_engine::pipeline::fixed::FixedSegmenter;
@@ -516,18 +516,30 @@ fn gt_pipeline(
         "antipodal" => name,
         g => format!("{name}-{g}"),
     };
-    let stages_v = serde_json::to_value(&stages).context("serialising the stage names")?;
+    into_built(framework, name, SegmentSource::GroundTruth, None)
+}
+
+/// `framework` as the evaluator's pipeline `name`, with what the run records
+/// of it (stage names, weights, `framework.json`'s `about`). Tasks whose
+/// affordance the affordance stage lacks (Standard-TOG's Mask R-CNN classes)
+/// are named first: their trials are recorded `not_applicable` and the run
+/// goes on.
+fn into_built(
+    framework: Framework,
+    name: String,
+    segments: SegmentSource,
+    about: Option<serde_json::Value>,
+) -> anyhow::Result<Built> {
+    for (task, why) in framework.unanswerable_tasks() {
+        eprintln!("note: trials of task {task:?} will be recorded not_applicable: {why}");
+    }
+    let stages = serde_json::to_value(framework.stages()).context("serialising the stage names")?;
     let weights = framework.weights().to_vec();
     let (core, kb) = framework.into_parts();
     Ok(Built {
-        pipeline: Box::new(EnginePipeline::new(
-            name,
-            core,
-            kb,
-            SegmentSource::GroundTruth,
-        )),
-        about: None,
-        stages: Some(stages_v),
+        pipeline: Box::new(EnginePipeline::new(name, core, kb, segments)),
+        about,
+        stages: Some(stages),
         weights,
     })
 }
@@ -551,12 +563,6 @@ fn framework_pipeline(
     for n in framework.stage_notes() {
         eprintln!("note: {n}");
     }
-    // Checked once, before the first trial: tasks whose affordance the
-    // affordance stage lacks (Standard-TOG's Mask R-CNN classes). Their
-    // trials are recorded `not_applicable` and the run goes on.
-    for (task, why) in framework.unanswerable_tasks() {
-        eprintln!("note: trials of task {task:?} will be recorded not_applicable: {why}");
-    }
     let about = serde_json::json!({
         "framework": framework.name(),
         "stages": framework.stages(),
@@ -568,20 +574,11 @@ fn framework_pipeline(
             "annotations_sha256": annotations_sha256,
         },
     });
-    let stages_v =
-        serde_json::to_value(framework.stages()).context("serialising the stage names")?;
-    let weights = framework.weights().to_vec();
     let name = framework.name();
-    let (core, kb) = framework.into_parts();
-    Ok(Built {
-        pipeline: Box::new(EnginePipeline::new(
-            name,
-            core,
-            kb,
-            SegmentSource::Segmenter,
-        )),
-        about: Some(about),
-        stages: Some(stages_v),
-        weights,
-    })
+    into_built(
+        framework,
+        name.into(),
+        SegmentSource::Segmenter,
+        Some(about),
+    )
 }

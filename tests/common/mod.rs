@@ -140,3 +140,15 @@ pub fn snapshot(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
     }
     out
 }
+
+/// The `code` of every diagnostic of a record (none when it has none).
+pub fn diagnostic_codes(record: &Value) -> Vec<String> {
+    record["diagnostics"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|d| d["code"].as_str().unwrap().to_string())
+                .collect()
+        })
+        .unwrap_or_default()
+}

@@ -7,9 +7,20 @@ use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-fn root() -> PathBuf {
+/// The repository root (the serve tests' working directory).
+pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
+
+/// The demo's framework flags (given masks, mean colour: no weights).
+pub const DEMO: &[&str] = &[
+    "--kb",
+    "examples/demo/kb",
+    "--segments",
+    "examples/demo/segments",
+    "--recognizer",
+    "mean-colour",
+];
 
 /// A running `tog serve`, its stderr lines collected by a thread.
 pub struct Server {

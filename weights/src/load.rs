@@ -53,9 +53,27 @@ struct Record {
 }
 
 /// How many values of `t` are NaN or infinite (0 for integer tensors).
+/// Checkpoint tensors are contiguous CPU buffers, scanned in place; anything
+/// else is copied out as f32 first.
 fn count_non_finite(t: &Tensor) -> candle_core::Result<usize> {
+    use candle_core::{CpuStorage, Storage};
     if !t.dtype().is_float() {
         return Ok(0);
+    }
+    {
+        let (storage, layout) = t.storage_and_layout();
+        if let (Storage::Cpu(cpu), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
+            let n = match cpu {
+                CpuStorage::F32(v) => Some(v[a..b].iter().filter(|x| !x.is_finite()).count()),
+                CpuStorage::F16(v) => Some(v[a..b].iter().filter(|x| !x.is_finite()).count()),
+                CpuStorage::BF16(v) => Some(v[a..b].iter().filter(|x| !x.is_finite()).count()),
+                CpuStorage::F64(v) => Some(v[a..b].iter().filter(|x| !x.is_finite()).count()),
+                _ => None,
+            };
+            if let Some(n) = n {
+                return Ok(n);
+            }
+        }
     }
     let v = t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?;
     Ok(v.iter().filter(|x| !x.is_finite()).count())
@@ -75,9 +93,12 @@ impl Recording {
     /// Records `name` (from file `file`) as used, and whether it holds
     /// non-finite values.
     fn use_tensor(&self, name: &str, file: usize, t: &Tensor) -> candle_core::Result<()> {
+        if self.rec().used.contains(name) {
+            return Ok(());
+        }
         let bad = count_non_finite(t)?;
         let mut rec = self.rec();
-        if bad > 0 && !rec.used.contains(name) {
+        if bad > 0 {
             rec.non_finite.push((name.to_string(), file, bad));
         }
         rec.used.insert(name.to_string());

@@ -1,6 +1,6 @@
 //! Loading the tiny CLIP fixture (made by tools/parity/clip.py) through the load report.
 
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use candle_core::{DType, Device, Tensor};
 use std::path::PathBuf;
@@ -72,4 +72,48 @@ fn missing_mis_shaped_and_unused_tensors_are_reported() {
         .unwrap_err()
         .to_string();
     assert!(msg.contains("nope.safetensors"), "{msg}");
+}
+
+#[test]
+fn non_finite_tensors_are_named_in_every_float_dtype_and_layout() {
+    use tog_weights::{load_tensors, WeightsError};
+    let cases = [
+        (DType::F32, false),
+        (DType::F16, false),
+        (DType::BF16, false),
+        (DType::F64, false),
+        // A transposed (non-contiguous) tensor takes the copying path.
+        (DType::F32, true),
+    ];
+    for (dtype, transposed) in cases {
+        let v = [1.0f32, f32::NAN, 2.0, f32::INFINITY, 3.0, 4.0];
+        let mut t = Tensor::new(&v, &Device::Cpu)
+            .unwrap()
+            .reshape((2, 3))
+            .unwrap()
+            .to_dtype(dtype)
+            .unwrap();
+        if transposed {
+            t = t.t().unwrap();
+        }
+        let shape = t.dims().to_vec();
+        let good = Tensor::ones(2, dtype, &Device::Cpu).unwrap();
+        let tensors = [("w".to_string(), t), ("b".to_string(), good)]
+            .into_iter()
+            .collect();
+        let err = load_tensors(tensors, "ckpt.safetensors", dtype, &Device::Cpu, |vb| {
+            // Asked twice: reported once.
+            vb.get(shape.as_slice(), "w")?;
+            vb.get(shape.as_slice(), "w")?;
+            vb.get(2, "b")
+        })
+        .unwrap_err();
+        let WeightsError::NonFinite { details, .. } = &err else {
+            panic!("{dtype:?}: {err}");
+        };
+        assert_eq!(
+            details, "tensor w in ckpt.safetensors has 2 NaN or infinite value(s)",
+            "{dtype:?} transposed {transposed}"
+        );
+    }
 }

@@ -10,7 +10,8 @@
 //! let kb = KnowledgeBase::open(&KbSource::Dir("my_kb".into()))?;
 //! let resolver = tog_weights::Resolver::new(None);
 //! let tog = Framework::new(&FrameworkConfig::preset(Preset::BinaryTog), kb, &resolver)?;
-//! let image = image::open("scene.png").map_err(|e| tog_engine::EngineError::Input(e.to_string()))?;
+//! let image = tog_engine::imageio::open_image("scene.png".as_ref())
+//!     .map_err(|e| tog_engine::EngineError::Input(e.to_string()))?;
 //! let scene = tog.prepare(image.to_rgb8())?;
 //! let trace = tog.query(&scene, "mug_05", "handover")?;
 //! println!("{:?} in {:.2} s", trace.grasp, trace.timings.query_s);
