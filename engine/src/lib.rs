@@ -9,7 +9,9 @@
 //! Programs start at [`framework`]: a [`framework::Framework`] built once
 //! from a typed configuration (the paper's presets, any stage replaceable),
 //! then `prepare(image)` per scene and `query(&scene, object, task)` per
-//! question.
+//! question. [`service`] adds what every front end shares on top: scene
+//! inputs from files or bytes, question checks, the answer record with the
+//! robot pose, typed errors and `tog serve`'s JSON protocol.
 
 pub mod adapters;
 pub mod error;
@@ -20,6 +22,7 @@ pub mod kb;
 pub mod pipeline;
 pub mod pose;
 pub mod proposer;
+pub mod service;
 pub mod stages;
 pub mod tasks;
 pub mod types;

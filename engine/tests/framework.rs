@@ -145,9 +145,14 @@ fn a_stage_object_overrides_the_configuration_and_queries_share_the_scene() {
     let rec = tog.record(&a);
     assert_eq!(rec.summary["segments_kept"], 2);
     assert!(rec.stage_notes.iter().any(|n| n.contains("mean-colour")));
+    let q = |o: &str, t: &str| tog_engine::service::Question::new(o, t);
     assert!(matches!(
-        tog.check_question("nope", "handover"),
-        Err(EngineError::Input(_))
+        tog_engine::service::check_question(tog.kb(), &q("nope", "handover")),
+        Err(tog_engine::service::ServiceError::UnknownObject { .. })
+    ));
+    assert!(matches!(
+        tog_engine::service::check_question(tog.kb(), &q("hammer_01", "juggling")),
+        Err(tog_engine::service::ServiceError::UnknownTask { .. })
     ));
 }
 

@@ -1,5 +1,5 @@
-//! Helpers shared by several `tog` commands: knowledge-base sources, JSON,
-//! depth and matrix readers, and JSON writers.
+//! Helpers shared by several `tog` commands: knowledge-base sources, JSON
+//! files, and JSON writers.
 
 use std::path::{Path, PathBuf};
 
@@ -7,7 +7,6 @@ use anyhow::{bail, Context};
 use serde::Serialize;
 use serde_json::Value;
 use tog_engine::kb::{KbSource, KnowledgeBase, Problem};
-use tog_engine::pose::{DepthMap, Intrinsics};
 
 /// `--kb DIR | --kb-os-tog FILE | --kb-td-tog JSON [--kb-images DIR]`: the
 /// knowledge-base flags of `tog predict` and `tog eval`.
@@ -91,51 +90,6 @@ pub fn read_json(path: &Path, what: &str) -> anyhow::Result<Value> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading the {what} file {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
-}
-
-/// Reads colour intrinsics `{fx, fy, ppx, ppy}` from a JSON file.
-pub fn read_intrinsics(path: &Path) -> anyhow::Result<Intrinsics> {
-    serde_json::from_value(read_json(path, "intrinsics")?)
-        .with_context(|| format!("{}: expected {{fx, fy, ppx, ppy}}", path.display()))
-}
-
-/// Reads a base ← camera 4×4 row-major matrix: a bare array or `{"matrix": ...}`.
-pub fn read_matrix(path: &Path) -> anyhow::Result<[[f64; 4]; 4]> {
-    let v = read_json(path, "base-from-camera")?;
-    let m = v.get("matrix").cloned().unwrap_or(v);
-    serde_json::from_value(m)
-        .with_context(|| format!("{}: expected a 4x4 array of numbers", path.display()))
-}
-
-/// Reads a 16-bit grayscale depth PNG (`scale` metres per unit); with
-/// `aligned_to`, the depth must have those `(width, height)` dimensions.
-pub fn read_depth(
-    path: &Path,
-    scale: f64,
-    aligned_to: Option<(u32, u32)>,
-) -> anyhow::Result<DepthMap> {
-    let img = tog_engine::imageio::open_image(path)
-        .with_context(|| format!("reading the depth image {}", path.display()))?;
-    let image::DynamicImage::ImageLuma16(d) = img else {
-        bail!(
-            "{}: expected a 16-bit grayscale PNG, got {:?}",
-            path.display(),
-            img.color()
-        );
-    };
-    if let Some(dims) = aligned_to {
-        if d.dimensions() != dims {
-            bail!(
-                "{}: depth is {:?}, the colour image is {:?}; depth must be aligned to colour",
-                path.display(),
-                d.dimensions(),
-                dims
-            );
-        }
-    }
-    let (w, h) = d.dimensions();
-    DepthMap::new(w as usize, h as usize, d.into_raw(), scale)
-        .with_context(|| format!("depth image {}", path.display()))
 }
 
 /// Prints a value as pretty JSON on stdout.

@@ -7,24 +7,21 @@
 //! antipodal proposer, segments from `--segments` or `--segmenter sam`).
 //! Stage flags that are given override the base.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use image::RgbImage;
 use tog_engine::framework::{
     Framework, FrameworkConfig, MaskRcnnSpec, Preset, RecognizerSpec, SamModel, SamSpec,
     SegmenterSpec,
 };
 use tog_engine::kb::{KnowledgeBase, ProblemKind};
 use tog_engine::pipeline::PipelineConfig;
-use tog_engine::pipeline::Scene;
 use tog_weights::Resolver;
 
 use super::affordance::AffordanceArgs;
 use super::common::{self, read_json, KbArgs};
 use super::grasps::GraspsArgs;
 use super::maskrcnn::MaskRcnnSegmenterArgs;
-use super::predict::segments;
 use super::recognizer::{hint_key_map, RecognizerArgs};
 use crate::GlobalArgs;
 
@@ -70,11 +67,6 @@ pub enum PresetArg {
     /// SAM → ResNet-50 classifier → Mask R-CNN affordances → grasps (needs your trained
     /// classifier and affordance detector: --classifier-checkpoint, --maskrcnn-checkpoint).
     StandardTog,
-}
-
-/// Manifest id of the SAM weights of a preset.
-pub fn sam_weights_id(model: SamModelArg) -> &'static str {
-    SamModel::from(model).weights_id()
 }
 
 /// The framework flags.
@@ -204,17 +196,6 @@ impl FrameworkArgs {
     ) -> anyhow::Result<Framework> {
         build(config, kb, global)
     }
-
-    /// The scene work on `image`: its segments from `segments` (a request's),
-    /// else `--segments`, else the framework's segmenter.
-    pub fn prepare(
-        &self,
-        framework: &Framework,
-        image: RgbImage,
-        segments: Option<&Path>,
-    ) -> anyhow::Result<Scene> {
-        self.stages.prepare(framework, image, segments)
-    }
 }
 
 /// Loads every network of `config` once.
@@ -335,29 +316,5 @@ impl StageArgs {
             .sam_min_mask_region_area
             .unwrap_or(a.min_mask_region_area);
         s
-    }
-
-    /// The scene work on `image`: its segments from `segments` (a request's),
-    /// else `--segments`, else the framework's segmenter.
-    pub fn prepare(
-        &self,
-        framework: &Framework,
-        image: RgbImage,
-        segments: Option<&Path>,
-    ) -> anyhow::Result<Scene> {
-        let given = segments.or(self.segments.as_deref());
-        match given {
-            Some(path) => {
-                let masks = segments::read(path, image.width() as usize, image.height() as usize)?;
-                if masks.is_empty() {
-                    eprintln!(
-                        "warning: {} holds no segment; the result will have no grasp",
-                        path.display()
-                    );
-                }
-                Ok(framework.prepare_with_masks(image, masks)?)
-            }
-            None => Ok(framework.prepare(image)?),
-        }
     }
 }

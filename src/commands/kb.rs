@@ -19,8 +19,8 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use serde_json::{json, Value};
-use tog_engine::adapters::sam::{load_sam, resolve_sam, sam_config_from_json, Sam};
-use tog_engine::adapters::sam_preset;
+use tog_engine::adapters::sam::Sam;
+use tog_engine::framework::{load_sam, SamSpec};
 use tog_engine::kb::preview::write_previews;
 use tog_engine::kb::prompted::{
     check_reference_prompts, read_mask, segment_reference, Click, ClickPrompt, ObjectSource,
@@ -30,10 +30,11 @@ use tog_engine::kb::{
     add_entry, check_add, parse_grasps, AddOutcome, AddRequest, KbSource, KnowledgeBase,
     MaskSource, Problem, ProblemKind,
 };
+use tog_engine::service::{decode_image, Field, ImageSource, PathPolicy};
 use tog_weights::{LoadReport, Resolver};
 
 use super::common::{self, print_json};
-use super::framework_args::{sam_weights_id, SamModelArg};
+use super::framework_args::SamModelArg;
 use crate::GlobalArgs;
 
 /// Which knowledge base to read (exactly one source).
@@ -447,9 +448,13 @@ fn prompted_masks(
     object_prompt: Option<ClickPrompt>,
     affordance_prompts: &[(String, ClickPrompt)],
 ) -> anyhow::Result<Prompted> {
-    let image = tog_engine::imageio::open_image(&args.image)
-        .with_context(|| format!("reading the reference image {}", args.image.display()))?
-        .to_rgb8();
+    let image = decode_image(
+        &PathPolicy::default(),
+        Field::Image,
+        ImageSource::Path(args.image.clone()),
+    )
+    .context("the reference image")?
+    .to_rgb8();
     let size = (image.width() as usize, image.height() as usize);
     let object = match (object_prompt, &args.mask) {
         (Some(p), _) => ObjectSource::Prompt(p),
@@ -475,29 +480,16 @@ fn prompted_masks(
 }
 
 /// SAM from --sam-checkpoint or the manifest entry of --sam-model, with
-/// --sam-config's hyper-parameters if given.
+/// --sam-config's hyper-parameters if given (loaded as the SAM segmenter is).
 fn sam_model(args: &AddArgs, global: &GlobalArgs) -> anyhow::Result<(Sam, LoadReport)> {
-    let id = sam_weights_id(args.clicks.sam_model);
-    let mut cfg = sam_preset(id).ok_or_else(|| anyhow::anyhow!("no SAM preset for {id:?}"))?;
-    if let Some(p) = &args.clicks.sam_config {
-        let text = std::fs::read_to_string(p)
-            .with_context(|| format!("cannot read the SAM configuration {}", p.display()))?;
-        cfg = sam_config_from_json(cfg, &text, p)?;
-    }
-    match &args.clicks.sam_checkpoint {
-        Some(f) => load_sam(std::slice::from_ref(f), &cfg)
-            .with_context(|| format!("loading SAM from {}", f.display())),
-        None => {
-            if tog_weights::entry(id).is_err() {
-                bail!(
-                    "SAM weights: tog-weights' manifest has no `{id}` entry (`tog weights list` shows the known ids); \
-                     pass --sam-checkpoint FILE.safetensors"
-                );
-            }
-            resolve_sam(&Resolver::new(global.weights_dir.clone()), id, &cfg)
-                .with_context(|| format!("loading SAM weights `{id}` (masks from clicks need SAM)"))
-        }
-    }
+    let spec = SamSpec {
+        model: args.clicks.sam_model.into(),
+        checkpoint: args.clicks.sam_checkpoint.clone(),
+        config: args.clicks.sam_config.clone(),
+        ..SamSpec::default()
+    };
+    load_sam(&spec, &Resolver::new(global.weights_dir.clone()))
+        .context("loading SAM (masks from clicks need SAM)")
 }
 
 fn mask_json(m: &PromptedMask) -> Value {

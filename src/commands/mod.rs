@@ -5,7 +5,6 @@ use std::process::ExitCode;
 use crate::{Cli, Command};
 
 pub mod affordance;
-pub mod answer;
 pub mod common;
 pub mod dataset;
 pub mod eval;

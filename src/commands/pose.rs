@@ -8,7 +8,11 @@ use serde_json::Value;
 use tog_engine::pose::grasp_pose;
 use tog_engine::types::Grasp;
 
-use super::common::{print_json, read_depth, read_intrinsics, read_json, read_matrix};
+use tog_engine::service::{
+    self, DepthSource, ImageSource, PathPolicy, DEFAULT_DEPTH_SCALE, DEFAULT_DEPTH_WINDOW,
+};
+
+use super::common::{print_json, read_json};
 use crate::GlobalArgs;
 
 /// Arguments of `tog pose`.
@@ -24,14 +28,14 @@ pub struct PoseArgs {
     #[arg(long)]
     pub intrinsics: PathBuf,
     /// Metres per depth unit (RealSense D400 default).
-    #[arg(long, default_value_t = 0.001)]
+    #[arg(long, default_value_t = DEFAULT_DEPTH_SCALE)]
     pub depth_scale: f64,
     /// Base ← camera transform JSON: a 4×4 row-major array, or `{"matrix": [[...], ...]}`.
     #[arg(long)]
     pub base_from_camera: Option<PathBuf>,
     /// Side of the square window the robust (median) depth is taken over
     /// (`--depth-window`, as in `tog predict`; `--window` is the old name).
-    #[arg(long = "depth-window", visible_alias = "window", default_value_t = 5)]
+    #[arg(long = "depth-window", visible_alias = "window", default_value_t = DEFAULT_DEPTH_WINDOW)]
     pub window: usize,
 }
 
@@ -57,15 +61,27 @@ fn read_grasp(path: &Path) -> anyhow::Result<Grasp> {
 /// Runs `tog pose`.
 pub fn run(args: PoseArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let grasp = read_grasp(&args.grasp)?;
-    let k = read_intrinsics(&args.intrinsics)?;
-    let depth = read_depth(&args.depth, args.depth_scale, None)?;
-    let base = args
-        .base_from_camera
-        .as_deref()
-        .map(read_matrix)
-        .transpose()?;
-    let pose = grasp_pose(&grasp, &depth, &k, base.as_ref(), args.window)
-        .with_context(|| format!("grasp from {}", args.grasp.display()))?;
+    let files = PathPolicy::default();
+    let source = DepthSource {
+        image: ImageSource::Path(args.depth.clone()),
+        intrinsics: service::read_intrinsics(&files, &args.intrinsics)?,
+        scale: args.depth_scale,
+        base_from_camera: args
+            .base_from_camera
+            .as_deref()
+            .map(|p| service::read_matrix(&files, p))
+            .transpose()?,
+        window: args.window,
+    };
+    let depth = service::read_depth(&files, source, None)?;
+    let pose = grasp_pose(
+        &grasp,
+        &depth.map,
+        &depth.intrinsics,
+        depth.base_from_camera.as_ref(),
+        depth.window,
+    )
+    .with_context(|| format!("grasp from {}", args.grasp.display()))?;
     print_json(&pose)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -31,14 +31,14 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{bail, Context};
-use serde_json::json;
+use tog_engine::service::{
+    self, DepthSource, ImageSource, PathPolicy, Question, SceneInput, SegmentsSource, Session,
+    DEFAULT_DEPTH_SCALE, DEFAULT_DEPTH_WINDOW,
+};
 
-use super::answer::{self, DepthInput, Extras};
-use super::common::{print_json, read_depth, read_intrinsics, read_matrix};
+use super::common::print_json;
 use super::framework_args::FrameworkArgs;
 use crate::GlobalArgs;
-
-pub mod segments;
 
 /// Arguments of `tog predict`.
 #[derive(Debug, clap::Args)]
@@ -66,13 +66,13 @@ pub struct PredictArgs {
     #[arg(long, value_name = "JSON", requires = "depth")]
     pub intrinsics: Option<PathBuf>,
     /// Metres per depth unit.
-    #[arg(long, default_value_t = 0.001)]
+    #[arg(long, default_value_t = DEFAULT_DEPTH_SCALE)]
     pub depth_scale: f64,
     /// Base ← camera 4×4 row-major JSON (a bare array or `{"matrix": ...}`).
     #[arg(long, value_name = "JSON", requires = "depth")]
     pub base_from_camera: Option<PathBuf>,
     /// Side of the window the robust (median) depth is taken over.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = DEFAULT_DEPTH_WINDOW)]
     pub depth_window: usize,
     /// Write the per-stage overlay PNGs into this directory (with several queries:
     /// into its subdirectories q0, q1, …).
@@ -95,8 +95,7 @@ pub fn parse_query(q: &str) -> anyhow::Result<(String, String)> {
 /// One question of the command line and the flag(s) that asked it, so that an
 /// error names what the user typed (`--query "mug_05:pour"`, not `--task`).
 struct CliQuestion {
-    object: String,
-    task: String,
+    question: Question,
     flag: String,
 }
 
@@ -105,16 +104,14 @@ fn questions(args: &PredictArgs) -> anyhow::Result<Vec<CliQuestion>> {
     let mut qs = Vec::new();
     if let (Some(o), Some(t)) = (&args.object, &args.task) {
         qs.push(CliQuestion {
-            object: o.clone(),
-            task: t.clone(),
+            question: Question::new(o, t),
             flag: format!("--object {o:?} --task {t:?}"),
         });
     }
     for q in &args.queries {
         let (object, task) = parse_query(q)?;
         qs.push(CliQuestion {
-            object,
-            task,
+            question: Question::new(object, task),
             flag: format!("--query {q:?}"),
         });
     }
@@ -136,48 +133,58 @@ fn numbered(path: &Path, i: usize) -> PathBuf {
     path.with_file_name(name)
 }
 
-/// Reads --depth/--intrinsics/--base-from-camera, when given.
-fn depth_input(args: &PredictArgs, dims: (u32, u32)) -> anyhow::Result<Option<DepthInput>> {
-    let (Some(depth_path), Some(k_path)) = (&args.depth, &args.intrinsics) else {
-        return Ok(None);
-    };
-    Ok(Some(DepthInput {
-        intrinsics: read_intrinsics(k_path)?,
-        depth: read_depth(depth_path, args.depth_scale, Some(dims))?,
-        base_from_camera: args
-            .base_from_camera
-            .as_deref()
-            .map(read_matrix)
-            .transpose()?,
-        window: args.depth_window,
-    }))
+/// The scene the flags describe: --image, --segments, --depth with
+/// --intrinsics (and --base-from-camera).
+fn scene_input(args: &PredictArgs, files: &PathPolicy) -> anyhow::Result<SceneInput> {
+    let mut input = SceneInput::new(ImageSource::Path(args.image.clone()));
+    input.segments = args
+        .framework
+        .stages
+        .segments
+        .clone()
+        .map(SegmentsSource::Path);
+    if let (Some(depth), Some(k)) = (&args.depth, &args.intrinsics) {
+        input.depth = Some(DepthSource {
+            image: ImageSource::Path(depth.clone()),
+            intrinsics: service::read_intrinsics(files, k)?,
+            scale: args.depth_scale,
+            base_from_camera: args
+                .base_from_camera
+                .as_deref()
+                .map(|p| service::read_matrix(files, p))
+                .transpose()?,
+            window: args.depth_window,
+        });
+    }
+    Ok(input)
 }
 
 /// Runs `tog predict`.
 pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let questions = questions(&args)?;
-    let image = tog_engine::imageio::open_image(&args.image)
-        .with_context(|| format!("reading the scene image {}", args.image.display()))?
-        .to_rgb8();
+    let files = PathPolicy::default();
+    // Every input is read and checked before any model is loaded.
+    let loaded = scene_input(&args, &files)?.load(&files)?;
     let kb = args.framework.load_kb()?;
-    // Fail on the questions before loading any model.
     for q in &questions {
-        kb.entry(&q.object).with_context(|| q.flag.clone())?;
-        kb.tasks().rule(&q.task).with_context(|| q.flag.clone())?;
+        service::check_question(&kb, &q.question).with_context(|| q.flag.clone())?;
     }
     let config = args.framework.config()?;
-    let framework = args.framework.build(&config, kb, global)?;
-    let depth = depth_input(&args, image.dimensions())?;
-    let scene = args
-        .framework
-        .prepare(&framework, image.clone(), None)
-        .with_context(|| format!("processing the scene {}", args.image.display()))?;
+    let session = Session::new(args.framework.build(&config, kb, global)?).with_files(files);
+    let image = loaded.image.clone();
+    let scene = session.prepare_loaded(loaded)?;
+    if scene.given_segments() == Some(0) {
+        if let Some(p) = &args.framework.stages.segments {
+            eprintln!(
+                "warning: {} holds no segment; the result will have no grasp",
+                p.display()
+            );
+        }
+    }
     let several = !args.queries.is_empty();
     let mut records = Vec::new();
-    for (i, CliQuestion { object, task, .. }) in questions.iter().enumerate() {
-        let trace = framework
-            .query(&scene, object, task)
-            .with_context(|| format!("grasping {object:?} for {task:?}"))?;
+    for (i, q) in questions.iter().enumerate() {
+        let mut answer = session.ask(&scene, &q.question)?;
         let viz_dir = args.viz.as_ref().map(|d| {
             if several {
                 d.join(format!("q{i}"))
@@ -185,29 +192,24 @@ pub fn run(args: PredictArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
                 d.clone()
             }
         });
-        let viz: Vec<String> = match &viz_dir {
-            None => Vec::new(),
-            Some(dir) => tog_engine::viz::write_overlays(dir, &image, &trace)
+        if let Some(dir) = &viz_dir {
+            answer.viz = tog_engine::viz::write_overlays(dir, &image, &answer.trace)
                 .with_context(|| format!("writing the overlays into {}", dir.display()))?
                 .iter()
                 .map(|p| p.display().to_string())
-                .collect(),
-        };
+                .collect();
+        }
         let trace_file =
             args.trace_out
                 .as_ref()
                 .map(|p| if several { numbered(p, i) } else { p.clone() });
         if let Some(p) = &trace_file {
-            let text = serde_json::to_string(&trace)?;
+            let text = serde_json::to_string(&answer.trace)?;
             super::common::write_atomic(p, text.as_bytes())
                 .with_context(|| format!("writing the trace to {}", p.display()))?;
+            answer.trace_file = Some(p.display().to_string());
         }
-        let extras = Extras {
-            image: json!(args.image),
-            trace_file: json!(trace_file),
-            viz,
-        };
-        records.push(answer::record(&framework, &trace, depth.as_ref(), extras)?);
+        records.push(answer.to_json().context("serialising the answer")?);
     }
     if several {
         for r in &records {

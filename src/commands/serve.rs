@@ -20,7 +20,8 @@
 //! arrive meanwhile, get `503` with the error kind `shutting_down` (JSON
 //! Lines: the lines already read get that error), then the process exits 0.
 //!
-//! A request is JSON (see [`request::Request`]): `image` (a path) or
+//! A request is JSON (see [`tog_engine::service::Request`]; tog-engine's
+//! [`Session`] answers it, this module is the transport only): `image` (a path) or
 //! `image_base64` (PNG/JPEG bytes), optional `segments`, `depth` /
 //! `depth_base64` with `intrinsics`, `scene_id` and `queries: [{object,
 //! task}]`. The paths must name regular files (`segments`: or a folder of
@@ -50,17 +51,14 @@ use serde_json::Value;
 use super::framework_args::FrameworkArgs;
 use crate::GlobalArgs;
 
-mod cache;
-mod handler;
 mod http;
 mod lines;
-mod paths;
-pub mod request;
 mod state;
 mod wire;
 
-use handler::Handler;
-use request::ErrorKind;
+use tog_engine::service::{
+    ErrorBody, ErrorKind, PathPolicy, Response, SegmentsSource, Session, DEFAULT_CACHED_SCENES,
+};
 
 /// Arguments of `tog serve`.
 #[derive(Debug, clap::Args)]
@@ -88,7 +86,7 @@ pub struct ServeArgs {
           value_parser = clap::value_parser!(u64).range(1..=86_400))]
     pub read_timeout_secs: u64,
     /// Prepared scenes kept for later requests by `scene_id` (least recently used evicted).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = DEFAULT_CACHED_SCENES)]
     pub cache_scenes: usize,
     /// Largest request accepted, in bytes (a JSON line, or an HTTP body).
     #[arg(long, default_value_t = 64 << 20)]
@@ -154,7 +152,7 @@ pub fn run(args: ServeArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         Some(spec) => Some(listen_addrs(spec, args.allow_remote)?),
         None => None,
     };
-    let policy = paths::PathPolicy::new(args.data_root.as_deref())?;
+    let policy = PathPolicy::new(args.data_root.as_deref())?;
     if args.allow_remote {
         let root = policy
             .root()
@@ -181,7 +179,16 @@ pub fn run(args: ServeArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         tog_nn::simd::path_name()
     );
     let version = state::VersionInfo::new(&framework);
-    let mut handler = Handler::new(&framework, &args.framework, args.cache_scenes, policy);
+    let mut session = Session::new(framework)
+        .with_files(policy)
+        .with_cached_scenes(args.cache_scenes)
+        .with_default_segments(
+            args.framework
+                .stages
+                .segments
+                .clone()
+                .map(SegmentsSource::Path),
+        );
     let log = Arc::new(Log::default());
     match addrs {
         Some(addrs) => {
@@ -192,12 +199,27 @@ pub fn run(args: ServeArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
                 limit: args.max_request_bytes,
                 read_timeout: Duration::from_secs(args.read_timeout_secs),
             };
-            http::serve(listener, &mut handler, version, opts, &stop, &log)?
+            http::serve(listener, &mut session, version, opts, &stop, &log)?
         }
-        None => lines::serve(&mut handler, args.max_request_bytes, &stop, &log)?,
+        None => lines::serve(&mut session, args.max_request_bytes, &stop, &log)?,
     }
     eprintln!("tog serve: stopped");
     Ok(ExitCode::SUCCESS)
+}
+
+/// The session's response to `body` as JSON, and its error kind; the
+/// response's remarks go to the log.
+fn respond(session: &mut Session, body: &[u8]) -> (Value, Option<ErrorKind>) {
+    let r = session.respond(body);
+    for w in r.warnings() {
+        eprintln!("tog serve: warning: {w}");
+    }
+    (r.to_json(), r.error_kind())
+}
+
+/// The error response `{"id", "error": {kind, message}}`.
+fn error_json(id: Value, kind: ErrorKind, message: impl Into<String>) -> Value {
+    Response::error(id, ErrorBody::new(kind, message)).to_json()
 }
 
 /// Writes one response line to stdout.

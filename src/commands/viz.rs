@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use tog_engine::service::{decode_image, Field, ImageSource, PathPolicy};
 use tog_engine::types::Trace;
 use tog_engine::viz::write_overlays;
 
@@ -30,9 +31,12 @@ pub fn run(args: VizArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let v = v.get("trace").cloned().unwrap_or(v);
     let trace: Trace = serde_json::from_value(v)
         .with_context(|| format!("{}: not a pipeline trace", args.trace.display()))?;
-    let image = tog_engine::imageio::open_image(&args.image)
-        .with_context(|| format!("reading the image {}", args.image.display()))?
-        .to_rgb8();
+    let image = decode_image(
+        &PathPolicy::default(),
+        Field::Image,
+        ImageSource::Path(args.image.clone()),
+    )?
+    .to_rgb8();
     let written = write_overlays(&args.out, &image, &trace).with_context(|| {
         format!(
             "drawing {} on {}",

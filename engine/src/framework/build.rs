@@ -108,11 +108,13 @@ fn maskrcnn_affordance(
     Ok(Box::new(stage))
 }
 
-fn sam_segmenter(
+/// SAM of `spec` (its preset, or `spec.config`'s hyper-parameters; the
+/// checkpoint, or the preset's manifest weights through `resolver`) and its
+/// load report: what the SAM segmenter and `tog kb add`'s clicks both load.
+pub fn load_sam(
     spec: &SamSpec,
     resolver: &Resolver,
-    loaded: &mut Loaded,
-) -> Result<Box<dyn Segmenter>> {
+) -> Result<(crate::adapters::sam::Sam, LoadReport)> {
     let id = spec.model.weights_id();
     let mut cfg =
         sam_preset(id).ok_or_else(|| EngineError::Input(format!("no SAM preset for {id:?}")))?;
@@ -120,6 +122,27 @@ fn sam_segmenter(
         let text = std::fs::read_to_string(p).map_err(|e| EngineError::io(p, e))?;
         cfg = sam_config_from_json(cfg, &text, p)?;
     }
+    match &spec.checkpoint {
+        Some(f) => crate::adapters::sam::load_sam(std::slice::from_ref(f), &cfg)
+            .map_err(|e| EngineError::load(format!("SAM from {}", f.display()), e)),
+        None => {
+            if tog_weights::entry(id).is_err() {
+                return Err(EngineError::Input(format!(
+                    "SAM weights: tog-weights' manifest has no `{id}` entry yet (`tog weights list` shows the known ids); \
+                     pass a checkpoint (--sam-checkpoint FILE.safetensors)"
+                )));
+            }
+            crate::adapters::sam::resolve_sam(resolver, id, &cfg)
+                .map_err(|e| EngineError::load(format!("SAM weights `{id}`"), e))
+        }
+    }
+}
+
+fn sam_segmenter(
+    spec: &SamSpec,
+    resolver: &Resolver,
+    loaded: &mut Loaded,
+) -> Result<Box<dyn Segmenter>> {
     let a = &spec.amg;
     let amg = AmgConfig {
         points_per_side: Some(a.points_per_side),
@@ -129,20 +152,8 @@ fn sam_segmenter(
         min_mask_region_area: a.min_mask_region_area,
         ..AmgConfig::default()
     };
-    let (seg, report) = match &spec.checkpoint {
-        Some(f) => SamSegmenter::from_safetensors(std::slice::from_ref(f), &cfg, amg)
-            .map_err(|e| EngineError::load(format!("SAM from {}", f.display()), e))?,
-        None => {
-            if tog_weights::entry(id).is_err() {
-                return Err(EngineError::Input(format!(
-                    "SAM weights: tog-weights' manifest has no `{id}` entry yet (`tog weights list` shows the known ids); \
-                     pass a checkpoint (--sam-checkpoint FILE.safetensors)"
-                )));
-            }
-            SamSegmenter::load(resolver, id, &cfg, amg)
-                .map_err(|e| EngineError::load(format!("SAM weights `{id}`"), e))?
-        }
-    };
+    let (model, report) = load_sam(spec, resolver)?;
+    let seg = SamSegmenter::new(model, amg)?;
     loaded.push(info("sam", &report));
     Ok(Box::new(seg))
 }

@@ -35,6 +35,7 @@ use image::RgbImage;
 use tog_kernels::BitMask;
 use tog_weights::Resolver;
 
+pub use build::load_sam;
 pub use config::{
     AffCorrsSpec, AffordanceSpec, AmgSettings, Foreground, FrameworkConfig, MaskRcnnSpec, Preset,
     ProposerSpec, RecognizerSpec, ResNetSpec, S2aNetSpec, SamModel, SamSpec, SegmenterSpec,
@@ -172,14 +173,6 @@ impl Framework {
     /// Whether scenes come with their masks ([`SegmenterSpec::Given`]).
     pub fn takes_given_segments(&self) -> bool {
         self.given_segments
-    }
-
-    /// Checks that `object` is in the knowledge base and `task` in its task
-    /// table, so that a bad question fails before any scene work.
-    pub fn check_question(&self, object: &str, task: &str) -> Result<()> {
-        self.kb.entry(object)?;
-        self.kb.tasks().rule(task)?;
-        Ok(())
     }
 
     /// Answers "grasp `object` for `task`" on `scene`: the trace of every

@@ -21,11 +21,11 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context};
 use serde_json::Value;
 
-use super::handler::{error_json, Handler};
-use super::request::{ErrorKind, ServeError};
+use tog_engine::service::{ErrorKind, Session};
+
 use super::state::{State, VersionInfo};
 use super::wire::{self, ReadError};
-use super::{stopping, Log};
+use super::{error_json, respond, stopping, Log};
 
 /// The most connections served at once; more are answered `503 busy`.
 pub const MAX_CONNECTIONS: usize = 64;
@@ -68,10 +68,9 @@ struct Answer {
 
 /// An error answer.
 fn error_answer(kind: ErrorKind, message: String) -> Answer {
-    let e = ServeError::new(kind, message);
     Answer {
         status: kind.http_status(),
-        body: error_json(Value::Null, &e),
+        body: error_json(Value::Null, kind, message),
         kind: Some(kind),
         allow: None,
     }
@@ -265,7 +264,7 @@ fn wake_address(addr: SocketAddr) -> SocketAddr {
 /// Serves HTTP on `listener` until a stop signal.
 pub fn serve(
     listener: TcpListener,
-    handler: &mut Handler<'_>,
+    session: &mut Session,
     version: VersionInfo,
     opts: Options,
     stop: &Arc<AtomicBool>,
@@ -306,11 +305,11 @@ pub fn serve(
         sh.state.queued.fetch_sub(1, Ordering::SeqCst);
         sh.state.busy.store(true, Ordering::SeqCst);
         let started = log.start(&job.what);
-        let (v, kind) = handler.respond(&job.body);
+        let (v, kind) = respond(session, &job.body);
         log.done(started, kind);
         sh.state
             .cached_scenes
-            .store(handler.cached_scenes(), Ordering::SeqCst);
+            .store(session.cached_scenes(), Ordering::SeqCst);
         sh.state.busy.store(false, Ordering::SeqCst);
         // A client that went away: its connection thread is gone, nothing to do.
         let _ = job

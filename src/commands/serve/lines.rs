@@ -5,9 +5,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::Duration;
 
-use super::handler::{error_json, Handler};
-use super::request::{ErrorKind, ServeError};
-use super::{stopping, write_line, Log};
+use tog_engine::service::{ErrorKind, Session};
+
+use super::{error_json, respond, stopping, write_line, Log};
 
 /// One line of input.
 enum Line {
@@ -71,7 +71,7 @@ fn read_lines(mut input: impl BufRead, limit: usize, tx: mpsc::Sender<Line>) {
 
 /// Serves stdin until EOF or a stop signal.
 pub fn serve(
-    handler: &mut Handler<'_>,
+    session: &mut Session,
     limit: usize,
     stop: &AtomicBool,
     log: &Log,
@@ -96,11 +96,11 @@ pub fn serve(
                         .and_then(|v| v.get("id").cloned()),
                     Line::TooLong(_) => None,
                 };
-                let e = ServeError::new(
+                write_line(&error_json(
+                    id.unwrap_or_default(),
                     ErrorKind::ShuttingDown,
                     "the server is stopping (SIGTERM or SIGINT): the request was not run",
-                );
-                write_line(&error_json(id.unwrap_or_default(), &e))?;
+                ))?;
             }
             return Ok(());
         }
@@ -113,18 +113,18 @@ pub fn serve(
             Line::Text(t) if t.iter().all(u8::is_ascii_whitespace) => continue,
             Line::Text(t) => {
                 let started = log.start("stdin");
-                let (v, kind) = handler.respond(&t);
+                let (v, kind) = respond(session, &t);
                 log.done(started, kind);
                 v
             }
             Line::TooLong(n) => {
                 let started = log.start("stdin");
-                let e = ServeError::new(
+                log.done(started, Some(ErrorKind::TooLarge));
+                error_json(
+                    serde_json::Value::Null,
                     ErrorKind::TooLarge,
                     format!("request of {n} bytes is over the limit of {limit} (--max-request-bytes); send the image as a path, or raise the limit"),
-                );
-                log.done(started, Some(e.kind));
-                error_json(serde_json::Value::Null, &e)
+                )
             }
         };
         write_line(&response)?;

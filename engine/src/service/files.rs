@@ -1,7 +1,9 @@
-//! The paths a request names (`image`, `depth`, `segments`): checked with
-//! metadata before anything is opened, so that a FIFO, a socket or a device
-//! never blocks the server, and, under `--data-root`, confined to that
-//! folder after symbolic links are resolved.
+//! The files a scene input names (`image`, `depth`, `segments`, and the
+//! intrinsics and transform JSON): checked with metadata before anything is
+//! opened, so that a FIFO, a socket or a device never blocks the caller (a
+//! server answering other clients, a robot loop), and, with a data root
+//! (`tog serve --data-root`), confined to that folder after symbolic links
+//! are resolved.
 //!
 //! With a data root every refusal — outside the root, missing, not a regular
 //! file (or a folder of them, for `segments`), unreadable — has one message,
@@ -19,7 +21,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context};
+use super::error::{Field, ServiceError};
 
 /// What a request path may name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,7 +33,8 @@ pub enum Want {
     FileOrFolder,
 }
 
-/// Where the paths of requests may point.
+/// Where the paths of a scene input may point. The default allows any
+/// regular file the process can read.
 #[derive(Debug, Clone, Default)]
 pub struct PathPolicy {
     /// The canonical data root; `None`: anywhere (still regular files only).
@@ -70,17 +73,21 @@ fn kind_name(t: fs::FileType) -> &'static str {
 impl PathPolicy {
     /// Request paths restricted to `root` (which must be a folder), or, with
     /// `None`, allowed anywhere the server can read.
-    pub fn new(root: Option<&Path>) -> anyhow::Result<Self> {
+    pub fn new(root: Option<&Path>) -> Result<Self, ServiceError> {
         let Some(root) = root else {
             return Ok(PathPolicy { root: None });
         };
-        let canon = fs::canonicalize(root)
-            .with_context(|| format!("--data-root {}: cannot resolve it", root.display()))?;
-        if !fs::metadata(&canon)
-            .with_context(|| format!("--data-root {}", root.display()))?
-            .is_dir()
-        {
-            bail!("--data-root {}: not a folder", root.display());
+        let bad = |m: String| ServiceError::bad(Field::DataRoot, m);
+        let canon = fs::canonicalize(root).map_err(|e| {
+            bad(format!(
+                "--data-root {}: cannot resolve it ({e})",
+                root.display()
+            ))
+        })?;
+        let md = fs::metadata(&canon)
+            .map_err(|e| bad(format!("--data-root {}: {e}", root.display())))?;
+        if !md.is_dir() {
+            return Err(bad(format!("--data-root {}: not a folder", root.display())));
         }
         Ok(PathPolicy { root: Some(canon) })
     }
@@ -160,14 +167,16 @@ impl PathPolicy {
     /// or a device after [`Self::check`] is refused too, never waited on.
     pub fn read(&self, field: &str, path: &Path) -> Result<Vec<u8>, String> {
         use std::io::Read;
-        use std::os::unix::fs::OpenOptionsExt;
         let canon = self.check(field, path, Want::File)?;
         let refuse = |e: &str| self.refuse(field, path, Want::File, e);
-        let mut f = fs::OpenOptions::new()
-            .read(true)
-            .custom_flags(libc::O_NONBLOCK)
-            .open(&canon)
-            .map_err(|e| refuse(&e.to_string()))?;
+        let mut open = fs::OpenOptions::new();
+        open.read(true);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            open.custom_flags(libc::O_NONBLOCK);
+        }
+        let mut f = open.open(&canon).map_err(|e| refuse(&e.to_string()))?;
         let meta = f.metadata().map_err(|e| refuse(&e.to_string()))?;
         if !meta.file_type().is_file() {
             return Err(refuse(kind_name(meta.file_type())));

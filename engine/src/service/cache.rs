@@ -1,5 +1,4 @@
-//! The scene cache: the last few prepared scenes by `scene_id`, least
-//! recently used evicted first.
+//! The last few prepared scenes by id, least recently used evicted first.
 
 use std::sync::Arc;
 
@@ -51,6 +50,11 @@ impl<T> SceneCache<T> {
     pub fn len(&self) -> usize {
         self.entries.len()
     }
+
+    /// Whether no scene is cached.
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
 }
 
 #[cfg(test)]
@@ -73,5 +77,6 @@ mod tests {
         let mut none = SceneCache::new(0);
         none.insert("a".into(), Arc::new(1));
         assert!(none.get("a").is_none());
+        assert!(none.is_empty());
     }
 }

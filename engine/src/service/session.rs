@@ -1,0 +1,210 @@
+//! A built framework with the state a long-running caller keeps: the files
+//! it may read, the segments every scene comes with (if any) and the last
+//! few prepared scenes by id.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use super::answer::{pose_of, Answer};
+use super::cache::SceneCache;
+use super::error::ServiceError;
+use super::files::PathPolicy;
+use super::input::{Depth, LoadedScene, SceneInput, SegmentsSource};
+use crate::framework::Framework;
+use crate::kb::KnowledgeBase;
+use crate::pipeline::Scene;
+
+/// Prepared scenes a session keeps by id, by default.
+pub const DEFAULT_CACHED_SCENES: usize = 8;
+
+/// One (object, task) question.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Question {
+    /// Knowledge-base key of the object.
+    pub object: String,
+    /// Task name.
+    pub task: String,
+}
+
+impl Question {
+    /// "Grasp `object` for `task`".
+    pub fn new(object: impl Into<String>, task: impl Into<String>) -> Self {
+        Question {
+            object: object.into(),
+            task: task.into(),
+        }
+    }
+}
+
+/// Checks that `q`'s object is in `kb` and its task in `kb`'s task table,
+/// so a bad question fails before any scene work (or any model is loaded).
+pub fn check_question(kb: &KnowledgeBase, q: &Question) -> Result<(), ServiceError> {
+    kb.entry(&q.object)
+        .map_err(|source| ServiceError::UnknownObject {
+            object: q.object.clone(),
+            source,
+        })?;
+    kb.tasks()
+        .rule(&q.task)
+        .map_err(|source| ServiceError::UnknownTask {
+            task: q.task.clone(),
+            source,
+        })?;
+    Ok(())
+}
+
+/// A scene after the work every question on it shares.
+#[derive(Debug)]
+pub struct PreparedScene {
+    scene: Scene,
+    depth: Option<Depth>,
+    image_path: Option<PathBuf>,
+    given_segments: Option<usize>,
+}
+
+impl PreparedScene {
+    /// The pipeline's scene (segments, SSF, recognition features).
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    /// The depth that came with it.
+    pub fn depth(&self) -> Option<&Depth> {
+        self.depth.as_ref()
+    }
+    /// The image's path, when it came from a file.
+    pub fn image_path(&self) -> Option<&std::path::Path> {
+        self.image_path.as_deref()
+    }
+    /// How many segments came with the scene (`None`: a segmenter ran).
+    pub fn given_segments(&self) -> Option<usize> {
+        self.given_segments
+    }
+}
+
+/// A framework answering questions on scenes: what `tog predict`, `tog
+/// serve` and an embedding program share.
+#[derive(Debug)]
+pub struct Session {
+    framework: Framework,
+    files: PathPolicy,
+    default_segments: Option<SegmentsSource>,
+    scenes: SceneCache<PreparedScene>,
+}
+
+impl Session {
+    /// A session on `framework`: any regular file may be read, no default
+    /// segments, the last [`DEFAULT_CACHED_SCENES`] scenes kept by id.
+    pub fn new(framework: Framework) -> Self {
+        Session {
+            framework,
+            files: PathPolicy::default(),
+            default_segments: None,
+            scenes: SceneCache::new(DEFAULT_CACHED_SCENES),
+        }
+    }
+
+    /// Reads the files of scene inputs as `files` allows.
+    pub fn with_files(mut self, files: PathPolicy) -> Self {
+        self.files = files;
+        self
+    }
+
+    /// The segments of every scene that comes without its own.
+    pub fn with_default_segments(mut self, segments: Option<SegmentsSource>) -> Self {
+        self.default_segments = segments;
+        self
+    }
+
+    /// Keeps the last `n` prepared scenes by id (0: none).
+    pub fn with_cached_scenes(mut self, n: usize) -> Self {
+        self.scenes = SceneCache::new(n);
+        self
+    }
+
+    /// The framework.
+    pub fn framework(&self) -> &Framework {
+        &self.framework
+    }
+
+    /// The file policy scene inputs are read under.
+    pub fn files(&self) -> &PathPolicy {
+        &self.files
+    }
+
+    /// Checks `q` against the knowledge base ([`check_question`]).
+    pub fn check(&self, q: &Question) -> Result<(), ServiceError> {
+        check_question(self.framework.kb(), q)
+    }
+
+    /// Reads `input` (with the default segments when it has none) and does
+    /// the scene work.
+    pub fn prepare(&self, mut input: SceneInput) -> Result<PreparedScene, ServiceError> {
+        if input.segments.is_none() {
+            input.segments = self.default_segments.clone();
+        }
+        self.prepare_loaded(input.load(&self.files)?)
+    }
+
+    /// The scene work on an input already read ([`SceneInput::load`]).
+    pub fn prepare_loaded(&self, loaded: LoadedScene) -> Result<PreparedScene, ServiceError> {
+        let step = match &loaded.image_path {
+            Some(p) => format!("processing the scene {}", p.display()),
+            None => "processing the scene".to_string(),
+        };
+        let given_segments = loaded.segments.as_ref().map(Vec::len);
+        let scene = match loaded.segments {
+            Some(masks) => self.framework.prepare_with_masks(loaded.image, masks),
+            None => self.framework.prepare(loaded.image),
+        }
+        .map_err(|source| ServiceError::Stage { step, source })?;
+        Ok(PreparedScene {
+            scene,
+            depth: loaded.depth,
+            image_path: loaded.image_path,
+            given_segments,
+        })
+    }
+
+    /// Answers `q` on `scene`: the record, with the pose when the scene has depth.
+    pub fn ask(&self, scene: &PreparedScene, q: &Question) -> Result<Answer, ServiceError> {
+        self.check(q)?;
+        let trace = self
+            .framework
+            .query(&scene.scene, &q.object, &q.task)
+            .map_err(|source| ServiceError::Stage {
+                step: format!("grasping {:?} for {:?}", q.object, q.task),
+                source,
+            })?;
+        let (pose, pose_error) = pose_of(&trace, scene.depth.as_ref());
+        Ok(Answer {
+            record: self.framework.record(&trace),
+            image: scene.image_path.as_ref().map(|p| p.display().to_string()),
+            pose,
+            pose_error,
+            trace_file: None,
+            viz: Vec::new(),
+            trace,
+        })
+    }
+
+    /// Keeps `scene` under `id` (the least recently used beyond the capacity is evicted).
+    pub fn keep_scene(&mut self, id: String, scene: Arc<PreparedScene>) {
+        self.scenes.insert(id, scene);
+    }
+
+    /// The scene kept under `id`.
+    pub fn scene(&mut self, id: &str) -> Result<Arc<PreparedScene>, ServiceError> {
+        self.scenes
+            .get(id)
+            .ok_or_else(|| ServiceError::UnknownScene {
+                id: id.to_string(),
+                capacity: self.scenes.capacity(),
+            })
+    }
+
+    /// How many scenes are kept.
+    pub fn cached_scenes(&self) -> usize {
+        self.scenes.len()
+    }
+}
