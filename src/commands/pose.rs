@@ -5,7 +5,6 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use serde_json::Value;
-use tog_engine::pose::grasp_pose;
 use tog_engine::types::Grasp;
 
 use tog_engine::service::{
@@ -74,14 +73,9 @@ pub fn run(args: PoseArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         window: args.window,
     };
     let depth = service::read_depth(&files, source, None)?;
-    let pose = grasp_pose(
-        &grasp,
-        &depth.map,
-        &depth.intrinsics,
-        depth.base_from_camera.as_ref(),
-        depth.window,
-    )
-    .with_context(|| format!("grasp from {}", args.grasp.display()))?;
+    let pose = depth
+        .pose(&grasp)
+        .with_context(|| format!("grasp from {}", args.grasp.display()))?;
     print_json(&pose)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -6,7 +6,7 @@ use serde_json::Value;
 
 use super::input::Depth;
 use crate::framework::QueryRecord;
-use crate::pose::{grasp_pose, GraspPose};
+use crate::pose::GraspPose;
 use crate::types::Trace;
 
 /// One answered question, as `tog predict` prints it and `tog serve` returns it.
@@ -50,13 +50,7 @@ pub fn pose_of(trace: &Trace, depth: Option<&Depth>) -> (Option<GraspPose>, Opti
             Some("no grasp was selected, so there is no pose".into()),
         );
     };
-    match grasp_pose(
-        grasp,
-        &d.map,
-        &d.intrinsics,
-        d.base_from_camera.as_ref(),
-        d.window,
-    ) {
+    match d.pose(grasp) {
         Ok(p) => (Some(p), None),
         Err(e) => (None, Some(e.to_string())),
     }

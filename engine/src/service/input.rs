@@ -91,6 +91,19 @@ pub struct Depth {
     pub window: usize,
 }
 
+impl Depth {
+    /// The 3-D pose of `grasp` (see [`crate::pose::grasp_pose`]).
+    pub fn pose(&self, grasp: &crate::types::Grasp) -> crate::Result<crate::pose::GraspPose> {
+        crate::pose::grasp_pose(
+            grasp,
+            &self.map,
+            &self.intrinsics,
+            self.base_from_camera.as_ref(),
+            self.window,
+        )
+    }
+}
+
 /// One camera frame and what comes with it.
 #[derive(Debug, Clone)]
 pub struct SceneInput {
