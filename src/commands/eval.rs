@@ -158,18 +158,8 @@ const RUN_FILES: [&str; 6] = [
 
 /// SHA-256 of a file's content, read in 1 MiB blocks.
 pub fn sha256_file(path: &Path) -> std::io::Result<String> {
-    use std::io::Read;
-    let mut f = std::fs::File::open(path)?;
-    let mut h = super::weights::sha256::Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
-    }
-    Ok(h.hex())
+    let f = std::fs::File::open(path)?;
+    Ok(super::weights::sha256_stream(f)?.1)
 }
 
 /// The fingerprint fields every run has (also those `tog eval merge`

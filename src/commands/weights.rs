@@ -13,12 +13,11 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use serde_json::{json, Value};
+use sha2::{Digest, Sha256};
 use tog_weights::{ModelEntry, ResolvedFiles, Resolver, MANIFEST};
 
 use super::out::print_line;
 use crate::GlobalArgs;
-
-pub mod sha256;
 
 /// `tog weights` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -172,21 +171,25 @@ fn download(entry: &ModelEntry, _r: &Resolver) -> anyhow::Result<ResolvedFiles> 
 
 /// Size and SHA-256 (lower-case hex) of a file.
 pub fn file_digest(path: &Path) -> anyhow::Result<(u64, String)> {
-    let mut f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let mut hasher = sha256::Sha256::new();
+    let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    sha256_stream(f).with_context(|| format!("reading {}", path.display()))
+}
+
+/// Size and SHA-256 (lower-case hex) of everything `r` yields, read in 1 MiB blocks.
+pub fn sha256_stream(mut r: impl Read) -> std::io::Result<(u64, String)> {
+    let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
     let mut size = 0u64;
     loop {
-        let n = f
-            .read(&mut buf)
-            .with_context(|| format!("reading {}", path.display()))?;
+        let n = r.read(&mut buf)?;
         if n == 0 {
             break;
         }
         size += n as u64;
         hasher.update(&buf[..n]);
     }
-    Ok((size, hasher.hex()))
+    let hex = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
+    Ok((size, hex))
 }
 
 /// Verifies one model's resolved files; the JSON has `ok` and one record per file.
@@ -262,14 +265,24 @@ mod tests {
         cmd: WeightsCommand,
     }
 
+    /// A reader that yields at most `step` bytes a call.
+    struct Steps<'a>(&'a [u8], usize);
+
+    impl Read for Steps<'_> {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            let n = self.1.min(buf.len()).min(self.0.len());
+            buf[..n].copy_from_slice(&self.0[..n]);
+            self.0 = &self.0[n..];
+            Ok(n)
+        }
+    }
+
     #[test]
     fn sha256_matches_fips_vectors() {
         let digest = |data: &[u8], step: usize| {
-            let mut h = sha256::Sha256::new();
-            for c in data.chunks(step.max(1)) {
-                h.update(c);
-            }
-            h.hex()
+            let (size, hex) = sha256_stream(Steps(data, step.max(1))).unwrap();
+            assert_eq!(size, data.len() as u64);
+            hex
         };
         // FIPS 180-4 examples ("abc", the 448-bit message, the empty string).
         assert_eq!(
@@ -287,12 +300,14 @@ mod tests {
             digest(b"", 1),
             "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"
         );
-        // One million 'a' (crosses many blocks and the buffered path).
+        // One million 'a' (more than one read buffer, in uneven reads).
         let a = vec![b'a'; 1_000_000];
-        assert_eq!(
-            digest(&a, 4096 + 3),
-            "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"
-        );
+        for step in [4096 + 3, 1 << 20] {
+            assert_eq!(
+                digest(&a, step),
+                "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"
+            );
+        }
     }
 
     #[test]
