@@ -1,4 +1,4 @@
-//! [`Pipeline`] over the engine's composed pipeline
+//! [`Predictor`] over the engine's composed pipeline
 //! ([`tog_engine::pipeline::Pipeline`]) and a knowledge base.
 //!
 //! Each scene is prepared once (segments, SSF, crops, recognition
@@ -12,11 +12,11 @@
 use std::path::PathBuf;
 
 use tog_engine::kb::KnowledgeBase;
-use tog_engine::pipeline::{Pipeline as EngineCore, Scene as EngineScene};
+use tog_engine::pipeline::{Pipeline, Scene};
 use tog_engine::types::{DiagnosticCode, Segment};
 use tog_kernels::rle::Rle;
 
-use crate::pipeline::{Pipeline, Scene};
+use crate::pipeline::{DatasetScene, Predictor};
 use crate::predictions::{PredSegment, TrialPrediction};
 use crate::trials::Trial;
 use crate::{EvalError, Result};
@@ -31,13 +31,13 @@ pub enum SegmentSource {
     GroundTruth,
 }
 
-/// The engine's pipeline as an evaluator [`Pipeline`].
+/// The engine's pipeline as an evaluator [`Predictor`].
 pub struct EnginePipeline {
     name: String,
-    core: EngineCore,
+    core: Pipeline,
     kb: KnowledgeBase,
     segments: SegmentSource,
-    cache: Option<(i64, EngineScene)>,
+    cache: Option<(i64, Scene)>,
 }
 
 impl std::fmt::Debug for EnginePipeline {
@@ -54,7 +54,7 @@ impl EnginePipeline {
     /// Wraps `core` answering from `kb`; `name` is recorded in every record.
     pub fn new(
         name: impl Into<String>,
-        core: EngineCore,
+        core: Pipeline,
         kb: KnowledgeBase,
         segments: SegmentSource,
     ) -> Self {
@@ -75,7 +75,7 @@ impl EnginePipeline {
         }
     }
 
-    fn scene(&mut self, scene: &Scene<'_>, trial: &Trial) -> Result<&EngineScene> {
+    fn scene(&mut self, scene: &DatasetScene<'_>, trial: &Trial) -> Result<&Scene> {
         let id = scene.image.id;
         if !matches!(&self.cache, Some((c, _)) if *c == id) {
             self.cache = None;
@@ -122,12 +122,12 @@ impl EnginePipeline {
     }
 }
 
-impl Pipeline for EnginePipeline {
+impl Predictor for EnginePipeline {
     fn name(&self) -> &str {
         &self.name
     }
 
-    fn predict(&mut self, scene: &Scene<'_>, trial: &Trial) -> Result<TrialPrediction> {
+    fn predict(&mut self, scene: &DatasetScene<'_>, trial: &Trial) -> Result<TrialPrediction> {
         self.scene(scene, trial)?;
         let Some((_, prepared)) = &self.cache else {
             return Err(self.fail(trial, "scene cache is empty"));

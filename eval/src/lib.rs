@@ -5,7 +5,7 @@
 //! paper's metrics ([`cocoeval`] — a faithful port of pycocotools'
 //! COCOeval for `segm` — and [`metrics`]), the predictions file format
 //! ([`predictions`]), scoring into a report ([`score`], [`report`]) and a
-//! resumable runner over a [`pipeline::Pipeline`].
+//! resumable runner over a [`pipeline::Predictor`].
 //!
 //! Definitions (REFERENCE §8) are documented where they are implemented;
 //! the Python reference that checks them is `tools/parity/eval.py`
@@ -14,7 +14,7 @@
 //!
 //! The flow: [`annotations::Dataset::load`] → [`trials::enumerate_trials`]
 //! (every scene × non-crowd object × applicable task) → a
-//! [`pipeline::Pipeline`] run by [`pipeline::run`] into a predictions file
+//! [`pipeline::Predictor`] run by [`pipeline::run`] into a predictions file
 //! ([`predictions`], JSONL, resumable) → [`score::score`] → a
 //! [`report::Report`] (JSON via serde, [`report::Report::to_markdown`]);
 //! several runs' reports side by side: [`compare::Comparison`] (with a bar

@@ -19,9 +19,10 @@ use crate::predictions::{self, PredSegment, TrialPrediction};
 use crate::trials::{Trial, TrialKey};
 use crate::{EvalError, Result};
 
-/// The scene a pipeline is asked about.
+/// The dataset scene a predictor is asked about: an annotated image of a
+/// split (not the engine's prepared [`tog_engine::pipeline::Scene`]).
 #[derive(Debug, Clone, Copy)]
-pub struct Scene<'a> {
+pub struct DatasetScene<'a> {
     /// The annotation file (pipelines may only read `image`'s files; an
     /// oracle may read ground truth).
     pub dataset: &'a Dataset,
@@ -31,20 +32,22 @@ pub struct Scene<'a> {
     pub split_dir: &'a Path,
 }
 
-impl Scene<'_> {
+impl DatasetScene<'_> {
     /// Path of the RGB image.
     pub fn rgb_path(&self) -> PathBuf {
         self.split_dir.join(&self.image.file_name)
     }
 }
 
-/// A task-oriented grasping pipeline as the evaluator sees it.
-pub trait Pipeline {
+/// A task-oriented grasping pipeline as the evaluator sees it: one
+/// prediction record per trial (the engine's pipeline is one implementor,
+/// through [`crate::engine_pipeline::EnginePipeline`]).
+pub trait Predictor {
     /// Name recorded in every prediction record.
     fn name(&self) -> &str;
     /// Predicts one trial. `segments` in the result are the scene's segments
     /// for AP (the runner keeps them on the first record of each scene).
-    fn predict(&mut self, scene: &Scene<'_>, trial: &Trial) -> Result<TrialPrediction>;
+    fn predict(&mut self, scene: &DatasetScene<'_>, trial: &Trial) -> Result<TrialPrediction>;
 }
 
 /// A pipeline that answers from the ground truth: the target's mask as the
@@ -65,12 +68,12 @@ impl OraclePipeline {
     }
 }
 
-impl Pipeline for OraclePipeline {
+impl Predictor for OraclePipeline {
     fn name(&self) -> &str {
         "oracle"
     }
 
-    fn predict(&mut self, scene: &Scene<'_>, trial: &Trial) -> Result<TrialPrediction> {
+    fn predict(&mut self, scene: &DatasetScene<'_>, trial: &Trial) -> Result<TrialPrediction> {
         let ds = scene.dataset;
         let fail = |m: String| EvalError::Pipeline {
             pipeline: "oracle".into(),
@@ -172,7 +175,7 @@ pub fn run(
     ds: &Dataset,
     split_dir: &Path,
     trials: &[Trial],
-    pipeline: &mut dyn Pipeline,
+    pipeline: &mut dyn Predictor,
     predictions_path: &Path,
     limit: Option<usize>,
     progress: &mut dyn FnMut(usize, usize),
@@ -200,7 +203,7 @@ pub fn run_timed(
     ds: &Dataset,
     split_dir: &Path,
     trials: &[Trial],
-    pipeline: &mut dyn Pipeline,
+    pipeline: &mut dyn Predictor,
     predictions_path: &Path,
     timings_path: Option<&Path>,
     limit: Option<usize>,
@@ -272,7 +275,7 @@ pub fn run_timed(
         let image = ds
             .image(t.image_id)
             .ok_or_else(|| stopped("(none)", "no such image in the annotation file".into()))?;
-        let scene = Scene {
+        let scene = DatasetScene {
             dataset: ds,
             image,
             split_dir,

@@ -11,7 +11,7 @@ use image::{Rgb, RgbImage};
 use serde_json::json;
 use tog_engine::kb::{KbEntry, KbSource, KnowledgeBase};
 use tog_engine::pipeline::baseline::AlignedTransfer;
-use tog_engine::pipeline::Pipeline as Core;
+use tog_engine::pipeline::Pipeline;
 use tog_engine::pipeline::{baseline::MeanColourRecognizer, fixed::FixedSegmenter};
 use tog_engine::proposer::AntipodalProposer;
 use tog_engine::tasks::TaskTable;
@@ -112,7 +112,7 @@ fn engine_pipeline_runs_and_scores() {
     let dir = tempfile::tempdir().unwrap();
     let img = write_split(dir.path());
     let ds = Dataset::load(&dir.path().join("annotations.json")).unwrap();
-    let core = Core::new(
+    let core = Pipeline::new(
         Box::new(FixedSegmenter::default()),
         Box::new(MeanColourRecognizer),
         Box::new(AlignedTransfer::default()),

@@ -16,7 +16,7 @@ use tog_engine::tasks::TaskTable;
 use tog_eval::annotations::Dataset;
 use tog_eval::engine_pipeline::{EnginePipeline, SegmentSource};
 use tog_eval::fingerprint::{describe_diffs, has_records, Digester, Fingerprint, FINGERPRINT_FILE};
-use tog_eval::pipeline::{OraclePipeline, Pipeline};
+use tog_eval::pipeline::{OraclePipeline, Predictor};
 use tog_eval::run_dir::RunLock;
 use tog_eval::shard::Shard;
 use tog_eval::trials::enumerate_trials;
@@ -234,7 +234,7 @@ fn refuse_mixing(
 
 /// A built pipeline and what the run records about it.
 struct Built {
-    pipeline: Box<dyn Pipeline>,
+    pipeline: Box<dyn Predictor>,
     /// `framework.json` (framework runs).
     about: Option<serde_json::Value>,
     /// The stage names, when the pipeline is the engine's.

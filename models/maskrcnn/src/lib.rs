@@ -28,4 +28,4 @@ pub mod rpn;
 
 pub use config::{MaskRcnnConfig, RpnConfig};
 pub use error::{MaskRcnnError, Result};
-pub use model::{Detection, MaskRcnn, MaskRcnnOutput, StageTimes};
+pub use model::{Detection, MaskRcnn, MaskRcnnOutput, MaskRcnnTimes};

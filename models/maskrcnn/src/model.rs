@@ -30,9 +30,9 @@ pub struct Detection {
     pub mask: BitMask,
 }
 
-/// Wall time of each stage of one call.
+/// Wall time of each phase of one Mask R-CNN call.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct StageTimes {
+pub struct MaskRcnnTimes {
     /// Normalise, resize, pad.
     pub transform: Duration,
     /// ResNet body and FPN.
@@ -57,7 +57,7 @@ pub struct MaskRcnnOutput {
     /// `(h, w)` the image was resized to.
     pub resized: (usize, usize),
     /// Stage wall times.
-    pub times: StageTimes,
+    pub times: MaskRcnnTimes,
 }
 
 /// torchvision's `MaskRCNN` (v1) at inference.
@@ -98,7 +98,7 @@ impl MaskRcnn {
     /// Detects objects in one RGB image. An image with nothing above the
     /// score threshold gives an empty `detections` list.
     pub fn detect(&self, image: &RgbImage) -> Result<MaskRcnnOutput> {
-        let mut times = StageTimes::default();
+        let mut times = MaskRcnnTimes::default();
         let t = Instant::now();
         let x = transform(image, &self.cfg)?;
         times.transform = t.elapsed();
