@@ -131,7 +131,9 @@ fn submit_queues_the_merge_after_every_shard() {
     env.push(("SHARDS", SHARDS.to_string()));
     env.push(("SBATCH_ARGS", "--partition=cpu".into()));
     let mut c = Command::new("bash");
-    c.arg(script("submit.sh")).current_dir(dir).env("PATH", path);
+    c.arg(script("submit.sh"))
+        .current_dir(dir)
+        .env("PATH", path);
     for (k, v) in &env {
         c.env(k, v);
     }

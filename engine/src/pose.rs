@@ -1,6 +1,6 @@
 //! Planar grasp + aligned depth + pinhole intrinsics → a 3-D gripper pose.
 //!
-//! Conventions (REFERENCE §9): the depth image is aligned to the colour
+//! Conventions (`docs/reference.md`, "Depth to pose"): the depth image is aligned to the colour
 //! image and uses the colour intrinsics; `Z = depth_u16 × depth_scale` (m);
 //! `X = (u − ppx)·Z/fx`, `Y = (v − ppy)·Z/fy` in the optical frame (x right,
 //! y down, z forward). The depth at the grasp is the median of the non-zero

@@ -7,7 +7,7 @@
 //! ([`predictions`]), scoring into a report ([`score`], [`report`]) and a
 //! resumable runner over a [`pipeline::Predictor`].
 //!
-//! Definitions (REFERENCE §8) are documented where they are implemented;
+//! Definitions (`docs/reference.md`, "Evaluation") are documented where they are implemented;
 //! the Python reference that checks them is `tools/parity/eval.py`
 //! (pycocotools COCOeval for AP, shapely for rotated IoU), whose fixtures
 //! under `tests/fixtures/eval/` the tests match to 1e-6.

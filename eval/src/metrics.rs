@@ -1,4 +1,4 @@
-//! The per-trial metrics of REFERENCE §8 and their aggregates.
+//! The per-trial metrics of `docs/reference.md` ("Evaluation") and their aggregates.
 //!
 //! - Grasp correct: some ground-truth grasp of the target with rotated-
 //!   rectangle IoU `> 0.25` and angle difference `< 30°`, the difference

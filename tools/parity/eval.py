@@ -12,7 +12,7 @@ and non-crowd ground truth) and the expected scores:
   agnostic (useCats=0) and per category (useCats=1), per scene group;
   mean best IoU per ground-truth instance;
 - per-trial recognition, affordance pixel F1, grasp and task-oriented grasp
-  correctness, by an independent Python reference of REFERENCE.md §8
+  correctness, by an independent Python reference of docs/reference.md ("Evaluation")
   (rotated IoU with shapely polygons), and their group aggregates.
 
 Files: <name>.annotations.json, <name>.predictions.jsonl, <name>.expected.json.

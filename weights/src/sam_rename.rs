@@ -4,7 +4,7 @@
 //!
 //! The map mirrors transformers' conversion script: ordered substring
 //! replacements, then the hypernetwork MLP layer renames. Renaming lives only
-//! here in `tog-weights` (DESIGN.md); model crates ask for upstream names. Use
+//! here in `tog-weights` (`docs/conventions.md`); model crates ask for upstream names. Use
 //! it with `VarBuilder::rename_f(tog_weights::sam_rename::meta_to_transformers)`.
 
 /// Ordered substring replacements, Meta → transformers.

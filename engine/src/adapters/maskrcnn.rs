@@ -2,10 +2,10 @@
 //! affordance detector) and [`MaskRcnnSegmenter`] (class-agnostic segments).
 //!
 //! **What the affordance detector sees.** Standard-TOG's affordance Mask
-//! R-CNN is not public (REFERENCE.md §6): its input is ours to define. It runs
-//! on the chosen segment's masked crop exactly as the pipeline makes it for
-//! the recognisers — the object cut out (black outside its mask), centre-padded
-//! to a square — which torchvision's transform then resizes to 800 on the
+//! R-CNN is not public (`docs/reference.md`, "ResNet and the N-net"): its
+//! input is ours to define. It runs on the chosen segment's masked crop
+//! exactly as the pipeline makes it for the recognisers — the object cut out
+//! (black outside its mask), centre-padded to a square — which torchvision's transform then resizes to 800 on the
 //! short side. A detector trained on TD-TOG for this stage should therefore be
 //! trained on such crops, with one class per affordance (`handle`, `blade`,
 //! …) and the affordance masks cropped the same way; `tools/parity/maskrcnn.py`

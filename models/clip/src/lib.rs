@@ -15,6 +15,17 @@
 //! random values for a missing `class_embedding` / `logit_scale`, and because
 //! its op-by-op CPU forward is 2.5–3× slower than PyTorch. The towers here run
 //! on `tog_nn::dense` (fused QKV, bias-fused GEMM, slice-level attention).
+//!
+//! Upstream reference (each file at the commit it is pinned to; the parity
+//! fixtures come from the `transformers` version in
+//! `tools/parity/requirements.txt`):
+//! - the towers and key names: transformers'
+//!   [`models/clip/modeling_clip.py`](https://github.com/huggingface/transformers/blob/679021a6b0ded09d623a96e2bd2f822c5a548872/src/transformers/models/clip/modeling_clip.py);
+//! - the tokenizer: transformers'
+//!   [`models/clip/tokenization_clip.py`](https://github.com/huggingface/transformers/blob/dc78c950801754520209ec58ec35b1d765601eda/src/transformers/models/clip/tokenization_clip.py);
+//! - the preprocessing: OpenAI's [`clip/clip.py`](https://github.com/openai/CLIP/blob/d05afc436d78f1c48dc0dbf8e5980a9d471f35f6/clip/clip.py)
+//!   (`_transform`) and transformers'
+//!   [`image_processing_clip.py`](https://github.com/huggingface/transformers/blob/8f3e5ebe573f12bad1e1a7fce9e6589311f041ed/src/transformers/models/clip/image_processing_clip.py).
 
 #![warn(missing_docs)]
 

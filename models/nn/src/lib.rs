@@ -17,9 +17,10 @@
 //! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable loops;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
-//! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps;
+//! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps
+//!   (torchvision's [`csrc/ops/cpu/roi_align_kernel.cpp`](https://github.com/pytorch/vision/blob/cfa26f222842b270ffda2bc7b03305ffafd85417/torchvision/csrc/ops/cpu/roi_align_kernel.cpp));
 //! - [`testing`] (feature `testing`): the parity-test comparison helper with
-//!   the tolerance tiers of DESIGN.md.
+//!   the tolerance tiers of `docs/conventions.md`.
 
 #![warn(missing_docs)]
 

@@ -1,6 +1,6 @@
 //! Parity-test helpers: compare our tensors with a reference implementation's.
 //!
-//! Tolerance tiers follow DESIGN.md: exact for integers and masks, `1e-5`
+//! Tolerance tiers follow `docs/conventions.md`: exact for integers and masks, `1e-5`
 //! for single layers, `1e-4` absolute / `1e-3` relative for full encoders.
 //! A failure names the worst element (flat and multi-dimensional index, our
 //! value, the reference value) so a broken layer is easy to find.

@@ -9,7 +9,19 @@
 //!   low-res mask prompts;
 //! - [`amg`]: `SamAutomaticMaskGenerator` with all its parameters;
 //!
-//! All tensors are f32 on the CPU.
+//! All tensors are f32 on the CPU. What the reference computes, and where
+//! tog departs from candle's SAM, is in `docs/reference.md` ("SAM").
+//!
+//! Upstream reference (segment-anything at a pinned commit; the parity
+//! fixtures come from the `segment-anything==1.0` package):
+//! - networks: [`modeling/image_encoder.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/modeling/image_encoder.py),
+//!   [`modeling/prompt_encoder.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/modeling/prompt_encoder.py),
+//!   [`modeling/mask_decoder.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/modeling/mask_decoder.py),
+//!   [`modeling/transformer.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/modeling/transformer.py);
+//! - [`predictor.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/predictor.py),
+//!   [`utils/transforms.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/utils/transforms.py) (`ResizeLongestSide`);
+//! - [`automatic_mask_generator.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/automatic_mask_generator.py) and
+//!   [`utils/amg.py`](https://github.com/facebookresearch/segment-anything/blob/dca509fe793f601edb92606367a655c15ac00fdf/segment_anything/utils/amg.py).
 
 #![warn(missing_docs)]
 
