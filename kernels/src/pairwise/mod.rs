@@ -4,7 +4,7 @@
 //! Every pair is first pruned by bounding boxes: only the rows and words
 //! where both boxes overlap are counted, and disjoint boxes cost nothing.
 //! The matrices pack each mask once and sort the masks by the left edge of
-//! their boxes ([`columns`]), so each mask meets only the window of masks
+//! their boxes (`columns`), so each mask meets only the window of masks
 //! whose boxes can overlap it; a pair is counted on the row intervals of
 //! its masks (one or two runs a row: SAM-like masks) or, where a mask has
 //! more, on the bits of their boxes. Only the non-zero pairs are written

@@ -19,7 +19,7 @@
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
 //! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps
 //!   (torchvision's [`csrc/ops/cpu/roi_align_kernel.cpp`](https://github.com/pytorch/vision/blob/cfa26f222842b270ffda2bc7b03305ffafd85417/torchvision/csrc/ops/cpu/roi_align_kernel.cpp));
-//! - [`testing`] (feature `testing`): the parity-test comparison helper with
+//! - `testing` (feature `testing`): the parity-test comparison helper with
 //!   the tolerance tiers of `docs/conventions.md`.
 
 #![warn(missing_docs)]

@@ -124,7 +124,7 @@ fn linear_taps(src: usize, dst: usize, clamp_weights: bool) -> Vec<([usize; 2], 
 
 /// OpenCV `cv2.resize(src, (dw, dh), interpolation=INTER_LINEAR)` of an
 /// 8-bit RGB image, bit for bit (checked against OpenCV 5.1 in the parity
-/// tests): [`linear_taps`], a horizontal pass into integers
+/// tests): `linear_taps`, a horizontal pass into integers
 /// (`v0·a0 + v1·a1`), and the vertical pass's SIMD rounding
 /// `(((b0·(r0>>4))>>16) + ((b1·(r1>>4))>>16) + 2) >> 2`.
 pub fn resize_linear_cv2(src: &[u8], sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<u8> {

@@ -3,7 +3,7 @@
 //! Same weights and arithmetic as segment-anything; what differs is how the
 //! work is laid out. Tokens stay a `(H·W) × C` buffer through all blocks.
 //! The dense layers run as one single-threaded GEMM per block of
-//! [`ROW_BLOCK`] token rows, rayon spreading the blocks over the cores, with
+//! `ROW_BLOCK` token rows, rayon spreading the blocks over the cores, with
 //! the layer norm before and the GELU / bias / residual after fused into the
 //! same task (the MLP's hidden activation never leaves the task). Attention
 //! runs per window (windowed blocks) or per band of grid rows (global

@@ -78,7 +78,7 @@ impl Linear {
     /// The same layer with its weight stored as column panels: panel `p`
     /// holds output columns `[64p, 64p + w)` (`w` = 64, less in the last) as
     /// an `in_dim × w` row-major block, the panels one after the other.
-    /// Products then run panel by panel, [`PANEL_ROWS`] input rows at a
+    /// Products then run panel by panel, `PANEL_ROWS` input rows at a
     /// time, the panels and row blocks split over the threads. Every output
     /// element is summed over the same `in_dim` products as before.
     pub fn into_panels(mut self) -> Self {
