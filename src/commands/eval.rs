@@ -16,7 +16,7 @@ use tog_engine::tasks::TaskTable;
 use tog_eval::annotations::Dataset;
 use tog_eval::engine_pipeline::{EnginePipeline, SegmentSource};
 use tog_eval::fingerprint::{describe_diffs, has_records, Digester, Fingerprint, FINGERPRINT_FILE};
-use tog_eval::pipeline::{OraclePipeline, Pipeline};
+use tog_eval::pipeline::{OraclePipeline, Predictor};
 use tog_eval::run_dir::RunLock;
 use tog_eval::shard::Shard;
 use tog_eval::trials::enumerate_trials;
@@ -158,18 +158,8 @@ const RUN_FILES: [&str; 6] = [
 
 /// SHA-256 of a file's content, read in 1 MiB blocks.
 pub fn sha256_file(path: &Path) -> std::io::Result<String> {
-    use std::io::Read;
-    let mut f = std::fs::File::open(path)?;
-    let mut h = super::weights::sha256::Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
-    }
-    Ok(h.hex())
+    let f = std::fs::File::open(path)?;
+    Ok(super::weights::sha256_stream(f)?.1)
 }
 
 /// The fingerprint fields every run has (also those `tog eval merge`
@@ -244,7 +234,7 @@ fn refuse_mixing(
 
 /// A built pipeline and what the run records about it.
 struct Built {
-    pipeline: Box<dyn Pipeline>,
+    pipeline: Box<dyn Predictor>,
     /// `framework.json` (framework runs).
     about: Option<serde_json::Value>,
     /// The stage names, when the pipeline is the engine's.
