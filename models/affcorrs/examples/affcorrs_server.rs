@@ -122,11 +122,7 @@ fn main() -> Res<()> {
             }
             "mem" => {
                 let mut o = stdout.lock();
-                writeln!(
-                    o,
-                    "{{\"peak_rss_mib\":{:.1}}}",
-                    tog_nn::testing::peak_rss_mib()
-                )?;
+                writeln!(o, "{{\"peak_rss_mib\":{:.1}}}", tog_testkit::peak_rss_mib())?;
                 o.flush()?;
                 continue;
             }

@@ -37,7 +37,7 @@ fn main() -> BoxResult<()> {
             )
         }
         [] => {
-            let vb = tog_nn::testing::RandomWeights::var_builder();
+            let vb = tog_testkit::RandomWeights::var_builder();
             let mut inputs = HashMap::new();
             inputs.insert(
                 "x224".to_string(),
@@ -69,7 +69,7 @@ fn main() -> BoxResult<()> {
             other => return Err(format!("unknown case {other:?}").into()),
         })
     };
-    tog_nn::testing::bench_server(",\"model\":\"vit_small_patch8\"", |line| {
+    tog_testkit::bench_server(",\"model\":\"vit_small_patch8\"", |line| {
         if let Some(rest) = line.strip_prefix("dump ") {
             let (case, path) = rest.split_once(' ').ok_or("usage: dump CASE PATH")?;
             let out = run(case)?;

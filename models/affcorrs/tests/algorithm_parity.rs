@@ -6,13 +6,10 @@
 
 use tog_affcorrs::descriptor::{cls_saliency, interleave_heads, log_bin, LOG_BINS};
 use tog_affcorrs::kmeans::{cosine_kmeans, seeded_rows, KMeansConfig};
-use tog_nn::testing::{fixture_path, load_fixture};
+use tog_testkit::{fixture_path, load_fixture};
 
 fn fixture() -> std::collections::HashMap<String, candle_core::Tensor> {
-    load_fixture(fixture_path(
-        env!("CARGO_MANIFEST_DIR"),
-        "affcorrs/descriptor_kmeans.safetensors",
-    ))
+    load_fixture(fixture_path("affcorrs/descriptor_kmeans.safetensors"))
 }
 
 fn flat(t: &candle_core::Tensor) -> Vec<f32> {
@@ -127,10 +124,7 @@ fn lanczos_loading_is_pillow_exact() {
 #[test]
 fn part_matching_equals_affcorrs_v1() {
     use tog_affcorrs::matching::{part_scores, target_clusters, GridDescriptors, MatchConfig};
-    let f = load_fixture(fixture_path(
-        env!("CARGO_MANIFEST_DIR"),
-        "affcorrs/matching.safetensors",
-    ));
+    let f = load_fixture(fixture_path("affcorrs/matching.safetensors"));
     let src = flat(&f["src"]);
     let tgt = flat(&f["tgt"]);
     let as_bools = |t: &candle_core::Tensor| -> Vec<bool> {

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use tog_affcorrs::crf::{
     affcorrs_params, argmax_labels, Compatibility, DenseCrf2d, Normalization, Permutohedral,
 };
-use tog_nn::testing::{fixture_path, load_fixture};
+use tog_testkit::{fixture_path, load_fixture};
 
 fn f32s(t: &HashMap<String, Tensor>, k: &str) -> Vec<f32> {
     t[k].flatten_all().unwrap().to_vec1::<f32>().unwrap()
@@ -48,10 +48,7 @@ struct Case {
 }
 
 fn load(name: &'static str) -> Case {
-    let t = load_fixture(fixture_path(
-        env!("CARGO_MANIFEST_DIR"),
-        &format!("crf/{name}.safetensors"),
-    ));
+    let t = load_fixture(fixture_path(&format!("crf/{name}.safetensors")));
     let dims = t["image"].dims().to_vec();
     let (height, width) = (dims[0], dims[1]);
     let image = t["image"]

@@ -7,17 +7,14 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use std::collections::HashMap;
 use tog_affcorrs::dino::{AttentionProbs, BlockTap, Dino, DinoConfig};
-use tog_nn::testing::{assert_close, fixture_path, load_fixture, Tolerance};
+use tog_testkit::{assert_close, fixture_path, load_fixture, Tolerance};
 
 /// The tolerance the issue sets for keys, attention and tokens.
 const TOL: Tolerance = Tolerance::abs(1e-4);
 const TAP: usize = 2;
 
 fn fixture(name: &str) -> HashMap<String, Tensor> {
-    load_fixture(fixture_path(
-        env!("CARGO_MANIFEST_DIR"),
-        &format!("dino/{name}"),
-    ))
+    load_fixture(fixture_path(&format!("dino/{name}")))
 }
 
 fn model() -> Dino {
@@ -146,7 +143,7 @@ fn default_stride8_forward_matches_the_hub_model_and_timm() {
 #[test]
 fn torch_hub_pth_naming_loads_the_same_model() {
     let io = fixture("io.safetensors");
-    let path = fixture_path(env!("CARGO_MANIFEST_DIR"), "dino/model.pth");
+    let path = fixture_path("dino/model.pth");
     let vb = VarBuilder::from_pth(&path, DType::F32, &Device::Cpu).unwrap();
     let from_pth = Dino::new(&DinoConfig::tiny(), vb).unwrap();
     let tap = [BlockTap::new(TAP).key()];

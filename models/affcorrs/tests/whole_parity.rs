@@ -10,10 +10,10 @@ use candle_nn::VarBuilder;
 use tog_affcorrs::dino::{Dino, DinoConfig};
 use tog_affcorrs::matching::MatchConfig;
 use tog_affcorrs::transfer::{AffCorrs, AffCorrsConfig, Mask};
-use tog_nn::testing::{fixture_path, load_fixture};
+use tog_testkit::{fixture_path, load_fixture};
 
 fn path(rel: &str) -> std::path::PathBuf {
-    fixture_path(env!("CARGO_MANIFEST_DIR"), &format!("affcorrs/whole/{rel}"))
+    fixture_path(&format!("affcorrs/whole/{rel}"))
 }
 
 fn mask_png(rel: &str) -> Mask {

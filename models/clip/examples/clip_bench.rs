@@ -31,12 +31,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // As the `tog` binary does.
     tog_nn::alloc::reuse_freed_memory();
     let cfg = ClipConfig::vit_base_patch32();
-    let vb = tog_nn::testing::RandomWeights::var_builder();
+    let vb = tog_testkit::RandomWeights::var_builder();
     let model = ClipModel::new(&cfg, vb)?;
     let px1 = Tensor::randn(0f32, 1.0, (1, 3, 224, 224), &Device::Cpu)?;
     let px32 = Tensor::randn(0f32, 1.0, (32, 3, 224, 224), &Device::Cpu)?;
     let (ids77, ids8) = (token_ids(77), token_ids(8));
-    tog_nn::testing::bench_server("", |case| {
+    tog_testkit::bench_server("", |case| {
         let t = Instant::now();
         match case {
             "image_b1" => drop(std::hint::black_box(model.get_image_features(&px1)?)),

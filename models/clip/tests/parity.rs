@@ -8,10 +8,10 @@ use candle_nn::VarBuilder;
 use tog_clip::{
     mask_crop_pad, ClipConfig, ClipImageProcessor, ClipModel, ClipTokenizer, ZeroShotRecognizer,
 };
-use tog_nn::testing::{assert_close, fixture_path, load_fixture, Tolerance};
+use tog_testkit::{assert_close, fixture_path, load_fixture, Tolerance};
 
 fn fixture(rel: &str) -> std::path::PathBuf {
-    fixture_path(env!("CARGO_MANIFEST_DIR"), &format!("clip/{rel}"))
+    fixture_path(&format!("clip/{rel}"))
 }
 
 fn tiny_model() -> ClipModel {

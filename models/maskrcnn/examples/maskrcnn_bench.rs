@@ -30,7 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &MaskRcnnConfig::resnet50_fpn(k),
         VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu),
     )?;
-    tog_nn::testing::bench_server("", |cmd| {
+    tog_testkit::bench_server("", |cmd| {
         let Some(path) = cmd.strip_prefix("run ") else {
             return Err(format!("unknown command {cmd:?}").into());
         };

@@ -12,10 +12,10 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use tog_kernels::BitMask;
 use tog_maskrcnn::{MaskRcnn, MaskRcnnConfig};
-use tog_nn::testing::{fixture_path, load_fixture};
+use tog_testkit::{fixture_path, load_fixture};
 
 fn fixture(rel: &str) -> std::path::PathBuf {
-    fixture_path(env!("CARGO_MANIFEST_DIR"), &format!("maskrcnn/{rel}"))
+    fixture_path(&format!("maskrcnn/{rel}"))
 }
 
 fn model(tensors: std::collections::HashMap<String, Tensor>) -> MaskRcnn {
@@ -233,7 +233,7 @@ fn the_full_size_default_reads_exactly_torchvisions_tensors() {
         .into_iter()
         .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
         .collect();
-    let (vb, log) = tog_nn::testing::ShapeRecorder::var_builder();
+    let (vb, log) = tog_testkit::ShapeRecorder::var_builder();
     MaskRcnn::new(&MaskRcnnConfig::default(), vb).unwrap();
     let got: std::collections::BTreeMap<String, Vec<usize>> =
         log.lock().unwrap().iter().cloned().collect();

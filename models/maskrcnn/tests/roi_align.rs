@@ -7,7 +7,7 @@
 use candle_core::Device;
 use tog_nn::conv::FeatureMap;
 use tog_nn::roi_align::{roi_align, RoiAlignSpec};
-use tog_nn::testing::{assert_close, fixture_path, load_fixture, Tolerance};
+use tog_testkit::{assert_close, fixture_path, load_fixture, Tolerance};
 
 #[derive(serde::Deserialize)]
 struct Case {
@@ -20,7 +20,7 @@ struct Case {
 
 #[test]
 fn roi_align_matches_torchvision() {
-    let dir = |f: &str| fixture_path(env!("CARGO_MANIFEST_DIR"), &format!("maskrcnn/{f}"));
+    let dir = |f: &str| fixture_path(&format!("maskrcnn/{f}"));
     let t = load_fixture(dir("roi_align.safetensors"));
     let cases: Vec<Case> =
         serde_json::from_str(&std::fs::read_to_string(dir("roi_align.json")).unwrap()).unwrap();

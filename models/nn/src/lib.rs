@@ -17,9 +17,11 @@
 //! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable loops;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
-//! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps;
-//! - [`testing`] (feature `testing`): the parity-test comparison helper with
-//!   the tolerance tiers of DESIGN.md.
+//! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps.
+//!
+//! The parity-test helpers (tolerance tiers, fixtures, random weights, the
+//! bench servers' loop) live in the unpublished `tog-testkit` crate, a
+//! dev-dependency of the crates whose tests use them.
 
 #![warn(missing_docs)]
 
@@ -32,8 +34,6 @@ pub mod interpolate;
 pub mod resize;
 pub mod roi_align;
 pub mod simd;
-#[cfg(feature = "testing")]
-pub mod testing;
 
 pub use candle_core;
 pub use candle_nn;

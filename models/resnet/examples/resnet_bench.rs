@@ -17,7 +17,7 @@ use tog_resnet::{ResNet, ResNetConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     tog_nn::alloc::reuse_freed_memory();
-    let vb = tog_nn::testing::RandomWeights::var_builder();
+    let vb = tog_testkit::RandomWeights::var_builder();
     let net = ResNet::new(&ResNetConfig::resnet50(), vb)?;
     let mut inputs: HashMap<&str, FeatureMap> = HashMap::new();
     let make = |n: usize, h: usize, w: usize| -> Result<FeatureMap, Box<dyn std::error::Error>> {
@@ -28,7 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     inputs.insert("b1_256", make(1, 256, 256)?);
     inputs.insert("b16_256", make(16, 256, 256)?);
     inputs.insert("pyramid_800x1088", make(1, 800, 1088)?);
-    tog_nn::testing::bench_server("", |case| {
+    tog_testkit::bench_server("", |case| {
         let x = inputs
             .get(case)
             .ok_or_else(|| format!("unknown case {case:?}"))?;

@@ -8,14 +8,14 @@ use std::collections::HashMap;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use tog_nn::conv::FeatureMap;
-use tog_nn::testing::{assert_close, fixture_path, load_fixture, Tolerance};
 use tog_resnet::{ResNet, ResNetConfig};
+use tog_testkit::{assert_close, fixture_path, load_fixture, Tolerance};
 
 /// "within 1e-4" (absolute), the bar for C2..C5 and logits.
 const TOL: Tolerance = Tolerance::abs(1e-4);
 
 fn fixture(rel: &str) -> std::path::PathBuf {
-    fixture_path(env!("CARGO_MANIFEST_DIR"), &format!("resnet/{rel}"))
+    fixture_path(&format!("resnet/{rel}"))
 }
 
 fn load(name: &str) -> (ResNet, ResNetConfig) {
@@ -106,7 +106,7 @@ fn full_size_presets_read_exactly_torchvisions_tensors() {
             .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
             .collect();
         for headless in [false, true] {
-            let (vb, log) = tog_nn::testing::ShapeRecorder::var_builder();
+            let (vb, log) = tog_testkit::ShapeRecorder::var_builder();
             let cfg = if headless {
                 cfg.clone().with_classes(None)
             } else {

@@ -34,7 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ",\"input\":[{},{}]",
         prepared.input.height, prepared.input.width
     );
-    tog_nn::testing::bench_server(&info, |case| {
+    tog_testkit::bench_server(&info, |case| {
         let t = Instant::now();
         let n = match case {
             "features" => std::hint::black_box(net.features(&prepared.input)?).len(),

@@ -12,13 +12,13 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use tog_kernels::rotated::{rotated_iou, RotatedRect};
 use tog_nn::conv::{Activation, ConvSpec, DeformConv2d, FeatureMap};
-use tog_nn::testing::{assert_close, fixture_path, load_fixture, Tolerance};
 use tog_s2anet::postprocess::{detect, ImageGeometry};
 use tog_s2anet::processor::{normalise_pad, rescaled_size, resize_linear_cv2};
 use tog_s2anet::{arf, S2ANet, S2ANetConfig};
+use tog_testkit::{assert_close, fixture_path, load_fixture, Tolerance};
 
 fn fixture(rel: &str) -> std::path::PathBuf {
-    fixture_path(env!("CARGO_MANIFEST_DIR"), &format!("s2anet/{rel}"))
+    fixture_path(&format!("s2anet/{rel}"))
 }
 
 fn config() -> S2ANetConfig {

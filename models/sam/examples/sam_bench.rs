@@ -1,6 +1,6 @@
 //! Benchmark server for tools/bench/sam_vs_torch.py (not a test): SAM with
 //! the random weights the reference side made, answering one command per
-//! stdin line (`tog_nn::testing::bench_server`), so the driver can alternate
+//! stdin line (`tog_testkit::bench_server`), so the driver can alternate
 //! ours and segment-anything's runs pair by pair on the same machine state.
 //!
 //! `cargo run --release -p tog-sam --example sam_bench -- MODEL WEIGHTS.safetensors [EMB.safetensors]`
@@ -219,5 +219,5 @@ fn main() -> Res<()> {
         of_image: None,
     };
     let extra = format!(",\"model\":{model:?},\"malloc_tuned\":{tuned}");
-    tog_nn::testing::bench_server(&extra, |cmd| bench.run(cmd))
+    tog_testkit::bench_server(&extra, |cmd| bench.run(cmd))
 }

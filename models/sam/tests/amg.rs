@@ -34,11 +34,7 @@ fn config(kw: &serde_json::Value) -> AmgConfig {
 #[test]
 fn generator_matches_reference() {
     let meta: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(tog_nn::testing::fixture_path(
-            env!("CARGO_MANIFEST_DIR"),
-            "sam/amg.json",
-        ))
-        .unwrap(),
+        &std::fs::read_to_string(tog_testkit::fixture_path("sam/amg.json")).unwrap(),
     )
     .unwrap();
     let images = fixture("amg_images.safetensors");

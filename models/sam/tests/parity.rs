@@ -8,9 +8,9 @@ mod common;
 use candle_core::{DType, Device, Tensor};
 use common::{fixture, image, tiny_sam};
 use std::collections::HashMap;
-use tog_nn::testing::{assert_close, Tolerance};
 use tog_sam::processor::{prepare, resize_bilinear_rgb8};
 use tog_sam::{PointLabel, Prompt, SamPredictor};
+use tog_testkit::{assert_close, Tolerance};
 
 const TOL: Tolerance = Tolerance::abs(1e-4);
 
@@ -92,11 +92,7 @@ fn max_abs(t: &Tensor) -> f32 {
 
 fn net_meta() -> serde_json::Value {
     serde_json::from_str::<serde_json::Value>(
-        &std::fs::read_to_string(tog_nn::testing::fixture_path(
-            env!("CARGO_MANIFEST_DIR"),
-            "sam/amg.json",
-        ))
-        .unwrap(),
+        &std::fs::read_to_string(tog_testkit::fixture_path("sam/amg.json")).unwrap(),
     )
     .unwrap()["net_prompts"]
         .clone()

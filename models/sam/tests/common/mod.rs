@@ -4,18 +4,15 @@
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use std::collections::HashMap;
-use tog_nn::testing::{fixture_path, load_fixture};
 use tog_sam::{RgbImage, Sam};
+use tog_testkit::{fixture_path, load_fixture};
 
 #[path = "tiny.rs"]
 mod tiny;
 pub use tiny::tiny_config;
 
 pub fn fixture(name: &str) -> HashMap<String, Tensor> {
-    load_fixture(fixture_path(
-        env!("CARGO_MANIFEST_DIR"),
-        &format!("sam/{name}"),
-    ))
+    load_fixture(fixture_path(&format!("sam/{name}")))
 }
 
 pub fn tiny_sam() -> Sam {

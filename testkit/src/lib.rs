@@ -1,17 +1,27 @@
-//! Parity-test helpers: compare our tensors with a reference implementation's.
+//! tog-testkit: what tog's tests, parity checks and benchmarks share, kept
+//! out of the libraries (a dev-dependency of the crates that use it; never
+//! published).
 //!
-//! Tolerance tiers follow DESIGN.md: exact for integers and masks, `1e-5`
-//! for single layers, `1e-4` absolute / `1e-3` relative for full encoders.
-//! A failure names the worst element (flat and multi-dimensional index, our
-//! value, the reference value) so a broken layer is easy to find.
-//!
-//! [`RandomWeights`] builds full-size models with random weights for the
-//! benchmarks (speed does not depend on the values).
+//! - [`compare`] / [`assert_close`] with the [`Tolerance`] tiers of
+//!   DESIGN.md: exact for integers and masks, `1e-5` for single layers,
+//!   `1e-4` absolute / `1e-3` relative for full encoders. A failure names
+//!   the worst element (flat and multi-dimensional index, our value, the
+//!   reference value) so a broken layer is easy to find.
+//! - [`fixture_path`] / [`fixtures_dir`] / [`load_fixture`]: the workspace's
+//!   `tests/fixtures/`, located from this crate's own manifest directory at
+//!   compile time, so `cargo test -p <crate>` finds it from any directory.
+//! - [`RandomWeights`] builds full-size models with random weights for the
+//!   benchmarks (speed does not depend on the values); [`ShapeRecorder`]
+//!   logs the tensors a preset asks for.
+//! - [`peak_rss_mib`] and [`bench_server`]: the benchmark servers' memory
+//!   report and stdin loop (`tools/bench/*`).
+
+#![warn(missing_docs)]
 
 use candle_core::{DType, Device, Tensor};
 use std::collections::HashMap;
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// An accepted difference: `|ours - reference| <= abs + rel * |reference|`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -171,20 +181,19 @@ pub fn load_fixture(path: impl AsRef<Path>) -> HashMap<String, Tensor> {
     }
 }
 
-/// Path of a workspace fixture, `tests/fixtures/<rel>`, from a member crate at `manifest_dir`
-/// (pass `env!("CARGO_MANIFEST_DIR")`); works for crates one or two levels below the root.
-pub fn fixture_path(manifest_dir: &str, rel: &str) -> std::path::PathBuf {
-    let mut dir = Path::new(manifest_dir).to_path_buf();
-    for _ in 0..3 {
-        let candidate = dir.join("tests").join("fixtures");
-        if candidate.is_dir() {
-            return candidate.join(rel);
-        }
-        if !dir.pop() {
-            break;
-        }
-    }
-    Path::new(manifest_dir).join("../tests/fixtures").join(rel)
+/// The workspace's `tests/fixtures/` folder. This crate sits one level below
+/// the workspace root (`testkit/`), so the folder is found from its manifest
+/// directory, fixed at compile time: no walking up from the current directory.
+pub fn fixtures_dir() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")));
+    root.join("tests").join("fixtures")
+}
+
+/// Path of a workspace fixture, `tests/fixtures/<rel>` (see [`fixtures_dir`]).
+pub fn fixture_path(rel: impl AsRef<Path>) -> PathBuf {
+    fixtures_dir().join(rel)
 }
 
 /// The process's peak resident set size in MiB (`VmHWM`; −1 where `/proc` has none), for benchmarks.
@@ -254,7 +263,7 @@ pub fn bench_server(
             "quit" => break,
             "info" => format!(
                 "{{\"impl\":\"tog\",\"simd\":\"{}\",\"threads\":{}{extra_info}}}",
-                crate::simd::path_name(),
+                tog_nn::simd::path_name(),
                 rayon::current_num_threads()
             ),
             "mem" => format!("{{\"peak_rss_mib\":{:.1}}}", peak_rss_mib()),
@@ -333,5 +342,18 @@ mod tests {
         )
         .is_err());
         assert_eq!(compare("t", &a, &a, Tolerance::EXACT).unwrap().failures, 0);
+    }
+
+    #[test]
+    fn fixtures_are_found_from_the_manifest_not_the_current_directory() {
+        let dir = fixtures_dir();
+        assert!(dir.is_absolute(), "{}", dir.display());
+        assert!(dir.is_dir(), "no fixtures folder at {}", dir.display());
+        assert!(!dir
+            .components()
+            .any(|c| c == std::path::Component::ParentDir));
+        let tok = fixture_path("clip/tokenizer/tokenizer.json");
+        assert!(tok.is_file(), "{}", tok.display());
+        assert_eq!(tok.parent(), Some(dir.join("clip/tokenizer").as_path()));
     }
 }
