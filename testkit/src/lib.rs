@@ -192,7 +192,7 @@ pub fn fixtures_dir() -> PathBuf {
 }
 
 /// Path of a workspace fixture, `tests/fixtures/<rel>` (see [`fixtures_dir`]).
-pub fn fixture_path(rel: impl AsRef<Path>) -> PathBuf {
+pub fn fixture_path(rel: &str) -> PathBuf {
     fixtures_dir().join(rel)
 }
 

@@ -194,4 +194,39 @@ mod tests {
         assert_eq!(lane_fold(&x, 0.0, |a, v| a + v), x.iter().sum::<f32>());
         assert_eq!(lane_fold(&[], 0.0, |a, v| a + v), 0.0);
     }
+
+    #[test]
+    fn every_simd_path_gives_the_baselines_bits() {
+        use crate::simd::{compare_paths, test_values, Path};
+        // Lengths off the 8- and 16-lane widths, values past exp's clamp and
+        // erf's [-4, 4], and the signed zeros.
+        let mut x = test_values(5 * 37, 1, 12.0);
+        x[..6].copy_from_slice(&[0.0, -0.0, 200.0, -200.0, 1e-30, -4.5]);
+        for (row, scale) in [(37, 0.125), (1, 1.0), (185, 3.0)] {
+            let want = compare_paths("softmax_rows", |p| {
+                let mut y = x.clone();
+                softmax_rows::on(p).expect("available")(&mut y, row, scale);
+                y
+            });
+            let mut y = x.clone();
+            softmax_rows(&mut y, row, scale);
+            assert_eq!(y, want, "dispatch ({})", Path::best());
+        }
+        let want = compare_paths("gelu_in_place", |p| {
+            let mut y = x.clone();
+            gelu_in_place::on(p).expect("available")(&mut y);
+            y
+        });
+        let mut y = x.clone();
+        gelu_in_place(&mut y);
+        assert_eq!(y, want);
+        let want = compare_paths("gelu_shifted_in_place", |p| {
+            let mut y = x.clone();
+            gelu_shifted_in_place::on(p).expect("available")(&mut y, -0.375);
+            y
+        });
+        let mut y = x.clone();
+        gelu_shifted_in_place(&mut y, -0.375);
+        assert_eq!(y, want);
+    }
 }

@@ -659,4 +659,19 @@ mod tests {
             .forward(&FeatureMap::zeros(1, 5, 5, 3), Activation::Relu, Some(&res))
             .is_err());
     }
+
+    #[test]
+    fn every_simd_path_of_relu_gives_the_baselines_bits() {
+        use crate::simd::{compare_paths, test_values};
+        let mut x = test_values(131, 9, 2.0);
+        x[..3].copy_from_slice(&[0.0, -0.0, -1e-38]);
+        let want = compare_paths("relu", |p| {
+            let mut y = x.clone();
+            relu::on(p).expect("available")(&mut y);
+            y
+        });
+        let mut y = x.clone();
+        relu(&mut y);
+        assert_eq!(y, want);
+    }
 }

@@ -247,4 +247,29 @@ mod tests {
             .is_err());
         assert!(DeformConv2d::from_torch(spec, &w[1..], None).is_err());
     }
+
+    #[test]
+    fn every_simd_path_of_sample_patches_gives_the_baselines_bits() {
+        use crate::simd::compare_paths;
+        let spec = ConvSpec::new(5, 6, 3).padding(1);
+        let x = FeatureMap::from_nhwc(values(2 * 9 * 11 * 5, 3), 2, 9, 11, 5).unwrap();
+        let (oh, ow) = spec.output_size(9, 11).unwrap();
+        // Fractional offsets up to ±3 px: bilinear weights, corners outside the image.
+        let offsets: Vec<f32> = values(2 * oh * ow * 18, 4)
+            .iter()
+            .map(|v| v * 3.0)
+            .collect();
+        let g = Sampler::new(&spec, &x, ow, oh);
+        let k = spec.patch_len();
+        for (row0, rows) in [(0, 2 * oh * ow), (13, 29)] {
+            let want = compare_paths("sample_patches", |p| {
+                let mut dst = vec![f32::NAN; rows * k];
+                sample_patches::on(p).expect("available")(&g, &x.data, &offsets, row0, &mut dst);
+                dst
+            });
+            let mut dst = vec![f32::NAN; rows * k];
+            sample_patches(&g, &x.data, &offsets, row0, &mut dst);
+            assert_eq!(dst, want);
+        }
+    }
 }

@@ -109,4 +109,30 @@ mod tests {
             .unwrap();
         assert_eq!(global_avg_pool(&x), vec![vec![2.0, 20.0], vec![6.0, 60.0]]);
     }
+
+    #[test]
+    fn every_simd_path_of_max_into_gives_the_baselines_bits() {
+        use crate::simd::{compare_paths, each_path, test_values, Path};
+        let acc = test_values(67, 7, 4.0);
+        let v = test_values(67, 8, 4.0);
+        let want = compare_paths("max_into", |p| {
+            let mut a = acc.clone();
+            max_into::on(p).expect("available")(&mut a, &v);
+            a
+        });
+        let mut a = acc.clone();
+        max_into(&mut a, &v);
+        assert_eq!(a, want);
+        // NaN in `v` propagates on every path (bits compared above cannot hold NaN).
+        let mut nan = v.clone();
+        nan[3] = f32::NAN;
+        nan[66] = f32::NAN;
+        each_path("max_into NaN", |p| {
+            let mut a = acc.clone();
+            max_into::on(p).expect("available")(&mut a, &nan);
+            assert!(a[3].is_nan() && a[66].is_nan(), "{p}");
+            assert_eq!(a.iter().filter(|x| x.is_nan()).count(), 2, "{p}");
+        });
+        assert!(max_into::on(Path::Baseline).is_some());
+    }
 }

@@ -224,4 +224,21 @@ mod tests {
         assert_eq!(x, vec![1.5, 2.25]);
         assert!(add_assign(&mut x, &[1.0]).is_err());
     }
+
+    #[test]
+    fn every_simd_path_of_bias_quick_gelu_gives_the_baselines_bits() {
+        use crate::simd::{compare_paths, test_values};
+        let x = test_values(7 * 45, 2, 9.0);
+        let bias = test_values(45, 3, 1.0);
+        for b in [&bias[..], &[]] {
+            let want = compare_paths("bias_quick_gelu_rows", |p| {
+                let mut y = x.clone();
+                bias_quick_gelu_rows::on(p).expect("available")(&mut y, b);
+                y
+            });
+            let mut y = x.clone();
+            bias_quick_gelu_rows(&mut y, b);
+            assert_eq!(y, want);
+        }
+    }
 }
