@@ -5,7 +5,10 @@
 //! ([`avx2`]) and an AVX-512 VPOPCNTDQ version ([`avx512`]). The constructors
 //! of the SIMD sets return `None` when the CPU lacks the features, so a
 //! [`Kernels`] value only exists for paths this CPU can run. [`best`] picks
-//! the fastest available set once and caches it.
+//! the fastest available set once and caches it; [`kernels`] hands out the
+//! set of any one [`Path`] (and [`available`] all of them), so tests compare
+//! every path this CPU has with the scalar reference in-process, and the
+//! pairwise `*_with` functions take a set to run on.
 //!
 //! Two-slice kernels work on the common prefix (`min(a.len(), b.len())`
 //! words), like `Iterator::zip`.
@@ -23,6 +26,27 @@ pub enum Path {
     Avx2,
     /// AVX-512F + VPOPCNTDQ: `vpopcntq` on 8 words at a time, masked tails.
     Avx512,
+}
+
+impl Path {
+    /// Every path, scalar first (the order of [`available`]).
+    pub const ALL: [Path; 4] = [Path::Scalar, Path::Popcnt, Path::Avx2, Path::Avx512];
+
+    /// `"scalar"`, `"popcnt"`, `"avx2"` or `"avx512"` (reports, test output).
+    pub fn name(self) -> &'static str {
+        match self {
+            Path::Scalar => "scalar",
+            Path::Popcnt => "popcnt",
+            Path::Avx2 => "avx2",
+            Path::Avx512 => "avx512",
+        }
+    }
+}
+
+impl std::fmt::Display for Path {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// A rectangular window over two row-major word buffers of the same row
@@ -166,13 +190,19 @@ pub fn avx512() -> Option<Kernels> {
     None
 }
 
+/// The set of `path`, if this CPU can run it.
+pub fn kernels(path: Path) -> Option<Kernels> {
+    match path {
+        Path::Scalar => Some(scalar()),
+        Path::Popcnt => popcnt(),
+        Path::Avx2 => avx2(),
+        Path::Avx512 => avx512(),
+    }
+}
+
 /// Every set this CPU can run, scalar first.
 pub fn available() -> Vec<Kernels> {
-    let mut v = vec![scalar()];
-    v.extend(popcnt());
-    v.extend(avx2());
-    v.extend(avx512());
-    v
+    Path::ALL.into_iter().filter_map(kernels).collect()
 }
 
 /// The fastest available set, chosen once (AVX-512, then AVX2, then POPCNT,

@@ -112,6 +112,7 @@ fn this_cpu_offers_the_expected_paths() {
     {
         if std::arch::is_x86_feature_detected!("avx512vpopcntdq")
             && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
         {
             assert!(paths.contains(&Path::Avx512));
             assert_eq!(popcount::best().path, Path::Avx512);
@@ -120,9 +121,129 @@ fn this_cpu_offers_the_expected_paths() {
             assert!(paths.contains(&Path::Avx2));
         }
     }
+    for p in Path::ALL {
+        let k = popcount::kernels(p);
+        assert_eq!(k.is_some(), paths.contains(&p), "{p}");
+        assert_eq!(k.map(|k| k.path), k.is_some().then_some(p));
+    }
+    assert_eq!(Some(popcount::best().path), paths.last().copied());
     eprintln!(
         "popcount paths here: {paths:?}, best {:?}",
         popcount::best().path
+    );
+}
+
+/// Runs `check` with every popcount set this CPU has, printing for each
+/// [`Path`] whether it ran or was skipped. A path named in
+/// `TOG_SIMD_REQUIRE` (comma-separated name prefixes, e.g. `avx512`, or
+/// `all`) that this CPU lacks fails instead, for runners known to have it.
+fn each_path(what: &str, mut check: impl FnMut(&popcount::Kernels)) {
+    let required = std::env::var("TOG_SIMD_REQUIRE").unwrap_or_default();
+    for p in Path::ALL {
+        match popcount::kernels(p) {
+            Some(k) => {
+                check(&k);
+                eprintln!("popcount {what}: {p} ran");
+            }
+            None => {
+                let req = required
+                    .split(',')
+                    .map(str::trim)
+                    .any(|r| r == "all" || (!r.is_empty() && p.name().starts_with(r)));
+                assert!(
+                    !req,
+                    "popcount {what}: {p} is required (TOG_SIMD_REQUIRE) but this CPU lacks it"
+                );
+                eprintln!("popcount {what}: {p} SKIPPED, not available on this CPU");
+            }
+        }
+    }
+}
+
+#[test]
+fn every_path_counts_and_pairs_fixed_masks_like_scalar() {
+    // Word counts around the 4- and 8-word vector widths, and masks wider
+    // than a word column so that windows have several words a row.
+    let words: Vec<u64> = (0..77u64)
+        .map(|i| i.wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(i as u32))
+        .collect();
+    let other: Vec<u64> = words.iter().map(|w| w.rotate_right(7) ^ 0xff00).collect();
+    let s = popcount::scalar();
+    let ms: Vec<BitMask> = (0..9)
+        .map(|k| {
+            BitMask::from_fn(197, 23, |x, y| {
+                (x + 3 * y + 11 * k) % (5 + k) < 3 && x >= 9 * k && y + k >= 4
+            })
+        })
+        .collect();
+    let (inter, iou) = (
+        pairwise::intersection_matrix_with(&s, &ms).unwrap(),
+        pairwise::iou_matrix_with(&s, &ms).unwrap(),
+    );
+    let cross = pairwise::iou_matrix_between_with(&s, &ms[..4], &ms[4..]).unwrap();
+    let kept = pairwise::size_subset_filter_with(&s, &ms, 10, 3000, 0.3).unwrap();
+    assert!(inter.iter().any(|&c| c > 0) && kept.len() < ms.len());
+    each_path("fixed cases", |k| {
+        for n in [0, 1, 3, 4, 7, 8, 9, 33, 77] {
+            assert_eq!(
+                (k.popcount)(&words[..n]),
+                (s.popcount)(&words[..n]),
+                "{}",
+                k.path
+            );
+            assert_eq!(
+                (k.and_popcount)(&words[..n], &other),
+                (s.and_popcount)(&words[..n], &other),
+                "{}",
+                k.path
+            );
+            assert_eq!(
+                (k.and_not_popcount)(&other[..n], &words),
+                (s.and_not_popcount)(&other[..n], &words),
+                "{}",
+                k.path
+            );
+        }
+        let w = Window {
+            start: 3,
+            stride: 11,
+            len: 9,
+            rows: 7,
+        };
+        assert_eq!(
+            (k.and_popcount_window)(&words, &other, w),
+            (s.and_popcount_window)(&words, &other, w)
+        );
+        assert_eq!(
+            pairwise::intersection_matrix_with(k, &ms).unwrap(),
+            inter,
+            "{}",
+            k.path
+        );
+        assert_eq!(
+            pairwise::iou_matrix_with(k, &ms).unwrap(),
+            iou,
+            "{}",
+            k.path
+        );
+        assert_eq!(
+            pairwise::iou_matrix_between_with(k, &ms[..4], &ms[4..]).unwrap(),
+            cross,
+            "{}",
+            k.path
+        );
+        assert_eq!(
+            pairwise::size_subset_filter_with(k, &ms, 10, 3000, 0.3).unwrap(),
+            kept,
+            "{}",
+            k.path
+        );
+    });
+    // The default dispatch is the best path's.
+    assert_eq!(pairwise::iou_matrix(&ms).unwrap(), iou);
+    assert_eq!(
+        pairwise::size_subset_filter(&ms, 10, 3000, 0.3).unwrap(),
+        kept
     );
 }
 
@@ -229,10 +350,12 @@ proptest! {
             }
             prop_assert_eq!(iou[i * n + i], if ms[i].is_empty() { 0.0 } else { 1.0 });
         }
+        let cross = pairwise::iou_matrix_between(&ms, &extra).unwrap();
         for k in popcount::available() {
             prop_assert_eq!(&pairwise::intersection_matrix_with(&k, &ms).unwrap(), &inter, "{:?}", k.path);
+            prop_assert_eq!(&pairwise::iou_matrix_with(&k, &ms).unwrap(), &iou, "{:?}", k.path);
+            prop_assert_eq!(&pairwise::iou_matrix_between_with(&k, &ms, &extra).unwrap(), &cross, "{:?}", k.path);
         }
-        let cross = pairwise::iou_matrix_between(&ms, &extra).unwrap();
         prop_assert_eq!(cross.len(), n * extra.len());
         for i in 0..n {
             for j in 0..extra.len() {
@@ -252,6 +375,9 @@ proptest! {
         for (a, &i) in surv.iter().enumerate() {
             let drop = surv[a + 1..].iter().any(|&j| naive_inter(&ms[i], &ms[j]) as f64 / ms[i].area() as f64 > tau);
             if !drop { want.push(i); }
+        }
+        for k in popcount::available() {
+            prop_assert_eq!(&pairwise::size_subset_filter_with(&k, &ms, lo, hi, tau).unwrap(), &want, "{:?}", k.path);
         }
         prop_assert_eq!(kept, want);
     }

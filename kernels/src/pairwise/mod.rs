@@ -369,9 +369,15 @@ pub fn intersection_matrix_with(kernels: &Kernels, masks: &[BitMask]) -> Result<
 /// `N×N` IoU matrix: symmetric, diagonal 1 for non-empty masks and 0 for
 /// empty ones (IoU of two empty masks is defined as 0).
 pub fn iou_matrix(masks: &[BitMask]) -> Result<Vec<f64>> {
+    iou_matrix_with(popcount::best(), masks)
+}
+
+/// [`iou_matrix`] counted with a chosen popcount implementation (for
+/// benches and tests comparing paths).
+pub fn iou_matrix_with(kernels: &Kernels, masks: &[BitMask]) -> Result<Vec<f64>> {
     check_sizes(masks.iter())?;
     let n = masks.len();
-    let mut out = fill(popcount::best(), masks, None, 0.0, |i, j, c| {
+    let mut out = fill(kernels, masks, None, 0.0, |i, j, c| {
         iou_of(c, masks[i].area(), masks[j].area())
     });
     for (i, m) in masks.iter().enumerate() {
@@ -420,8 +426,18 @@ pub fn intersection_matrix_between_with(
 /// `|A|×|B|` IoU matrix, row-major over `a` (e.g. predictions × ground
 /// truth); 0 where both masks are empty.
 pub fn iou_matrix_between(a: &[BitMask], b: &[BitMask]) -> Result<Vec<f64>> {
+    iou_matrix_between_with(popcount::best(), a, b)
+}
+
+/// [`iou_matrix_between`] counted with a chosen popcount implementation
+/// (for benches and tests comparing paths).
+pub fn iou_matrix_between_with(
+    kernels: &Kernels,
+    a: &[BitMask],
+    b: &[BitMask],
+) -> Result<Vec<f64>> {
     check_sizes(a.iter().chain(b))?;
-    Ok(fill(popcount::best(), a, Some(b), 0.0, |i, j, c| {
+    Ok(fill(kernels, a, Some(b), 0.0, |i, j, c| {
         iou_of(c, a[i].area(), b[j].area())
     }))
 }
@@ -446,6 +462,24 @@ pub fn size_subset_filter(
     max_area_exclusive: u64,
     tau: f64,
 ) -> Result<Vec<usize>> {
+    size_subset_filter_with(
+        popcount::best(),
+        masks,
+        min_area_exclusive,
+        max_area_exclusive,
+        tau,
+    )
+}
+
+/// [`size_subset_filter`] counted with a chosen popcount implementation
+/// (for tests comparing paths).
+pub fn size_subset_filter_with(
+    kernels: &Kernels,
+    masks: &[BitMask],
+    min_area_exclusive: u64,
+    max_area_exclusive: u64,
+    tau: f64,
+) -> Result<Vec<usize>> {
     check_sizes(masks.iter())?;
     let surv: Vec<usize> = (0..masks.len())
         .filter(|&i| {
@@ -464,7 +498,7 @@ pub fn size_subset_filter(
                 let b = &masks[j];
                 let bound = a.area().min(b.area()).min(overlap_box_area(a, b));
                 // Short-circuit: count only when the bound can exceed tau.
-                bound as f64 / ai > tau && intersection_unchecked(a, b) as f64 / ai > tau
+                bound as f64 / ai > tau && intersection_window(kernels, a, b) as f64 / ai > tau
             })
         })
         .collect();
