@@ -12,13 +12,26 @@ fn main() {
             }
         };
         println!(
-            "x86_64: {} {} {} → tog-nn loops use the {} build",
+            "x86_64: {} {} {} → tog-nn loops use the {} build (builds this CPU runs: {})",
             f("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
             f("avx2", std::arch::is_x86_feature_detected!("avx2")),
             f("fma", std::arch::is_x86_feature_detected!("fma")),
-            tog_nn::simd::path_name()
+            tog_nn::simd::path_name(),
+            paths()
         );
     }
     #[cfg(not(target_arch = "x86_64"))]
-    println!("not x86_64: {} builds", tog_nn::simd::path_name());
+    println!(
+        "not x86_64: {} builds (builds this CPU runs: {})",
+        tog_nn::simd::path_name(),
+        paths()
+    );
+}
+
+fn paths() -> String {
+    let names: Vec<&str> = tog_nn::simd::available_paths()
+        .into_iter()
+        .map(|p| p.name())
+        .collect();
+    names.join(" ")
 }

@@ -14,7 +14,8 @@
 //! - [`conv`]: 2-D convolution (im2col-tiled GEMM, folded batch norm, fused
 //!   bias / residual / ReLU) and pooling on channels-last maps;
 //! - [`fastmath`]: a vectorisable `exp` (a few ulp) and lane folds;
-//! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable loops;
+//! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable
+//!   loops, each build also reachable by its [`simd::Path`] so tests compare them;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
 //! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps.

@@ -1,16 +1,17 @@
 //! Run-time selection of AVX-512F / AVX2 builds of vectorisable loops.
 //!
 //! A loop written once (an `#[inline(always)]` function the compiler
-//! vectorises) is compiled by [`simd_dispatch!`] for each [`Path`]: AVX-512F,
-//! AVX2 and the baseline target. The plain function runs the fastest build
-//! the CPU has ([`Path::best`]); beside it, a module of the same name hands
-//! out every build this CPU can run (`name::on(path)`), so tests compare the
-//! SIMD builds with the baseline in-process, on whatever machine runs them
-//! (tract's way), and the QEMU check (`tools/check_cpu_paths.sh`) comes on top.
+//! vectorises) is compiled by [`simd_dispatch!`](crate::simd_dispatch) for
+//! each [`Path`]: AVX-512F, AVX2 and the baseline target. The plain function
+//! runs the fastest build the CPU has ([`Path::best`]); beside it, a module
+//! of the same name hands out every build this CPU can run
+//! (`name::on(path)`), so tests compare the SIMD builds with the baseline
+//! in-process, on whatever machine runs them (tract's way), and the QEMU
+//! check (`tools/check_cpu_paths.sh`) comes on top.
 
 use std::fmt;
 
-/// One build of a [`simd_dispatch!`] loop.
+/// One build of a [`simd_dispatch!`](crate::simd_dispatch) loop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Path {
     /// Compiled with AVX-512F enabled (x86-64).
@@ -43,7 +44,7 @@ impl Path {
         }
     }
 
-    /// The path [`simd_dispatch!`] functions take on this CPU.
+    /// The path [`simd_dispatch!`](crate::simd_dispatch) functions take on this CPU.
     pub fn best() -> Path {
         if has_avx512f() {
             Path::Avx512f
@@ -172,8 +173,8 @@ macro_rules! simd_dispatch {
     };
 }
 
-/// The build [`simd_dispatch!`] functions take on this CPU: `"avx512f"`,
-/// `"avx2"` or `"baseline"` (for benchmark reports).
+/// The build [`simd_dispatch!`](crate::simd_dispatch) functions take on
+/// this CPU: `"avx512f"`, `"avx2"` or `"baseline"` (for benchmark reports).
 pub fn path_name() -> &'static str {
     Path::best().name()
 }
