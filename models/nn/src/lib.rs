@@ -14,13 +14,16 @@
 //! - [`conv`]: 2-D convolution (im2col-tiled GEMM, folded batch norm, fused
 //!   bias / residual / ReLU) and pooling on channels-last maps;
 //! - [`fastmath`]: a vectorisable `exp` (a few ulp) and lane folds;
-//! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable loops;
+//! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable
+//!   loops, each build also reachable by its [`simd::Path`] so tests compare them;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
 //! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps
-//!   (torchvision's [`csrc/ops/cpu/roi_align_kernel.cpp`](https://github.com/pytorch/vision/blob/cfa26f222842b270ffda2bc7b03305ffafd85417/torchvision/csrc/ops/cpu/roi_align_kernel.cpp));
-//! - `testing` (feature `testing`): the parity-test comparison helper with
-//!   the tolerance tiers of `docs/conventions.md`.
+//!   (torchvision's [`csrc/ops/cpu/roi_align_kernel.cpp`](https://github.com/pytorch/vision/blob/cfa26f222842b270ffda2bc7b03305ffafd85417/torchvision/csrc/ops/cpu/roi_align_kernel.cpp)).
+//!
+//! The parity-test helpers (tolerance tiers, fixtures, random weights, the
+//! bench servers' loop) live in the unpublished `tog-testkit` crate, a
+//! dev-dependency of the crates whose tests use them.
 
 #![warn(missing_docs)]
 
@@ -33,8 +36,6 @@ pub mod interpolate;
 pub mod resize;
 pub mod roi_align;
 pub mod simd;
-#[cfg(feature = "testing")]
-pub mod testing;
 
 pub use candle_core;
 pub use candle_nn;
