@@ -117,7 +117,7 @@ fn typed_errors_name_what_is_wrong() {
         ..FrameworkConfig::default()
     };
     let kb = KnowledgeBase::open(&KbSource::Dir(demo.join("kb"))).unwrap();
-    let mut session =
+    let session =
         Session::new(Framework::new(&config, kb, &tog_weights::Resolver::new(None)).unwrap());
     let input = SceneInput::new(ImageSource::Path(demo.join("scene.png")))
         .with_segments(SegmentsSource::Path(demo.join("segments")));

@@ -57,7 +57,8 @@ mod state;
 mod wire;
 
 use tog_engine::service::{
-    ErrorBody, ErrorKind, PathPolicy, Response, SegmentsSource, Session, DEFAULT_CACHED_SCENES,
+    ErrorBody, ErrorKind, PathPolicy, Response, ScenePreparer, SegmentsSource, Session,
+    DEFAULT_CACHED_SCENES,
 };
 
 /// Arguments of `tog serve`.
@@ -179,7 +180,7 @@ pub fn run(args: ServeArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
         tog_nn::simd::path_name()
     );
     let version = state::VersionInfo::new(&framework);
-    let mut session = Session::new(framework)
+    let session = Session::new(framework)
         .with_files(policy)
         .with_cached_scenes(args.cache_scenes)
         .with_default_segments(
@@ -189,6 +190,9 @@ pub fn run(args: ServeArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
                 .clone()
                 .map(SegmentsSource::Path),
         );
+    let preparer = Arc::new(
+        ScenePreparer::start(Arc::new(session)).context("starting the scene-preparing thread")?,
+    );
     let log = Arc::new(Log::default());
     match addrs {
         Some(addrs) => {
@@ -199,22 +203,21 @@ pub fn run(args: ServeArgs, global: &GlobalArgs) -> anyhow::Result<ExitCode> {
                 limit: args.max_request_bytes,
                 read_timeout: Duration::from_secs(args.read_timeout_secs),
             };
-            http::serve(listener, &mut session, version, opts, &stop, &log)?
+            http::serve(listener, preparer, version, opts, &stop, &log)?
         }
-        None => lines::serve(&mut session, args.max_request_bytes, &stop, &log)?,
+        None => lines::serve(&preparer, args.max_request_bytes, &stop, &log)?,
     }
     eprintln!("tog serve: stopped");
     Ok(ExitCode::SUCCESS)
 }
 
-/// The session's response to `body` as JSON, and its error kind; the
-/// response's remarks go to the log.
-fn respond(session: &mut Session, body: &[u8]) -> (Value, Option<ErrorKind>) {
-    let r = session.respond(body);
+/// The session's response to `body`; its remarks go to the log.
+fn respond(preparer: &ScenePreparer, body: &[u8]) -> Response {
+    let r = preparer.respond(body);
     for w in r.warnings() {
         eprintln!("tog serve: warning: {w}");
     }
-    (r.to_json(), r.error_kind())
+    r
 }
 
 /// The error response `{"id", "error": {kind, message}}`.

@@ -41,6 +41,11 @@ impl<T> SceneCache<T> {
         }
     }
 
+    /// Removes the value under `id`, if any.
+    pub fn remove(&mut self, id: &str) {
+        self.entries.retain(|(k, _)| k != id);
+    }
+
     /// The most scenes kept.
     pub fn capacity(&self) -> usize {
         self.capacity

@@ -85,6 +85,29 @@ pub enum ServiceError {
         /// How many scenes the session keeps.
         capacity: usize,
     },
+    /// The background preparation of the scene `id` failed (`source` is why).
+    #[error("the scene {id:?} could not be prepared")]
+    ScenePreparation {
+        /// The scene id.
+        id: String,
+        /// The preparation's error.
+        #[source]
+        source: std::sync::Arc<ServiceError>,
+    },
+    /// Too many scenes are waiting to be prepared.
+    #[error("{pending} scenes are already waiting to be prepared; submit this one when one of them is ready (GET /scene/ID says)")]
+    Busy {
+        /// How many are waiting.
+        pending: usize,
+    },
+    /// A stage panicked (a bug): the server goes on.
+    #[error(
+        "internal error: a stage panicked while {step} (a bug: please report it with the request)"
+    )]
+    Panicked {
+        /// What was being done.
+        step: String,
+    },
     /// A stage failed; `step` says on what (the scene, or which question).
     #[error("{step}")]
     Stage {

@@ -28,14 +28,17 @@
 //! # Ok(()) }
 //! ```
 
+mod ahead;
 mod answer;
 mod cache;
 mod error;
 mod files;
 mod input;
+mod scenes;
 mod session;
 mod wire;
 
+pub use ahead::ScenePreparer;
 pub use answer::{pose_of, Answer};
 pub use cache::SceneCache;
 pub use error::{Field, ServiceError};
@@ -45,5 +48,6 @@ pub use input::{
     ImageSource, LoadedScene, SceneInput, SegmentsSource, DEFAULT_DEPTH_SCALE,
     DEFAULT_DEPTH_WINDOW,
 };
+pub use scenes::SceneState;
 pub use session::{check_question, PreparedScene, Question, Session, DEFAULT_CACHED_SCENES};
-pub use wire::{ErrorBody, ErrorKind, Request, Response};
+pub use wire::{ErrorBody, ErrorKind, Op, Request, Response};

@@ -3,13 +3,14 @@
 //! few prepared scenes by id.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use super::answer::{pose_of, Answer};
-use super::cache::SceneCache;
 use super::error::ServiceError;
 use super::files::PathPolicy;
 use super::input::{Depth, LoadedScene, SceneInput, SegmentsSource};
+use super::scenes::{SceneBoard, SceneState};
 use crate::framework::Framework;
 use crate::kb::KnowledgeBase;
 use crate::pipeline::Scene;
@@ -89,7 +90,9 @@ pub struct Session {
     framework: Framework,
     files: PathPolicy,
     default_segments: Option<SegmentsSource>,
-    scenes: SceneCache<PreparedScene>,
+    scenes: SceneBoard,
+    /// Scenes submitted without an id so far.
+    unnamed: AtomicU64,
 }
 
 impl Session {
@@ -100,7 +103,8 @@ impl Session {
             framework,
             files: PathPolicy::default(),
             default_segments: None,
-            scenes: SceneCache::new(DEFAULT_CACHED_SCENES),
+            scenes: SceneBoard::new(DEFAULT_CACHED_SCENES),
+            unnamed: AtomicU64::new(0),
         }
     }
 
@@ -118,7 +122,7 @@ impl Session {
 
     /// Keeps the last `n` prepared scenes by id (0: none).
     pub fn with_cached_scenes(mut self, n: usize) -> Self {
-        self.scenes = SceneCache::new(n);
+        self.scenes = SceneBoard::new(n);
         self
     }
 
@@ -189,22 +193,43 @@ impl Session {
     }
 
     /// Keeps `scene` under `id` (the least recently used beyond the capacity is evicted).
-    pub fn keep_scene(&mut self, id: String, scene: Arc<PreparedScene>) {
-        self.scenes.insert(id, scene);
+    pub fn keep_scene(&self, id: String, scene: Arc<PreparedScene>) {
+        self.scenes.keep(id, scene);
     }
 
-    /// The scene kept under `id`.
-    pub fn scene(&mut self, id: &str) -> Result<Arc<PreparedScene>, ServiceError> {
-        self.scenes
-            .get(id)
-            .ok_or_else(|| ServiceError::UnknownScene {
-                id: id.to_string(),
-                capacity: self.scenes.capacity(),
-            })
+    /// The scene kept under `id`; one still queued or being prepared in the
+    /// background ([`super::ScenePreparer`]) is waited for.
+    pub fn scene(&self, id: &str) -> Result<Arc<PreparedScene>, ServiceError> {
+        self.scenes.get(id)
     }
 
-    /// How many scenes are kept.
+    /// Where the scene `id` stands (`None`: never submitted, or evicted),
+    /// with the error of a failed preparation.
+    pub fn scene_state(&self, id: &str) -> Option<(SceneState, Option<Arc<ServiceError>>)> {
+        self.scenes.state(id)
+    }
+
+    /// How many prepared scenes are kept.
     pub fn cached_scenes(&self) -> usize {
-        self.scenes.len()
+        self.scenes.ready_len()
+    }
+
+    /// How many scenes are queued or being prepared in the background.
+    pub fn pending_scenes(&self) -> usize {
+        self.scenes.pending_len()
+    }
+
+    /// The most prepared scenes kept.
+    pub fn scene_capacity(&self) -> usize {
+        self.scenes.capacity()
+    }
+
+    /// An id for a scene submitted without one: `scene-1`, `scene-2`, …
+    pub(super) fn new_scene_id(&self) -> String {
+        format!("scene-{}", self.unnamed.fetch_add(1, Ordering::SeqCst) + 1)
+    }
+
+    pub(super) fn board(&self) -> &SceneBoard {
+        &self.scenes
     }
 }

@@ -15,14 +15,32 @@ use super::files::Want;
 use super::input::{
     DepthSource, ImageSource, SceneInput, SegmentsSource, DEFAULT_DEPTH_SCALE, DEFAULT_DEPTH_WINDOW,
 };
+use super::scenes::SceneState;
 use super::session::{PreparedScene, Question, Session};
 use crate::pose::Intrinsics;
 
+/// What a request asks for.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Op {
+    /// Answer the questions (on the request's image, or a kept scene).
+    #[default]
+    Predict,
+    /// Prepare the request's image and keep it under `scene_id` (with a
+    /// [`super::ScenePreparer`]: in the background, answered at once).
+    Scene,
+    /// Where the scene `scene_id` stands.
+    SceneState,
+}
+
 /// One request: a scene (an image, or the id of a kept scene) and the
 /// questions on it.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Request {
+    /// What the request asks for (default `predict`).
+    #[serde(default)]
+    pub op: Op,
     /// Echoed in the response, to pair answers with requests.
     #[serde(default)]
     pub id: Value,
@@ -112,6 +130,9 @@ impl ServiceError {
             } => ErrorKind::BadImage,
             ServiceError::BadInput { .. } => ErrorKind::BadRequest,
             ServiceError::Stage { .. } => ErrorKind::Failed,
+            ServiceError::ScenePreparation { source, .. } => source.kind(),
+            ServiceError::Busy { .. } => ErrorKind::Busy,
+            ServiceError::Panicked { .. } => ErrorKind::Failed,
         }
     }
 }
@@ -145,6 +166,18 @@ impl From<&ServiceError> for ErrorBody {
 #[derive(Debug, Clone, Serialize)]
 #[serde(untagged)]
 pub enum Response {
+    /// A scene submitted, or asked about.
+    Scene {
+        /// The request's `id`.
+        id: Value,
+        /// The scene's id (the request's, or one the server chose).
+        scene_id: String,
+        /// Where it stands.
+        state: SceneState,
+        /// Why its preparation failed.
+        #[serde(skip_serializing_if = "Option::is_none")]
+        error: Option<ErrorBody>,
+    },
     /// One answer per question, in order.
     Answers {
         /// The request's `id`.
@@ -175,8 +208,21 @@ impl Response {
     /// The error's kind, if it is one.
     pub fn error_kind(&self) -> Option<ErrorKind> {
         match self {
-            Response::Answers { .. } => None,
             Response::Error { error, .. } => Some(error.kind),
+            _ => None,
+        }
+    }
+
+    /// The HTTP status of the response: the error's, 202 for a scene still
+    /// queued or being prepared, else 200.
+    pub fn http_status(&self) -> u16 {
+        match self {
+            Response::Error { error, .. } => error.kind.http_status(),
+            Response::Scene {
+                state: SceneState::Queued | SceneState::Preparing,
+                ..
+            } => 202,
+            _ => 200,
         }
     }
 
@@ -184,7 +230,7 @@ impl Response {
     pub fn warnings(&self) -> &[String] {
         match self {
             Response::Answers { warnings, .. } => warnings,
-            Response::Error { .. } => &[],
+            _ => &[],
         }
     }
 
@@ -203,57 +249,130 @@ fn bad(field: Field, m: impl Into<String>) -> ServiceError {
     ServiceError::bad(field, m)
 }
 
-impl Session {
-    /// The response to the request `body` (JSON bytes). A panic in a stage (a
-    /// bug) becomes a `failed` response, so a server goes on.
-    pub fn respond(&mut self, body: &[u8]) -> Response {
-        let caught =
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.respond_inner(body)));
-        caught.unwrap_or_else(|_| {
+impl Request {
+    /// Parses a request from JSON bytes; the error is the response to send.
+    pub fn parse(body: &[u8]) -> Result<Request, Response> {
+        serde_json::from_slice(body).map_err(|e| {
+            let id = serde_json::from_slice::<Value>(body)
+                .ok()
+                .and_then(|v| v.get("id").cloned())
+                .unwrap_or(Value::Null);
             Response::error(
-                Value::Null,
+                id,
                 ErrorBody::new(
-                    ErrorKind::Failed,
-                    "internal error: a stage panicked on this request (a bug: please report it with the request)",
+                    ErrorKind::BadRequest,
+                    format!("not a request ({e}); expected JSON with `image`, `image_base64` or `scene_id` and `queries: [{{object, task}}]`"),
                 ),
             )
         })
     }
 
-    fn respond_inner(&mut self, body: &[u8]) -> Response {
-        let req: Request = match serde_json::from_slice(body) {
-            Ok(r) => r,
-            Err(e) => {
-                let id = serde_json::from_slice::<Value>(body)
-                    .ok()
-                    .and_then(|v| v.get("id").cloned())
-                    .unwrap_or(Value::Null);
-                return Response::error(
-                    id,
-                    ErrorBody::new(
-                        ErrorKind::BadRequest,
-                        format!("not a request ({e}); expected JSON with `image`, `image_base64` or `scene_id` and `queries: [{{object, task}}]`"),
-                    ),
-                );
-            }
-        };
-        self.handle(req)
-    }
-
-    /// The response to `req`.
-    pub fn handle(&mut self, req: Request) -> Response {
-        match self.answer(&req) {
-            Ok((results, warnings)) => Response::Answers {
-                id: req.id,
-                scene_id: req.scene_id,
-                results,
-                warnings,
-            },
-            Err(e) => Response::error(req.id, ErrorBody::from(&e)),
+    /// `{"op": "scene_state", "scene_id": id}`.
+    pub fn scene_state(id: impl Into<String>) -> Request {
+        Request {
+            op: Op::SceneState,
+            scene_id: Some(id.into()),
+            ..Request::default()
         }
     }
+}
 
-    fn answer(&mut self, req: &Request) -> Result<(Vec<Answer>, Vec<String>), ServiceError> {
+/// `f()`, with a panic (a bug in a stage) answered as a `failed` response,
+/// so a server goes on.
+pub(super) fn guarded(f: impl FnOnce() -> Response) -> Response {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|_| {
+        Response::error(
+            Value::Null,
+            ErrorBody::new(
+                ErrorKind::Failed,
+                "internal error: a stage panicked on this request (a bug: please report it with the request)",
+            ),
+        )
+    })
+}
+
+impl Session {
+    /// The response to the request `body` (JSON bytes). A panic in a stage (a
+    /// bug) becomes a `failed` response, so a server goes on.
+    pub fn respond(&self, body: &[u8]) -> Response {
+        guarded(|| match Request::parse(body) {
+            Ok(req) => self.handle(req),
+            Err(r) => r,
+        })
+    }
+
+    /// The response to `req`. `op: "scene"` prepares the scene here and now
+    /// (a [`super::ScenePreparer`] does it in the background instead).
+    pub fn handle(&self, req: Request) -> Response {
+        let result = match req.op {
+            Op::Predict => self
+                .answer(&req)
+                .map(|(results, warnings)| Response::Answers {
+                    id: req.id.clone(),
+                    scene_id: req.scene_id.clone(),
+                    results,
+                    warnings,
+                }),
+            Op::Scene => self.scene_request(&req).and_then(|(id, input)| {
+                let scene = self.prepare(input)?;
+                self.keep_scene(id.clone(), Arc::new(scene));
+                Ok(Response::Scene {
+                    id: req.id.clone(),
+                    scene_id: id,
+                    state: SceneState::Ready,
+                    error: None,
+                })
+            }),
+            Op::SceneState => self.state_response(&req),
+        };
+        result.unwrap_or_else(|e| Response::error(req.id, ErrorBody::from(&e)))
+    }
+
+    /// `op: "scene_state"`: where the request's `scene_id` stands.
+    fn state_response(&self, req: &Request) -> Result<Response, ServiceError> {
+        let Some(id) = &req.scene_id else {
+            return Err(bad(
+                Field::Request,
+                "scene_state needs the `scene_id` to report on",
+            ));
+        };
+        let (state, error) = self
+            .scene_state(id)
+            .ok_or_else(|| ServiceError::UnknownScene {
+                id: id.clone(),
+                capacity: self.scene_capacity(),
+            })?;
+        Ok(Response::Scene {
+            id: req.id.clone(),
+            scene_id: id.clone(),
+            state,
+            error: error.map(|e| ErrorBody::from(&*e)),
+        })
+    }
+
+    /// `op: "scene"`: the scene's id (the request's, or a new `scene-N`)
+    /// and input, checked (paths included) before anything is read.
+    pub(super) fn scene_request(
+        &self,
+        req: &Request,
+    ) -> Result<(String, SceneInput), ServiceError> {
+        if !req.queries.is_empty() {
+            return Err(bad(
+                Field::Request,
+                "a scene request carries no questions: send them afterwards with `scene_id` (POST /predict, or op \"predict\")",
+            ));
+        }
+        let Some(input) = self.scene_input(req)? else {
+            return Err(bad(
+                Field::Request,
+                "a scene request needs the frame: `image` (a path) or `image_base64` (PNG/JPEG bytes)",
+            ));
+        };
+        let id = req.scene_id.clone().unwrap_or_else(|| self.new_scene_id());
+        Ok((id, input))
+    }
+
+    fn answer(&self, req: &Request) -> Result<(Vec<Answer>, Vec<String>), ServiceError> {
         for q in &req.queries {
             self.check(q)?;
         }
@@ -271,10 +390,9 @@ impl Session {
         Ok((answers, warnings))
     }
 
-    /// The request's scene: prepared from its image (and kept under its
-    /// `scene_id`), or the scene kept under its `scene_id`.
-    fn request_scene(&mut self, req: &Request) -> Result<Arc<PreparedScene>, ServiceError> {
-        // Every path is checked before any file is opened.
+    /// The request's scene input, its paths checked before any file is
+    /// opened; `None` when it names no image.
+    fn scene_input(&self, req: &Request) -> Result<Option<SceneInput>, ServiceError> {
         for (field, path) in [(Field::Image, &req.image), (Field::Depth, &req.depth)] {
             if let Some(p) = path {
                 self.files()
@@ -287,21 +405,14 @@ impl Session {
                 .check(Field::Segments.name(), p, Want::FileOrFolder)
                 .map_err(|m| bad(Field::Segments, m))?;
         }
-        let image = image_source("image", &req.image, &req.image_base64)?;
-        let Some(image) = image else {
+        let Some(image) = image_source("image", &req.image, &req.image_base64)? else {
             if req.depth.is_some() || req.depth_base64.is_some() || req.segments.is_some() {
                 return Err(bad(
                     Field::Request,
                     "depth and segments come with the scene's image: send them with `image` or `image_base64`",
                 ));
             }
-            let Some(id) = &req.scene_id else {
-                return Err(bad(
-                    Field::Request,
-                    "no scene: give `image` (a path), `image_base64` (PNG/JPEG bytes) or the `scene_id` of a cached scene",
-                ));
-            };
-            return self.scene(id);
+            return Ok(None);
         };
         let mut input = SceneInput::new(image);
         input.segments = req.segments.clone().map(SegmentsSource::Path);
@@ -320,6 +431,22 @@ impl Session {
                 window: req.depth_window.unwrap_or(DEFAULT_DEPTH_WINDOW),
             });
         }
+        Ok(Some(input))
+    }
+
+    /// The request's scene: prepared from its image (and kept under its
+    /// `scene_id`), or the scene kept under its `scene_id` (waited for while
+    /// it is prepared in the background).
+    fn request_scene(&self, req: &Request) -> Result<Arc<PreparedScene>, ServiceError> {
+        let Some(input) = self.scene_input(req)? else {
+            let Some(id) = &req.scene_id else {
+                return Err(bad(
+                    Field::Request,
+                    "no scene: give `image` (a path), `image_base64` (PNG/JPEG bytes) or the `scene_id` of a cached scene",
+                ));
+            };
+            return self.scene(id);
+        };
         let scene = Arc::new(self.prepare(input)?);
         if let Some(id) = &req.scene_id {
             self.keep_scene(id.clone(), scene.clone());

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context};
 use serde_json::Value;
 
-use tog_engine::service::{ErrorKind, Session};
+use tog_engine::service::{ErrorKind, Op, Request, ScenePreparer};
 
 use super::state::{State, VersionInfo};
 use super::wire::{self, ReadError};
@@ -54,6 +54,7 @@ struct Shared {
     log: Arc<Log>,
     state: State,
     version: VersionInfo,
+    preparer: Arc<ScenePreparer>,
     /// Open connections.
     active: AtomicUsize,
 }
@@ -95,19 +96,31 @@ fn shutting_down() -> Answer {
 }
 
 /// The paths the server has, and the method each takes.
-const ROUTES: [(&str, &str); 3] = [
+const ROUTES: [(&str, &str); 4] = [
     ("/predict", "POST"),
+    ("/scene", "POST"),
     ("/health", "GET"),
     ("/version", "GET"),
 ];
 
+/// The prefix of `GET /scene/ID`.
+const SCENE_STATE: &str = "/scene/";
+
 /// The answer to `req` (a prediction runs through `jobs`).
 fn route(sh: &Shared, req: wire::HttpRequest, jobs: &mpsc::Sender<Job>) -> Answer {
     let what = format!("{} {}", req.method, req.path);
-    let Some(&(path, allow)) = ROUTES.iter().find(|(p, _)| *p == req.path) else {
+    let route = ROUTES
+        .iter()
+        .find(|(p, _)| *p == req.path)
+        .copied()
+        .or_else(|| {
+            (req.path.len() > SCENE_STATE.len() && req.path.starts_with(SCENE_STATE))
+                .then_some((SCENE_STATE, "GET"))
+        });
+    let Some((path, allow)) = route else {
         return error_answer(
             ErrorKind::NotFound,
-            format!("no {what}: the server has POST /predict, GET /health and GET /version"),
+            format!("no {what}: the server has POST /predict, POST /scene, GET /scene/ID, GET /health and GET /version"),
         );
     };
     if req.method != allow {
@@ -120,8 +133,31 @@ fn route(sh: &Shared, req: wire::HttpRequest, jobs: &mpsc::Sender<Job>) -> Answe
         return shutting_down();
     }
     match path {
-        "/health" => ok(sh.state.health()),
+        "/health" => ok(sh.state.health(&sh.preparer)),
         "/version" => ok(sh.version.get()),
+        // Scenes are queued for the preparing thread and answered here, at once.
+        "/scene" | SCENE_STATE => {
+            let started = sh.log.start(&what);
+            let r = if path == SCENE_STATE {
+                sh.preparer
+                    .handle(Request::scene_state(&req.path[SCENE_STATE.len()..]))
+            } else {
+                match Request::parse(&req.body) {
+                    Ok(mut r) => {
+                        r.op = Op::Scene;
+                        sh.preparer.handle(r)
+                    }
+                    Err(r) => r,
+                }
+            };
+            sh.log.done(started, r.error_kind());
+            Answer {
+                status: r.http_status(),
+                body: r.to_json(),
+                kind: r.error_kind(),
+                allow: None,
+            }
+        }
         _ => {
             let (tx, rx) = mpsc::channel();
             sh.state.queued.fetch_add(1, Ordering::SeqCst);
@@ -264,7 +300,7 @@ fn wake_address(addr: SocketAddr) -> SocketAddr {
 /// Serves HTTP on `listener` until a stop signal.
 pub fn serve(
     listener: TcpListener,
-    session: &mut Session,
+    preparer: Arc<ScenePreparer>,
     version: VersionInfo,
     opts: Options,
     stop: &Arc<AtomicBool>,
@@ -277,6 +313,7 @@ pub fn serve(
         log: log.clone(),
         state: State::default(),
         version,
+        preparer: preparer.clone(),
         active: AtomicUsize::new(0),
     });
     let (tx, rx) = mpsc::channel::<Job>();
@@ -305,16 +342,11 @@ pub fn serve(
         sh.state.queued.fetch_sub(1, Ordering::SeqCst);
         sh.state.busy.store(true, Ordering::SeqCst);
         let started = log.start(&job.what);
-        let (v, kind) = respond(session, &job.body);
-        log.done(started, kind);
-        sh.state
-            .cached_scenes
-            .store(session.cached_scenes(), Ordering::SeqCst);
+        let r = respond(&preparer, &job.body);
+        log.done(started, r.error_kind());
         sh.state.busy.store(false, Ordering::SeqCst);
         // A client that went away: its connection thread is gone, nothing to do.
-        let _ = job
-            .reply
-            .send((kind.map_or(200, ErrorKind::http_status), v));
+        let _ = job.reply.send((r.http_status(), r.to_json()));
     };
     // Stopping: the queued requests are answered 503, new ones too.
     let mut refused = 0;

@@ -5,7 +5,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::Duration;
 
-use tog_engine::service::{ErrorKind, Session};
+use tog_engine::service::{ErrorKind, ScenePreparer};
 
 use super::{error_json, respond, stopping, write_line, Log};
 
@@ -71,7 +71,7 @@ fn read_lines(mut input: impl BufRead, limit: usize, tx: mpsc::Sender<Line>) {
 
 /// Serves stdin until EOF or a stop signal.
 pub fn serve(
-    session: &mut Session,
+    preparer: &ScenePreparer,
     limit: usize,
     stop: &AtomicBool,
     log: &Log,
@@ -113,9 +113,9 @@ pub fn serve(
             Line::Text(t) if t.iter().all(u8::is_ascii_whitespace) => continue,
             Line::Text(t) => {
                 let started = log.start("stdin");
-                let (v, kind) = respond(session, &t);
-                log.done(started, kind);
-                v
+                let r = respond(preparer, &t);
+                log.done(started, r.error_kind());
+                r.to_json()
             }
             Line::TooLong(n) => {
                 let started = log.start("stdin");

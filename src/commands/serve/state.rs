@@ -8,12 +8,11 @@ use std::sync::Mutex;
 
 use serde_json::{json, Value};
 use tog_engine::framework::Framework;
+use tog_engine::service::ScenePreparer;
 
 /// The prediction worker's state, as `/health` reports it.
 #[derive(Debug, Default)]
 pub struct State {
-    /// Scenes in the cache after the last request.
-    pub cached_scenes: AtomicUsize,
     /// Whether a prediction is running.
     pub busy: AtomicBool,
     /// Predictions waiting for the worker.
@@ -22,12 +21,14 @@ pub struct State {
 
 impl State {
     /// The `GET /health` body.
-    pub fn health(&self) -> Value {
+    pub fn health(&self, preparer: &ScenePreparer) -> Value {
         json!({
             "status": "ok",
-            "cached_scenes": self.cached_scenes.load(Ordering::SeqCst),
+            "cached_scenes": preparer.session().cached_scenes(),
             "busy": self.busy.load(Ordering::SeqCst),
             "queued": self.queued.load(Ordering::SeqCst),
+            "preparing": preparer.preparing(),
+            "scenes_waiting": preparer.session().pending_scenes(),
         })
     }
 }
