@@ -3,13 +3,17 @@
 //! Transports: JSON Lines on stdin/stdout (default: one request per line,
 //! one response per line, in order; EOF ends the server), or HTTP/1.1 with
 //! `--listen HOST:PORT` (`POST /predict` with the request as the body,
-//! `GET /health`, `GET /version`; a wrong method on one of these paths is
+//! `POST /scene` and `GET /scene/ID` for frames sent ahead of their
+//! questions, `GET /health`, `GET /version`; a wrong method on one of these paths is
 //! `405` with an `Allow` header, any other path `404`). The host may be a
 //! name (`localhost:8080`); every address it resolves to must be loopback
 //! unless `--allow-remote` is given — the server has no authentication —
 //! and `--allow-remote` requires `--data-root` and prints a warning.
 //!
-//! Predictions are answered one at a time in arrival order by one worker.
+//! Predictions are answered one at a time in arrival order by one worker;
+//! scenes sent ahead (`POST /scene`, JSON Lines `"op": "scene"`) are
+//! prepared one at a time, in order, by tog-engine's `ScenePreparer`
+//! thread, and a question on one waits until it is ready.
 //! Each HTTP connection has its own thread, which must receive the whole
 //! request within `--read-timeout-secs` (10 s by default; then `408` and
 //! the connection is closed), answers `/health` and `/version` at once even
