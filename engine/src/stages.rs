@@ -5,9 +5,10 @@
 //! 256² crops, per-segment recognition features and scene-wide grasp
 //! candidates — is computed once per scene (see [`crate::pipeline::Scene`])
 //! and reused by every (object, task) query on it.
-
-use std::any::Any;
-use std::sync::Arc;
+//!
+//! Every stage method returns its value with its diagnostics
+//! ([`StageOutput`]): a non-fatal finding reaches the trace as part of what
+//! the stage returned, never by asking the stage afterwards.
 
 use image::RgbImage;
 use tog_kernels::BitMask;
@@ -15,14 +16,43 @@ use tog_kernels::BitMask;
 use crate::error::Result;
 use crate::kb::KbEntry;
 use crate::pipeline::crop::{CropConfig, CropGeometry};
-use crate::types::{Grasp, Segment};
+use crate::types::{Diagnostic, Grasp, Segment};
+
+/// What a stage returns: its value and the non-fatal findings that came
+/// with it (dropped detections, empty clusters, …), which the pipeline adds
+/// to the trace in the order the stages ran.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageOutput<T> {
+    /// The stage's result.
+    pub value: T,
+    /// Its findings; empty when there is nothing to report.
+    pub diagnostics: Vec<Diagnostic>,
+}
+
+impl<T> StageOutput<T> {
+    /// `value` with `diagnostics`.
+    pub fn new(value: T, diagnostics: Vec<Diagnostic>) -> Self {
+        StageOutput { value, diagnostics }
+    }
+    /// The value and the diagnostics, apart.
+    pub fn into_parts(self) -> (T, Vec<Diagnostic>) {
+        (self.value, self.diagnostics)
+    }
+}
+
+impl<T> From<T> for StageOutput<T> {
+    /// A value with nothing to report.
+    fn from(value: T) -> Self {
+        StageOutput::new(value, Vec::new())
+    }
+}
 
 /// Proposes segments of a scene (e.g. SAM's automatic mask generator, Mask R-CNN).
 pub trait Segmenter: Send + Sync {
     /// Short name recorded as [`Segment::source`] and in errors.
     fn name(&self) -> &str;
     /// Segments `image`; every mask is image-sized.
-    fn segment(&self, image: &RgbImage) -> Result<Vec<Segment>>;
+    fn segment(&self, image: &RgbImage) -> Result<StageOutput<Vec<Segment>>>;
 }
 
 /// A segment's masked crop, centre-padded to a square (`c_ĉ` in the paper).
@@ -50,31 +80,17 @@ impl SegmentCrop {
 }
 
 /// Per-scene recognition features, computed once by [`ObjectRecognizer::prepare`].
-#[derive(Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct SceneFeatures {
     /// One feature vector per (kept) segment, in segment order: CLIP image
     /// embeddings, N-net embeddings, classifier probabilities, …
     pub per_segment: Vec<Vec<f32>>,
-    /// Anything else a recogniser wants to keep per scene.
-    pub extra: Option<Arc<dyn Any + Send + Sync>>,
 }
 
 impl From<Vec<Vec<f32>>> for SceneFeatures {
-    /// Per-segment features with nothing extra.
+    /// Per-segment features.
     fn from(per_segment: Vec<Vec<f32>>) -> Self {
-        SceneFeatures {
-            per_segment,
-            extra: None,
-        }
-    }
-}
-
-impl std::fmt::Debug for SceneFeatures {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SceneFeatures")
-            .field("per_segment", &self.per_segment.len())
-            .field("extra", &self.extra.is_some())
-            .finish()
+        SceneFeatures { per_segment }
     }
 }
 
@@ -89,7 +105,7 @@ pub trait ObjectRecognizer: Send + Sync {
         image: &RgbImage,
         segments: &[Segment],
         crops: &[SegmentCrop],
-    ) -> Result<SceneFeatures>;
+    ) -> Result<StageOutput<SceneFeatures>>;
     /// Why this recogniser cannot look for `entry` at all (e.g. a closed-set
     /// classifier that does not know its class), or `None` when it can. The
     /// pipeline records the reason as a diagnostic instead of scoring.
@@ -98,7 +114,7 @@ pub trait ObjectRecognizer: Send + Sync {
     }
     /// One score per segment for the knowledge-base entry `entry` (higher =
     /// more likely; e.g. softmax probabilities, or negative distances).
-    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>>;
+    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<StageOutput<Vec<f64>>>;
 }
 
 /// The knowledge-base reference after crop/pad and alignment, in the target crop's frame.
@@ -121,6 +137,30 @@ pub struct ReferenceView<'a> {
     pub task_mask: BitMask,
     /// The rotation the alignment applied, degrees counter-clockwise.
     pub rotation_deg: f64,
+    /// What identifies `image` (and `object_mask`) among the views this
+    /// process makes, so that a stage may keep per-view work (AffCorrs: the
+    /// reference's DINO descriptors) for the next question shown the same
+    /// view; `None`: the view is not to be cached.
+    pub key: Option<ReferenceKey>,
+}
+
+/// Identifies a reference view by how the pipeline made it: the knowledge
+/// base ([`crate::kb::KnowledgeBase::id`], unique in the process; its
+/// entries never change), the entry, the crop-and-pad sizes and the
+/// alignment's rotation. Two views with equal keys have the same image and
+/// object mask (their task masks may differ: the key is for work on the
+/// image, which no task changes). A key, not a hash of the pixels, so a
+/// stage never hashes an image to find work it did before.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct ReferenceKey {
+    /// The knowledge base's id.
+    pub kb: u64,
+    /// The entry's key.
+    pub object: String,
+    /// The crop-and-pad sizes the view was cut with.
+    pub crop: CropConfig,
+    /// The alignment's rotation, as the bits of its `f64` degrees.
+    pub rotation_bits: u64,
 }
 
 /// Which segment of which prepared scene an affordance stage is asked about:
@@ -150,7 +190,11 @@ pub trait AffordanceRecognizer: Send + Sync {
         None
     }
     /// The task region in the target crop's frame (same size as `target.mask`).
-    fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask>;
+    fn recognise(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+    ) -> Result<StageOutput<BitMask>>;
     /// [`Self::recognise`] on the kept segment `key` of a prepared scene,
     /// which the pipeline calls: a stage may reuse work on the same target
     /// across questions. The result must equal [`Self::recognise`]'s.
@@ -159,7 +203,7 @@ pub trait AffordanceRecognizer: Send + Sync {
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
         _key: TargetKey,
-    ) -> Result<BitMask> {
+    ) -> Result<StageOutput<BitMask>> {
         self.recognise(reference, target)
     }
 }
@@ -179,18 +223,15 @@ pub trait GraspProposer: Send + Sync {
     fn name(&self) -> &str;
     /// Whether candidates depend on the target segment.
     fn scope(&self) -> ProposalScope;
-    /// Candidates for `image`. `segments` are the kept segments; `target`
-    /// indexes the chosen one when [`GraspProposer::scope`] is `Segment`
-    /// (`None` for scene-wide proposers).
+    /// Candidates for `image` with the proposer's findings (e.g. detections
+    /// dropped as broken), which the pipeline keeps with the candidates in
+    /// the scene and adds to every trace that uses them. `segments` are the
+    /// kept segments; `target` indexes the chosen one when
+    /// [`GraspProposer::scope`] is `Segment` (`None` for scene-wide proposers).
     fn propose(
         &self,
         image: &RgbImage,
         segments: &[Segment],
         target: Option<usize>,
-    ) -> Result<Vec<Grasp>>;
-    /// Non-fatal findings of the last [`GraspProposer::propose`] on `image`
-    /// (e.g. detections dropped as broken); the pipeline adds them to the trace.
-    fn diagnostics(&self, _image: &RgbImage) -> Vec<crate::types::Diagnostic> {
-        Vec::new()
-    }
+    ) -> Result<StageOutput<Vec<Grasp>>>;
 }

@@ -133,7 +133,7 @@ fn box_entry(img: &RgbImage, obj: &BitMask) -> KbEntry {
 #[test]
 fn cached_reference_features_are_reused() {
     use tog_engine::pipeline::crop::CropConfig;
-    use tog_engine::stages::{ReferenceView, SegmentCrop};
+    use tog_engine::stages::{ReferenceKey, ReferenceView, SegmentCrop};
     let a = affcorrs();
     let obj = rect(40, 40, 200, 140);
     let mut img = RgbImage::from_pixel(W as u32, H as u32, Rgb([20, 20, 20]));
@@ -150,27 +150,46 @@ fn cached_reference_features_are_reused() {
         object_mask: crop.mask.clone(),
         task_mask: half,
         rotation_deg: 0.0,
+        key: Some(ReferenceKey {
+            kb: 1,
+            object: entry.key.clone(),
+            crop: CropConfig::default(),
+            rotation_bits: 0.0f64.to_bits(),
+        }),
     };
-    let (m1, _) = a.transfer(&view, &crop).unwrap();
+    let m1 = a.transfer(&view, &crop).unwrap().value;
     assert_eq!(a.cached_references(), 1);
-    let (m2, _) = a.transfer(&view, &crop).unwrap();
+    let m2 = a.transfer(&view, &crop).unwrap().value;
     assert_eq!(a.cached_references(), 1);
     assert_eq!(m1, m2);
     assert_eq!(m1.dims(), crop.mask.dims());
+    // A view without a key is computed afresh, not cached (and not hashed).
+    let unkeyed = ReferenceView {
+        key: None,
+        ..view.clone()
+    };
+    assert_eq!(a.transfer(&unkeyed, &crop).unwrap().value, m1);
+    assert_eq!(a.cached_references(), 1);
     // An empty part: a defined (empty) region with a diagnostic, no panic.
     let empty = ReferenceView {
         task_mask: BitMask::new(crop.mask.dims().0, crop.mask.dims().1),
         ..view
     };
-    let (m3, diags) = a.transfer(&empty, &crop).unwrap();
-    assert!(m3.is_empty());
-    assert!(diags.iter().any(|d| d.contains("empty")), "{diags:?}");
+    let out = a.transfer(&empty, &crop).unwrap();
+    assert!(out.value.is_empty());
+    assert!(
+        out.diagnostics
+            .iter()
+            .any(|d| d.message.starts_with("affcorrs: ") && d.message.contains("empty")),
+        "{:?}",
+        out.diagnostics
+    );
 }
 
 #[test]
 fn a_further_question_on_a_segment_reuses_its_features_and_answers_the_same() {
     use tog_engine::pipeline::crop::CropConfig;
-    use tog_engine::stages::{ReferenceView, SegmentCrop, TargetKey};
+    use tog_engine::stages::{ReferenceKey, ReferenceView, SegmentCrop, TargetKey};
     // Caches of one entry each: the bounds are what they say.
     let a = affcorrs().with_cache_sizes(1, 1);
     let obj = rect(40, 40, 200, 140);
@@ -188,6 +207,12 @@ fn a_further_question_on_a_segment_reuses_its_features_and_answers_the_same() {
         object_mask: crop.mask.clone(),
         task_mask: task,
         rotation_deg: 0.0,
+        key: Some(ReferenceKey {
+            kb: 1,
+            object: entry.key.clone(),
+            crop: CropConfig::default(),
+            rotation_bits: 0.0f64.to_bits(),
+        }),
     };
     let left = view(g.crop_mask(&rect(40, 40, 120, 140)).unwrap());
     let right = view(g.crop_mask(&rect(120, 40, 200, 140)).unwrap());

@@ -184,7 +184,10 @@ fn missing_clip_weights_name_the_file_and_the_pull_command() {
         weights_dir: Some(empty.path().to_path_buf()),
         hub_cache: None,
     };
-    let msg = ClipRecognizer::load(&resolver).unwrap_err().to_string();
+    let msg = ClipRecognizer::load(&resolver)
+        .unwrap_err()
+        .report()
+        .to_string();
     assert!(
         msg.contains("model.safetensors") && msg.contains("tog weights pull clip-vit-b32"),
         "{msg}"

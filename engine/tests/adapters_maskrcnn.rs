@@ -15,7 +15,7 @@ use image::{Rgb, RgbImage};
 use tog_engine::adapters::maskrcnn::read_maskrcnn_classes;
 use tog_engine::adapters::{MaskRcnnAffordance, MaskRcnnModel, MaskRcnnSegmenter};
 use tog_engine::kb::{KbEntry, KbSource, KnowledgeBase};
-use tog_engine::pipeline::testing::MeanColourRecognizer;
+use tog_engine::pipeline::baseline::MeanColourRecognizer;
 use tog_engine::pipeline::Pipeline;
 use tog_engine::proposer::AntipodalProposer;
 use tog_engine::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop, Segmenter};
@@ -109,6 +109,7 @@ fn a_broken_checkpoint_names_the_missing_and_misshaped_tensors() {
     candle_core::safetensors::save(&t, &p).unwrap();
     let err = MaskRcnnModel::load(&[p], Some(config()), None)
         .unwrap_err()
+        .report()
         .to_string();
     assert!(
         err.contains("roi_heads.box_head.fc7.weight") && err.contains("rpn.head.cls_logits.bias"),
@@ -117,6 +118,7 @@ fn a_broken_checkpoint_names_the_missing_and_misshaped_tensors() {
     // A checkpoint of another network is named as such.
     let err = MaskRcnnModel::load(&[fixture("../resnet/basic.safetensors")], None, None)
         .unwrap_err()
+        .report()
         .to_string();
     assert!(
         err.contains("not a torchvision Mask R-CNN checkpoint"),
@@ -127,7 +129,11 @@ fn a_broken_checkpoint_names_the_missing_and_misshaped_tensors() {
 #[test]
 fn an_image_under_32_pixels_is_a_clear_error() {
     let m = model(&["handle", "blade", "head"]);
-    let err = m.detect(&RgbImage::new(20, 64)).unwrap_err().to_string();
+    let err = m
+        .detect(&RgbImage::new(20, 64))
+        .unwrap_err()
+        .report()
+        .to_string();
     assert!(
         err.contains("20x64") && err.contains("at least 32"),
         "{err}"
@@ -178,18 +184,24 @@ fn the_rule_selects_the_affordance_class_inside_or_outside_the_object() {
         object_mask: e.object_mask.clone(),
         task_mask: e.object_mask.clone(),
         rotation_deg: 0.0,
+        key: None,
     };
-    let inside = stage.recognise(&view(false), &target).unwrap();
+    let inside = stage.recognise(&view(false), &target).unwrap().value;
     assert_eq!(inside, target.mask.and(&blade).unwrap());
-    let outside = stage.recognise(&view(true), &target).unwrap();
+    let outside = stage.recognise(&view(true), &target).unwrap().value;
     assert_eq!(outside, target.mask.and_not(&blade).unwrap());
     assert!(!inside.is_empty() && !outside.is_empty());
     // Fewer detections at a higher score bar, none above 1.
     stage.min_score = 1.01;
-    assert!(stage.recognise(&view(false), &target).unwrap().is_empty());
+    assert!(stage
+        .recognise(&view(false), &target)
+        .unwrap()
+        .value
+        .is_empty());
     let err = stage
         .affordance_mask(&img, "spout")
         .unwrap_err()
+        .report()
         .to_string();
     assert!(
         err.contains("\"spout\"") && err.contains("handle, blade, head"),
@@ -202,14 +214,14 @@ fn segments_are_the_confident_detections_and_none_is_a_diagnostic() {
     let m = model(&["handle", "blade", "head"]);
     let img = image(1);
     let mut seg = MaskRcnnSegmenter::new(m.clone());
-    let segments = seg.segment(&img).unwrap();
+    let segments = seg.segment(&img).unwrap().value;
     assert!(!segments.is_empty());
     assert!(segments
         .iter()
         .all(|s| s.score >= 0.5 && !s.mask.is_empty() && s.source == "maskrcnn"));
     assert!(segments.windows(2).all(|p| p[0].score >= p[1].score));
     seg.min_score = 1.01;
-    assert!(seg.segment(&img).unwrap().is_empty());
+    assert!(seg.segment(&img).unwrap().value.is_empty());
     let (w, h) = (img.width() as usize, img.height() as usize);
     let kb = KnowledgeBase::from_entries(
         vec![entry(w, h)],

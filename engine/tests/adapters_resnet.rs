@@ -127,7 +127,7 @@ fn engine_crops_and_reference_inputs_equal_os_togs_bytes() {
 fn nnet_embeddings_distances_and_choice_match_os_tog() {
     let rec = os_tog_nnet();
     let (image, segments, crops) = scene();
-    let features = rec.prepare(&image, &segments, &crops).unwrap();
+    let features = rec.prepare(&image, &segments, &crops).unwrap().value;
     let want = expected();
     let scene_emb = want["scene_emb"].to_vec2::<f32>().unwrap();
     let ref_emb = want["ref_emb"].to_vec2::<f32>().unwrap();
@@ -144,7 +144,7 @@ fn nnet_embeddings_distances_and_choice_match_os_tog() {
         for (x, y) in e.iter().zip(&ref_emb[r]) {
             assert!((x - y).abs() < 1e-4, "reference embedding {x} vs {y}");
         }
-        let scores = rec.score(&features, &entry).unwrap();
+        let scores = rec.score(&features, &entry).unwrap().value;
         for (s, d) in scores.iter().zip(&dist[r]) {
             assert!((-s - f64::from(*d)).abs() < 1e-4, "distance {} vs {d}", -s);
         }
@@ -167,8 +167,14 @@ fn os_tog_pth_and_safetensors_checkpoints_embed_identically() {
     let b = NNetRecognizer::new(NNet::new(net), true);
     let (image, segments, crops) = scene();
     assert_eq!(
-        a.prepare(&image, &segments, &crops).unwrap().per_segment,
-        b.prepare(&image, &segments, &crops).unwrap().per_segment
+        a.prepare(&image, &segments, &crops)
+            .unwrap()
+            .value
+            .per_segment,
+        b.prepare(&image, &segments, &crops)
+            .unwrap()
+            .value
+            .per_segment
     );
     // Without the key map the os_tog names are not found: an error naming a tensor.
     let e = load_resnet(
@@ -177,6 +183,7 @@ fn os_tog_pth_and_safetensors_checkpoints_embed_identically() {
         &headless(),
     )
     .unwrap_err()
+    .report()
     .to_string();
     assert!(e.contains("conv1.weight"), "{e}");
 }
@@ -205,7 +212,7 @@ fn an_empty_reference_mask_is_a_clear_error() {
     let mut entry = reference(1);
     entry.object_mask = BitMask::new(entry.image.width() as usize, entry.image.height() as usize);
     let (image, segments, crops) = scene();
-    let f = rec.prepare(&image, &segments, &crops).unwrap();
+    let f = rec.prepare(&image, &segments, &crops).unwrap().value;
     let e = rec.score(&f, &entry).unwrap_err().to_string();
     assert!(
         e.contains("ref_1") && e.contains("empty object mask"),
@@ -232,7 +239,7 @@ fn classifier_probabilities_match_torchvision_softmax() {
     let tmp = tempfile::tempdir().unwrap();
     let rec = classifier(tmp.path());
     let (image, segments, crops) = scene();
-    let f = rec.prepare(&image, &segments, &crops).unwrap();
+    let f = rec.prepare(&image, &segments, &crops).unwrap().value;
     let want = expected()["scene_probs"].to_vec2::<f32>().unwrap();
     for (a, b) in f.per_segment.iter().zip(&want) {
         for (x, y) in a.iter().zip(b) {
@@ -240,7 +247,7 @@ fn classifier_probabilities_match_torchvision_softmax() {
         }
     }
     // Category "bar" is class 1: the score is that column.
-    let s = rec.score(&f, &reference(1)).unwrap();
+    let s = rec.score(&f, &reference(1)).unwrap().value;
     for (si, row) in s.iter().zip(&want) {
         assert!((si - f64::from(row[1])).abs() < 1e-4);
     }

@@ -45,7 +45,8 @@ fn tiny_checkpoint_proposes_the_reference_detections_as_grasps() {
     let (h, w, _) = io["image"].dims3().unwrap();
     let raw = io["image"].flatten_all().unwrap().to_vec1::<u8>().unwrap();
     let image = RgbImage::from_raw(w as u32, h as u32, raw).unwrap();
-    let grasps = proposer.propose(&image, &[], None).unwrap();
+    let proposed = proposer.propose(&image, &[], None).unwrap();
+    let grasps = &proposed.value;
     let dets = io["dets"].to_vec2::<f32>().unwrap();
     let scores = io["det_scores"].to_vec1::<f32>().unwrap();
     assert_eq!(grasps.len(), dets.len());
@@ -56,12 +57,36 @@ fn tiny_checkpoint_proposes_the_reference_detections_as_grasps() {
         assert!((g.w - f64::from(d[2])).abs() < 1e-2 && (g.h - f64::from(d[3])).abs() < 1e-2);
         assert!((g.theta_rad - wrap_half_pi(f64::from(d[4]))).abs() < 1e-4);
     }
-    // The only finding: a 2-class checkpoint's classes are all used.
-    let notes = proposer.diagnostics(&image);
+    // The only finding, returned with the candidates: a 2-class
+    // checkpoint's classes are all used.
+    let notes = &proposed.diagnostics;
     assert_eq!(notes.len(), 1, "{notes:?}");
     assert!(notes[0].message.contains("2 classes"));
-    // Diagnostics belong to the image they were made for.
-    assert!(proposer.diagnostics(&RgbImage::new(3, 3)).is_empty());
+}
+
+#[test]
+fn a_checkpoint_that_is_not_there_fails_with_the_weights_error_as_source() {
+    use std::error::Error as _;
+    let missing = PathBuf::from("/nonexistent/s2anet.pth");
+    let Err(err) = S2ANetProposer::load(&[missing], &KeyMap::identity(), None) else {
+        panic!("a missing checkpoint loaded");
+    };
+    assert!(
+        matches!(&err, tog_engine::EngineError::Stage { stage, .. } if stage == "s2anet"),
+        "{err:?}"
+    );
+    let source = err.source().expect("the weights error");
+    assert!(
+        source.downcast_ref::<tog_weights::WeightsError>().is_some(),
+        "{source:?}"
+    );
+    // The file is named once, by the weights error, not again by the stage.
+    let shown = err.report().to_string();
+    assert_eq!(
+        shown.matches("/nonexistent/s2anet.pth").count(),
+        1,
+        "{shown}"
+    );
 }
 
 #[test]
@@ -72,6 +97,7 @@ fn a_checkpoint_without_the_odm_classifier_is_named_as_not_s2anet() {
         &KeyMap::identity(),
     )
     .unwrap_err()
+    .report()
     .to_string();
     assert!(err.contains("odm_head.odm_cls.weight"), "{err}");
 }

@@ -102,7 +102,7 @@ fn kb(image: &RgbImage, handle: &BitMask, head: &BitMask) -> KnowledgeBase {
 fn segments_are_the_generators_masks_and_scores() {
     let seg = load(relaxed());
     let (img, _, _) = scene();
-    let got = seg.segment(&img).unwrap();
+    let got = seg.segment(&img).unwrap().value;
     assert!(!got.is_empty(), "relaxed thresholds must give masks");
 
     let sam_img = tog_engine::adapters::sam_image(&img).unwrap();
@@ -165,24 +165,25 @@ fn sam_runs_through_the_pipeline_query() {
 fn bad_inputs_are_errors_naming_the_problem() {
     let seg = load(relaxed());
     let tiny = RgbImage::new(4, 4);
-    let msg = seg.segment(&tiny).unwrap_err().to_string();
+    let msg = seg.segment(&tiny).unwrap_err().report().to_string();
     assert!(msg.contains("sam-amg") && msg.contains("4x4"), "{msg}");
 
     let bad_grid = AmgConfig {
         points_per_side: None,
         ..AmgConfig::default()
     };
-    let (model, _) = tog_weights::load_safetensors(
+    let (model, _) = tog_weights::load_checkpoint_with(
         &[fixture("tiny_sam.safetensors")],
+        &tog_weights::KeyMap::identity(),
         candle_core::DType::F32,
         &candle_core::Device::Cpu,
-        |vb| {
-            tog_sam::Sam::new(&tiny_config(), vb)
-                .map_err(|e| candle_core::Error::Msg(e.to_string()))
-        },
+        |vb| tog_sam::Sam::new(&tiny_config(), vb),
     )
     .unwrap();
-    let msg = SamSegmenter::new(model, bad_grid).unwrap_err().to_string();
+    let msg = SamSegmenter::new(model, bad_grid)
+        .unwrap_err()
+        .report()
+        .to_string();
     assert!(msg.contains("points_per_side"), "{msg}");
 
     // The CLIP checkpoint has none of SAM's tensors: the error names one.
@@ -190,6 +191,7 @@ fn bad_inputs_are_errors_naming_the_problem() {
         .join("../tests/fixtures/clip/tiny/model.safetensors");
     let msg = SamSegmenter::from_safetensors(&[clip], &tiny_config(), relaxed())
         .unwrap_err()
+        .report()
         .to_string();
     assert!(
         msg.contains("missing tensor image_encoder.") && msg.contains("model.safetensors"),
@@ -211,8 +213,8 @@ fn transformers_named_checkpoint_gives_the_same_segments() {
         SamSegmenter::from_safetensors(&[hf], &tiny_config(), relaxed()).unwrap();
     assert!(report.used.iter().all(|n| !n.starts_with("image_encoder.")));
     let (img, _, _) = scene();
-    let a = load(relaxed()).segment(&img).unwrap();
-    let b = via_hf.segment(&img).unwrap();
+    let a = load(relaxed()).segment(&img).unwrap().value;
+    let b = via_hf.segment(&img).unwrap().value;
     assert_eq!(a.len(), b.len());
     for (x, y) in a.iter().zip(&b) {
         assert!(x.mask.iou(&y.mask).unwrap() >= 0.99);

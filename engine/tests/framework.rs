@@ -81,12 +81,7 @@ fn standard_tog_needs_its_trained_checkpoints_and_says_which() {
     // The segmenter without a checkpoint looks for torchvision's COCO weights.
     cfg.segmenter = SegmenterSpec::MaskRcnn(MaskRcnnSpec::default());
     let err = Framework::new(&cfg, kb(), &nothing()).unwrap_err();
-    let chain = format!(
-        "{err}: {}",
-        std::error::Error::source(&err)
-            .map(|e| e.to_string())
-            .unwrap_or_default()
-    );
+    let chain = err.report().to_string();
     assert!(
         chain.contains("tog weights pull maskrcnn-r50-fpn-coco"),
         "{chain}"
@@ -98,7 +93,7 @@ fn presets_name_their_missing_weights() {
     let mut cfg = FrameworkConfig::preset(Preset::BinaryTog);
     cfg.segmenter = SegmenterSpec::Given;
     let err = Framework::new(&cfg, kb(), &nothing()).unwrap_err();
-    let chain = format!("{err}: {}", std::error::Error::source(&err).unwrap());
+    let chain = err.report().to_string();
     assert!(
         chain.contains("clip-vit-b32") && chain.contains("tog weights pull clip-vit-b32"),
         "{chain}"

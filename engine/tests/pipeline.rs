@@ -20,7 +20,7 @@ use tog_engine::pipeline::{
 };
 use tog_engine::pipeline::{Pipeline, PipelineConfig};
 use tog_engine::stages::{
-    GraspProposer, ObjectRecognizer, ProposalScope, SceneFeatures, SegmentCrop,
+    GraspProposer, ObjectRecognizer, ProposalScope, SceneFeatures, SegmentCrop, StageOutput,
 };
 use tog_engine::tasks::TaskTable;
 use tog_engine::types::{DiagnosticCode, Grasp, Segment, Selection, Trace};
@@ -413,11 +413,11 @@ impl ObjectRecognizer for Counting<MeanColourRecognizer> {
         image: &RgbImage,
         segments: &[Segment],
         crops: &[SegmentCrop],
-    ) -> tog_engine::Result<SceneFeatures> {
+    ) -> tog_engine::Result<StageOutput<SceneFeatures>> {
         self.calls.fetch_add(1, Ordering::SeqCst);
         self.inner.prepare(image, segments, crops)
     }
-    fn score(&self, f: &SceneFeatures, e: &KbEntry) -> tog_engine::Result<Vec<f64>> {
+    fn score(&self, f: &SceneFeatures, e: &KbEntry) -> tog_engine::Result<StageOutput<Vec<f64>>> {
         self.inner.score(f, e)
     }
 }
@@ -434,7 +434,7 @@ impl GraspProposer for Counting<FixedGrasps> {
         i: &RgbImage,
         s: &[Segment],
         t: Option<usize>,
-    ) -> tog_engine::Result<Vec<Grasp>> {
+    ) -> tog_engine::Result<StageOutput<Vec<Grasp>>> {
         assert!(t.is_some(), "segment-scoped proposer gets a target");
         self.calls.fetch_add(1, Ordering::SeqCst);
         self.inner.propose(i, s, t)

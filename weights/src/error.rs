@@ -72,13 +72,13 @@ pub enum WeightsError {
         details: String,
     },
     /// Building the model failed for another reason.
-    #[error("building the model from {files}: {source}")]
+    #[error("building the model from {files}")]
     Model {
         /// The checkpoint files.
         files: String,
-        /// The model's error.
+        /// The model's error (candle's, or the model crate's own).
         #[source]
-        source: candle_core::Error,
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
     },
     /// Downloading failed (feature `download`).
     #[error("download of {file} from {repo}: {message}")]

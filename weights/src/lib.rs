@@ -25,8 +25,8 @@ pub mod sam_rename;
 pub use error::{Result, WeightsError};
 pub use keymap::KeyMap;
 pub use load::{
-    load_checkpoint, load_safetensors, load_tensors, read_checkpoint, safetensors_shapes,
-    tensor_shapes, LoadReport, Mismatch,
+    load_checkpoint, load_checkpoint_with, load_safetensors, load_tensors, read_checkpoint,
+    safetensors_shapes, tensor_shapes, LoadReport, Mismatch,
 };
 pub use manifest::{entry, ModelEntry, WeightFormat, MANIFEST};
 pub use resolve::{hub_cache_dir, ResolvedFiles, Resolver};

@@ -309,6 +309,22 @@ pub fn load_checkpoint<M>(
     device: &Device,
     build: impl FnOnce(VarBuilder) -> candle_core::Result<M>,
 ) -> Result<(M, LoadReport)> {
+    load_checkpoint_with(files, keys, dtype, device, build)
+}
+
+/// [`load_checkpoint`] with a model constructor that fails with its own
+/// error type (a model crate's `new`): the error is kept, typed, as the
+/// source of [`WeightsError::Model`] rather than flattened into a string.
+pub fn load_checkpoint_with<M, E>(
+    files: &[PathBuf],
+    keys: &KeyMap,
+    dtype: DType,
+    device: &Device,
+    build: impl FnOnce(VarBuilder) -> std::result::Result<M, E>,
+) -> Result<(M, LoadReport)>
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
     let mut tensors = HashMap::new();
     let mut original: HashMap<String, String> = HashMap::new();
     for (i, f) in files.iter().enumerate() {
@@ -344,13 +360,16 @@ pub fn load_tensors<M>(
     build_recorded(tensors, &[PathBuf::from(label)], dtype, device, build)
 }
 
-fn build_recorded<M>(
+fn build_recorded<M, E>(
     tensors: HashMap<String, (usize, Tensor)>,
     files: &[PathBuf],
     dtype: DType,
     device: &Device,
-    build: impl FnOnce(VarBuilder) -> candle_core::Result<M>,
-) -> Result<(M, LoadReport)> {
+    build: impl FnOnce(VarBuilder) -> std::result::Result<M, E>,
+) -> Result<(M, LoadReport)>
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
     let names: BTreeSet<String> = tensors.keys().cloned().collect();
     let record = Arc::new(Mutex::new(Record::default()));
     let backend = Recording {
@@ -392,7 +411,7 @@ fn build_recorded<M>(
     }
     let model = built.map_err(|source| WeightsError::Model {
         files: join(files),
-        source,
+        source: Box::new(source),
     })?;
     if !rec.non_finite.is_empty() {
         const LISTED: usize = 6;

@@ -14,9 +14,10 @@
 //! evicted; each entry is one image's log-binned descriptors, rows · cols ·
 //! 6,528 f32 — about 104 MB for a 256² crop at AffCorrs' stride 4, 63 × 63
 //! patches — plus its saliency):
-//! - reference views by content ([`DEFAULT_REFERENCE_CACHE`] entries): the
-//!   view is the rotated reference crop, so a knowledge-base entry has at
-//!   most one view per alignment angle, and every task on it shares it;
+//! - reference views by [`ReferenceKey`] ([`DEFAULT_REFERENCE_CACHE`]
+//!   entries): the view is the rotated reference crop, so a knowledge-base
+//!   entry has at most one view per alignment angle, and every task on it
+//!   shares it (a view without a key is not cached; no image is hashed);
 //! - targets by [`TargetKey`] ([`DEFAULT_TARGET_CACHE`] entries): a further
 //!   question on a segment of a prepared scene (the same object, another
 //!   task) skips the target's DINO pass and its clustering
@@ -24,10 +25,12 @@
 //!
 //! Both hold exactly what would be recomputed, so answers are the same with
 //! or without them.
+//!
+//! AffCorrs' findings (clusters left empty, an empty part, a constant
+//! saliency map) come back with the part mask as `note` diagnostics named
+//! `affcorrs: …`, and the pipeline adds them to the trace.
 
-use std::collections::hash_map::DefaultHasher;
 use std::collections::VecDeque;
-use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
@@ -38,7 +41,10 @@ use tog_kernels::BitMask;
 use tog_weights::{KeyMap, LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
-use crate::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop, TargetKey};
+use crate::stages::{
+    AffordanceRecognizer, ReferenceKey, ReferenceView, SegmentCrop, StageOutput, TargetKey,
+};
+use crate::types::{Diagnostic, DiagnosticCode};
 
 /// Manifest id of DINO ViT-S/8 (timm's safetensors copy).
 pub const DINO_WEIGHTS_ID: &str = "dino-vits8";
@@ -58,13 +64,6 @@ pub enum TargetForeground {
     Segment,
 }
 
-fn stage_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: AFFCORRS_NAME.to_string(),
-        message: e.to_string(),
-    }
-}
-
 /// The DINO checkpoint files the manifest ids resolve to, in preference
 /// order ([`DINO_WEIGHTS_ID`], then [`DINO_HUB_WEIGHTS_ID`]), taking the first
 /// whose files are found and hold DINO's tensor names. The error names both
@@ -72,7 +71,7 @@ fn stage_err(e: impl std::fmt::Display) -> EngineError {
 fn resolve_dino(resolver: &Resolver) -> Result<Vec<PathBuf>> {
     let mut why = Vec::new();
     for id in [DINO_WEIGHTS_ID, DINO_HUB_WEIGHTS_ID] {
-        let entry = tog_weights::entry(id).map_err(stage_err)?;
+        let entry = tog_weights::entry(id).map_err(|e| EngineError::stage(AFFCORRS_NAME, e))?;
         match resolver.resolve(entry) {
             Ok(files) => {
                 let files = files.weights();
@@ -97,11 +96,14 @@ fn resolve_dino(resolver: &Resolver) -> Result<Vec<PathBuf>> {
             Err(e) => why.push(e.to_string()),
         }
     }
-    Err(stage_err(format!(
+    Err(EngineError::stage(
+        AFFCORRS_NAME,
+        format!(
         "no DINO ViT-S/8 weights: run `tog weights pull {DINO_WEIGHTS_ID}` (or `tog weights pull \
          {DINO_HUB_WEIGHTS_ID}`), or pass --dino-checkpoint FILE ({})",
         why.join("; ")
-    )))
+    ),
+    ))
 }
 
 /// Reference views whose features [`AffCorrsAffordance`] keeps by default.
@@ -157,7 +159,7 @@ fn cached<K: PartialEq, V>(
     key: K,
     compute: impl FnOnce() -> Result<V>,
 ) -> Result<Arc<V>> {
-    let poisoned = || stage_err("feature cache lock poisoned");
+    let poisoned = || EngineError::stage(AFFCORRS_NAME, "feature cache lock poisoned");
     if let Some(f) = cache.lock().map_err(|_| poisoned())?.get(&key) {
         return Ok(f);
     }
@@ -174,7 +176,7 @@ pub struct AffCorrsAffordance {
     pub foreground: TargetForeground,
     /// Intersect the result with the target segment's crop mask.
     pub clip_to_target: bool,
-    references: FeatureCache<u64>,
+    references: FeatureCache<ReferenceKey>,
     targets: FeatureCache<TargetKey, Target>,
 }
 
@@ -184,7 +186,7 @@ fn bitmask_to_mask(m: &BitMask) -> Result<Mask> {
         .flat_map(|y| (0..w).map(move |x| (x, y)))
         .map(|(x, y)| m.get(x, y))
         .collect();
-    Mask::new(w, h, data).map_err(stage_err)
+    Mask::new(w, h, data).map_err(|e| EngineError::stage(AFFCORRS_NAME, e))
 }
 
 impl AffCorrsAffordance {
@@ -228,8 +230,9 @@ impl AffCorrsAffordance {
             tog_weights::load_checkpoint(&files, keys, DType::F32, &Device::Cpu, |vb| {
                 Dino::new(cfg, vb)
             })
-            .map_err(stage_err)?;
-        let affcorrs = AffCorrs::new(dino, settings).map_err(stage_err)?;
+            .map_err(|e| EngineError::stage(AFFCORRS_NAME, e))?;
+        let affcorrs =
+            AffCorrs::new(dino, settings).map_err(|e| EngineError::stage(AFFCORRS_NAME, e))?;
         Ok((Self::new(affcorrs), report))
     }
 
@@ -246,15 +249,18 @@ impl AffCorrsAffordance {
         &self.affcorrs
     }
 
+    /// The reference view's features, kept under its key (computed afresh
+    /// for a view without one).
     fn reference_features(&self, view: &ReferenceView<'_>) -> Result<Arc<ImageFeatures>> {
-        let mut h = DefaultHasher::new();
-        view.image.dimensions().hash(&mut h);
-        view.image.as_raw().hash(&mut h);
-        cached(&self.references, h.finish(), || {
+        let compute = || {
             self.affcorrs
                 .features(&view.image, false)
-                .map_err(stage_err)
-        })
+                .map_err(|e| EngineError::stage(AFFCORRS_NAME, e))
+        };
+        match &view.key {
+            Some(key) => cached(&self.references, key.clone(), compute),
+            None => Ok(Arc::new(compute()?)),
+        }
     }
 
     /// The target's features and prepared matching state (its foreground and
@@ -264,12 +270,12 @@ impl AffCorrsAffordance {
         let features = self
             .affcorrs
             .features(&target.image, saliency)
-            .map_err(stage_err)?;
+            .map_err(|e| EngineError::stage(AFFCORRS_NAME, e))?;
         let seg = bitmask_to_mask(&target.mask)?;
         let prepared = self
             .affcorrs
             .prepare_target(&features, (!saliency).then_some(&seg))
-            .map_err(stage_err)?;
+            .map_err(|e| EngineError::stage(AFFCORRS_NAME, e))?;
         Ok(Target { features, prepared })
     }
 
@@ -289,7 +295,7 @@ impl AffCorrsAffordance {
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
-    ) -> Result<(BitMask, Vec<String>)> {
+    ) -> Result<StageOutput<BitMask>> {
         let tgt = self.target(target)?;
         self.transfer_on(reference, target, &tgt)
     }
@@ -301,7 +307,7 @@ impl AffCorrsAffordance {
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
         key: TargetKey,
-    ) -> Result<(BitMask, Vec<String>)> {
+    ) -> Result<StageOutput<BitMask>> {
         let tgt = cached(&self.targets, key, || self.target(target))?;
         self.transfer_on(reference, target, &tgt)
     }
@@ -311,7 +317,7 @@ impl AffCorrsAffordance {
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
         tgt: &Target,
-    ) -> Result<(BitMask, Vec<String>)> {
+    ) -> Result<StageOutput<BitMask>> {
         let source = self.reference_features(reference)?;
         let part = bitmask_to_mask(&reference.task_mask)?;
         let t = self
@@ -322,18 +328,23 @@ impl AffCorrsAffordance {
                 &tgt.features,
                 &tgt.prepared,
             )
-            .map_err(stage_err)?;
+            .map_err(|e| EngineError::stage(AFFCORRS_NAME, e))?;
         let (w, h) = target.mask.dims();
         let m = t
             .parts
             .first()
-            .ok_or_else(|| stage_err("no part mask returned"))?
+            .ok_or_else(|| EngineError::stage(AFFCORRS_NAME, "no part mask returned"))?
             .resize_nearest(w, h);
         let mut out = BitMask::from_fn(w, h, |x, y| m.data[y * w + x]);
         if self.clip_to_target {
             out = out.and(&target.mask)?;
         }
-        Ok((out, t.diagnostics))
+        let notes = t
+            .diagnostics
+            .iter()
+            .map(|d| Diagnostic::new(DiagnosticCode::Note, format!("{AFFCORRS_NAME}: {d}")))
+            .collect();
+        Ok(StageOutput::new(out, notes))
     }
 }
 
@@ -342,8 +353,12 @@ impl AffordanceRecognizer for AffCorrsAffordance {
         AFFCORRS_NAME
     }
 
-    fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask> {
-        Ok(self.transfer(reference, target)?.0)
+    fn recognise(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+    ) -> Result<StageOutput<BitMask>> {
+        self.transfer(reference, target)
     }
 
     fn recognise_target(
@@ -351,8 +366,8 @@ impl AffordanceRecognizer for AffCorrsAffordance {
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
         key: TargetKey,
-    ) -> Result<BitMask> {
-        Ok(self.transfer_target(reference, target, key)?.0)
+    ) -> Result<StageOutput<BitMask>> {
+        self.transfer_target(reference, target, key)
     }
 }
 
@@ -377,7 +392,10 @@ mod tests {
     fn torch_hub_pth_is_found_when_the_timm_copy_is_not() {
         let dir = tempfile::tempdir().unwrap();
         assert!(!AffCorrsAffordance::weights_found(&resolver(dir.path())));
-        let err = resolve_dino(&resolver(dir.path())).unwrap_err().to_string();
+        let err = resolve_dino(&resolver(dir.path()))
+            .unwrap_err()
+            .report()
+            .to_string();
         assert!(err.contains("tog weights pull dino-vits8"), "{err}");
         assert!(err.contains("dino_deitsmall8_pretrain.pth"), "{err}");
 

@@ -11,17 +11,10 @@ use tog_weights::{LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
 use crate::kb::KbEntry;
-use crate::stages::{ObjectRecognizer, SceneFeatures, SegmentCrop};
+use crate::stages::{ObjectRecognizer, SceneFeatures, SegmentCrop, StageOutput};
 use crate::types::Segment;
 
 const NAME: &str = "clip-zero-shot";
-
-fn stage_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: NAME.to_string(),
-        message: e.to_string(),
-    }
-}
 
 /// CLIP zero-shot recogniser for the pipelines.
 #[derive(Debug)]
@@ -38,23 +31,26 @@ impl ClipRecognizer {
     /// Loads `clip-vit-b32` (model, tokenizer, config) through `resolver`;
     /// returns the load report (unused tensors such as `position_ids`).
     pub fn load(resolver: &Resolver) -> Result<(Self, LoadReport)> {
-        let entry = tog_weights::entry("clip-vit-b32").map_err(stage_err)?;
-        let files = resolver.resolve(entry).map_err(stage_err)?;
+        let entry = tog_weights::entry("clip-vit-b32").map_err(|e| EngineError::stage(NAME, e))?;
+        let files = resolver
+            .resolve(entry)
+            .map_err(|e| EngineError::stage(NAME, e))?;
         let cfg = match files.path("config.json") {
-            Some(p) => ClipConfig::from_json_file(p).map_err(stage_err)?,
+            Some(p) => ClipConfig::from_json_file(p).map_err(|e| EngineError::stage(NAME, e))?,
             None => ClipConfig::vit_base_patch32(),
         };
         let tokenizer_path = files
             .path("tokenizer.json")
-            .ok_or_else(|| stage_err("tokenizer.json not resolved"))?;
-        let tokenizer = ClipTokenizer::from_file(tokenizer_path).map_err(stage_err)?;
+            .ok_or_else(|| EngineError::stage(NAME, "tokenizer.json not resolved"))?;
+        let tokenizer =
+            ClipTokenizer::from_file(tokenizer_path).map_err(|e| EngineError::stage(NAME, e))?;
         let (model, report) = tog_weights::load_safetensors(
             &files.weights(),
             candle_core::DType::F32,
             &candle_core::Device::Cpu,
             |vb| ClipModel::new(&cfg, vb),
         )
-        .map_err(stage_err)?;
+        .map_err(|e| EngineError::stage(NAME, e))?;
         Ok((Self::new(ZeroShotRecognizer::new(model, tokenizer)), report))
     }
 
@@ -74,18 +70,22 @@ impl ObjectRecognizer for ClipRecognizer {
         _image: &RgbImage,
         _segments: &[Segment],
         crops: &[SegmentCrop],
-    ) -> Result<SceneFeatures> {
+    ) -> Result<StageOutput<SceneFeatures>> {
         let images: Vec<RgbImage> = crops.iter().map(|c| c.image.clone()).collect();
-        let per_segment = self.inner.image_features(&images).map_err(stage_err)?;
-        Ok(per_segment.into())
+        let per_segment = self
+            .inner
+            .image_features(&images)
+            .map_err(|e| EngineError::stage(NAME, e))?;
+        Ok(SceneFeatures::from(per_segment).into())
     }
 
-    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {
+    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<StageOutput<Vec<f64>>> {
         let s = self
             .inner
             .score_features(&features.per_segment, &entry.description)
-            .map_err(stage_err)?;
-        Ok(s.scores.into_iter().map(f64::from).collect())
+            .map_err(|e| EngineError::stage(NAME, e))?;
+        let scores: Vec<f64> = s.scores.into_iter().map(f64::from).collect();
+        Ok(scores.into())
     }
 }
 
@@ -139,7 +139,7 @@ mod tests {
             crops.push(SegmentCrop::from_mask(&scene, &mask, CropConfig::default()).unwrap());
             segments.push(Segment::new(mask, 1.0, "fixture"));
         }
-        let features = rec.prepare(&scene, &segments, &crops).unwrap();
+        let features = rec.prepare(&scene, &segments, &crops).unwrap().value;
         let entry = KbEntry {
             key: "mug_01".into(),
             category: "mug".into(),
@@ -151,7 +151,7 @@ mod tests {
             affordances: BTreeMap::new(),
             grasps: Vec::new(),
         };
-        let got = rec.score(&features, &entry).unwrap();
+        let got = rec.score(&features, &entry).unwrap().value;
         assert_eq!(got.len(), want.len());
         for (g, e) in got.iter().zip(&want) {
             assert!((g - f64::from(*e)).abs() < 1e-4, "{got:?} vs {want:?}");

@@ -28,7 +28,7 @@ use tog_maskrcnn::{MaskRcnn, MaskRcnnConfig, MaskRcnnOutput};
 use tog_weights::{KeyMap, LoadReport};
 
 use crate::error::{EngineError, Result};
-use crate::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop, Segmenter};
+use crate::stages::{AffordanceRecognizer, ReferenceView, SegmentCrop, Segmenter, StageOutput};
 use crate::types::Segment;
 
 /// Manifest id of torchvision's COCO Mask R-CNN (the architecture check).
@@ -40,18 +40,13 @@ pub const DEFAULT_MIN_SCORE: f32 = 0.5;
 /// The tensor whose first dimension is the number of classes.
 const CLASS_TENSOR: &str = "roi_heads.box_predictor.cls_score.weight";
 
-fn stage_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: MASKRCNN_NAME.to_string(),
-        message: e.to_string(),
-    }
-}
-
 /// The number of classes (background included) of a Mask R-CNN checkpoint,
 /// read from the header of `roi_heads.box_predictor.cls_score.weight`.
 pub fn checkpoint_num_classes(files: &[PathBuf], keys: &KeyMap) -> Result<usize> {
     for f in files {
-        for (name, shape) in tog_weights::tensor_shapes(f).map_err(stage_err)? {
+        for (name, shape) in
+            tog_weights::tensor_shapes(f).map_err(|e| EngineError::stage(MASKRCNN_NAME, e))?
+        {
             if keys.apply(&name) == CLASS_TENSOR {
                 if let Some(&k) = shape.first() {
                     return Ok(k);
@@ -59,14 +54,17 @@ pub fn checkpoint_num_classes(files: &[PathBuf], keys: &KeyMap) -> Result<usize>
             }
         }
     }
-    Err(stage_err(format!(
-        "{} has no {CLASS_TENSOR}: it is not a torchvision Mask R-CNN checkpoint",
-        files
-            .iter()
-            .map(|p| p.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    )))
+    Err(EngineError::stage(
+        MASKRCNN_NAME,
+        format!(
+            "{} has no {CLASS_TENSOR}: it is not a torchvision Mask R-CNN checkpoint",
+            files
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    ))
 }
 
 /// Reads the class names of a `num_classes`-way detector (see
@@ -114,10 +112,13 @@ impl MaskRcnnModel {
         let k = checkpoint_num_classes(files, &keys)?;
         let cfg = match cfg {
             Some(c) if c.num_classes != k => {
-                return Err(stage_err(format!(
-                    "the configuration has {} classes but the checkpoint's predictor has {k}",
-                    c.num_classes
-                )))
+                return Err(EngineError::stage(
+                    MASKRCNN_NAME,
+                    format!(
+                        "the configuration has {} classes but the checkpoint's predictor has {k}",
+                        c.num_classes
+                    ),
+                ))
             }
             Some(c) => c,
             None => MaskRcnnConfig::resnet50_fpn(k),
@@ -127,10 +128,10 @@ impl MaskRcnnModel {
             None => (1..k).map(|i| format!("class{i}")).collect(),
         };
         let (net, report) =
-            tog_weights::load_checkpoint(files, &keys, DType::F32, &Device::Cpu, |vb| {
-                MaskRcnn::new(&cfg, vb).map_err(|e| candle_core::Error::Msg(e.to_string()))
+            tog_weights::load_checkpoint_with(files, &keys, DType::F32, &Device::Cpu, |vb| {
+                MaskRcnn::new(&cfg, vb)
             })
-            .map_err(stage_err)?;
+            .map_err(|e| EngineError::stage(MASKRCNN_NAME, e))?;
         Ok((Self { net, classes }, report))
     }
 
@@ -146,7 +147,9 @@ impl MaskRcnnModel {
 
     /// Runs the detector.
     pub fn detect(&self, image: &RgbImage) -> Result<MaskRcnnOutput> {
-        self.net.detect(image).map_err(stage_err)
+        self.net
+            .detect(image)
+            .map_err(|e| EngineError::stage(MASKRCNN_NAME, e))
     }
 
     /// The label of class `name`.
@@ -176,11 +179,14 @@ impl MaskRcnnAffordance {
     /// detections it is made of.
     pub fn affordance_mask(&self, crop: &RgbImage, affordance: &str) -> Result<(BitMask, usize)> {
         let label = self.model.label_of(affordance).ok_or_else(|| {
-            stage_err(format!(
+            EngineError::stage(
+                MASKRCNN_NAME,
+                format!(
                 "the task needs affordance {affordance:?}, which is not a class of this Mask R-CNN \
                  (classes: {}); use a checkpoint trained with it, or fix the classes file",
                 self.model.classes.join(", ")
-            ))
+            ),
+            )
         })?;
         let out = self.model.detect(crop)?;
         let mut union = BitMask::new(crop.width() as usize, crop.height() as usize);
@@ -190,7 +196,9 @@ impl MaskRcnnAffordance {
             .iter()
             .filter(|d| d.label == label && d.score >= self.min_score)
         {
-            union = union.or(&d.mask).map_err(stage_err)?;
+            union = union
+                .or(&d.mask)
+                .map_err(|e| EngineError::stage(MASKRCNN_NAME, e))?;
             n += 1;
         }
         Ok((union, n))
@@ -212,9 +220,13 @@ impl AffordanceRecognizer for MaskRcnnAffordance {
         })
     }
 
-    fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask> {
+    fn recognise(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+    ) -> Result<StageOutput<BitMask>> {
         let Some(affordance) = reference.affordance else {
-            return Ok(target.mask.clone());
+            return Ok(target.mask.clone().into());
         };
         let (found, _) = self.affordance_mask(&target.image, affordance)?;
         let region = if reference.excludes {
@@ -222,7 +234,9 @@ impl AffordanceRecognizer for MaskRcnnAffordance {
         } else {
             target.mask.and(&found)
         };
-        region.map_err(stage_err)
+        Ok(region
+            .map_err(|e| EngineError::stage(MASKRCNN_NAME, e))?
+            .into())
     }
 }
 
@@ -250,13 +264,14 @@ impl Segmenter for MaskRcnnSegmenter {
     }
 
     /// Detections at or above `min_score` whose pasted mask is not empty, best first.
-    fn segment(&self, image: &RgbImage) -> Result<Vec<Segment>> {
+    fn segment(&self, image: &RgbImage) -> Result<StageOutput<Vec<Segment>>> {
         let out = self.model.detect(image)?;
-        Ok(out
+        let segments: Vec<Segment> = out
             .detections
             .into_iter()
             .filter(|d| d.score >= self.min_score && !d.mask.is_empty())
             .map(|d| Segment::new(d.mask, f64::from(d.score), MASKRCNN_NAME))
-            .collect())
+            .collect();
+        Ok(segments.into())
     }
 }

@@ -55,20 +55,18 @@ pub const CLIP_WEIGHTS_ID: &str = "clip-vit-b32";
 /// names each that is not). Returns the load report (used and unused tensors).
 pub fn load_check(files: &ResolvedFiles) -> Result<LoadReport> {
     let id = files.entry.id;
-    let err = |e: &dyn std::fmt::Display| EngineError::Stage {
-        stage: format!("load {id}"),
-        message: e.to_string(),
-    };
+    let stage = format!("load {id}");
     if id == CLIP_WEIGHTS_ID {
         let cfg = match files.path("config.json") {
-            Some(p) => tog_clip::ClipConfig::from_json_file(p).map_err(|e| err(&e))?,
+            Some(p) => tog_clip::ClipConfig::from_json_file(p)
+                .map_err(|e| EngineError::stage(stage.as_str(), e))?,
             None => tog_clip::ClipConfig::vit_base_patch32(),
         };
         let (_, report) =
             tog_weights::load_safetensors(&files.weights(), DType::F32, &Device::Cpu, |vb| {
                 tog_clip::ClipModel::new(&cfg, vb)
             })
-            .map_err(|e| err(&e))?;
+            .map_err(|e| EngineError::stage(stage.as_str(), e))?;
         return Ok(report);
     }
     if id == DINO_WEIGHTS_ID || id == DINO_HUB_WEIGHTS_ID {

@@ -35,7 +35,7 @@ use tog_weights::{KeyMap, LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
 use crate::kb::KbEntry;
-use crate::stages::{ObjectRecognizer, SceneFeatures, SegmentCrop};
+use crate::stages::{ObjectRecognizer, SceneFeatures, SegmentCrop, StageOutput};
 use crate::types::Segment;
 
 /// Manifest id of the ImageNet ResNet-50 N-net falls back to without a trained checkpoint.
@@ -49,13 +49,6 @@ pub const CLASSIFIER_NAME: &str = "resnet-classifier";
 /// Side of the square the reference image is resized to (os_tog: 256).
 pub const REFERENCE_SIDE: u32 = 256;
 
-fn stage_err(stage: &str, e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: stage.to_string(),
-        message: e.to_string(),
-    }
-}
-
 /// Loads a torchvision-layout ResNet of `cfg` from `files` (safetensors or
 /// `.pth`), renaming tensors with `keys` first.
 pub fn load_resnet(
@@ -66,7 +59,7 @@ pub fn load_resnet(
     tog_weights::load_checkpoint(files, keys, DType::F32, &Device::Cpu, |vb| {
         ResNet::new(cfg, vb)
     })
-    .map_err(|e| stage_err("load resnet", e))
+    .map_err(|e| EngineError::stage("load resnet", e))
 }
 
 /// The number of classes of a checkpoint's `fc` head (the rows of `fc.weight`
@@ -74,7 +67,7 @@ pub fn load_resnet(
 pub fn checkpoint_classes(files: &[PathBuf], keys: &KeyMap) -> Result<Option<usize>> {
     for f in files {
         for (name, shape) in
-            tog_weights::tensor_shapes(f).map_err(|e| stage_err("load resnet", e))?
+            tog_weights::tensor_shapes(f).map_err(|e| EngineError::stage("load resnet", e))?
         {
             if keys.apply(&name) == "fc.weight" {
                 return Ok(shape.first().copied());
@@ -127,11 +120,11 @@ impl NNetRecognizer {
         let (files, trained) = match checkpoint {
             Some(p) => (vec![p.to_path_buf()], true),
             None => {
-                let entry =
-                    tog_weights::entry(NNET_IMAGENET_ID).map_err(|e| stage_err(NNET_NAME, e))?;
+                let entry = tog_weights::entry(NNET_IMAGENET_ID)
+                    .map_err(|e| EngineError::stage(NNET_NAME, e))?;
                 let files = resolver
                     .resolve(entry)
-                    .map_err(|e| stage_err(NNET_NAME, e))?;
+                    .map_err(|e| EngineError::stage(NNET_NAME, e))?;
                 (files.weights(), false)
             }
         };
@@ -169,7 +162,7 @@ impl NNetRecognizer {
             }
         }
         tog_resnet::processor::resize_bilinear(&masked, REFERENCE_SIDE, REFERENCE_SIDE)
-            .map_err(|e| stage_err(NNET_NAME, e))
+            .map_err(|e| EngineError::stage(NNET_NAME, e))
     }
 
     /// The reference embedding of `entry`, computed once per key and content.
@@ -179,7 +172,7 @@ impl NNetRecognizer {
         entry.image.as_raw().hash(&mut h);
         entry.object_mask.words().hash(&mut h);
         let key = (entry.key.clone(), h.finish());
-        let poisoned = || stage_err(self.name, "reference cache lock poisoned");
+        let poisoned = || EngineError::stage(self.name, "reference cache lock poisoned");
         if let Some(e) = self.cache.lock().map_err(|_| poisoned())?.get(&key) {
             return Ok(e.clone());
         }
@@ -187,9 +180,9 @@ impl NNetRecognizer {
         let e = self
             .nnet
             .embed(&[&input])
-            .map_err(|e| stage_err(self.name, e))?
+            .map_err(|e| EngineError::stage(self.name, e))?
             .pop()
-            .ok_or_else(|| stage_err(self.name, "no embedding returned"))?;
+            .ok_or_else(|| EngineError::stage(self.name, "no embedding returned"))?;
         let e = Arc::new(e);
         let mut cache = self.cache.lock().map_err(|_| poisoned())?;
         cache.retain(|(k, _), _| k != &entry.key);
@@ -217,21 +210,22 @@ impl ObjectRecognizer for NNetRecognizer {
         _image: &RgbImage,
         _segments: &[Segment],
         crops: &[SegmentCrop],
-    ) -> Result<SceneFeatures> {
+    ) -> Result<StageOutput<SceneFeatures>> {
         let per_segment = self
             .nnet
             .embed(&crop_images(crops))
-            .map_err(|e| stage_err(self.name, e))?;
-        Ok(per_segment.into())
+            .map_err(|e| EngineError::stage(self.name, e))?;
+        Ok(SceneFeatures::from(per_segment).into())
     }
 
-    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {
+    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<StageOutput<Vec<f64>>> {
         let r = self.reference_embedding(entry)?;
-        Ok(features
+        let scores: Vec<f64> = features
             .per_segment
             .iter()
             .map(|e| -euclidean(e, &r))
-            .collect())
+            .collect();
+        Ok(scores.into())
     }
 }
 
@@ -311,7 +305,7 @@ impl ClassifierRecognizer {
         let cfg = arch.clone().with_classes(Some(n));
         let (net, report) = load_resnet(&files, keys, &cfg)?;
         let classifier =
-            Classifier::new(net, classes).map_err(|e| stage_err(CLASSIFIER_NAME, e))?;
+            Classifier::new(net, classes).map_err(|e| EngineError::stage(CLASSIFIER_NAME, e))?;
         Ok((Self::new(classifier), report))
     }
 
@@ -338,12 +332,12 @@ impl ObjectRecognizer for ClassifierRecognizer {
         _image: &RgbImage,
         _segments: &[Segment],
         crops: &[SegmentCrop],
-    ) -> Result<SceneFeatures> {
+    ) -> Result<StageOutput<SceneFeatures>> {
         let per_segment = self
             .classifier
             .probabilities(&crop_images(crops))
-            .map_err(|e| stage_err(CLASSIFIER_NAME, e))?;
-        Ok(per_segment.into())
+            .map_err(|e| EngineError::stage(CLASSIFIER_NAME, e))?;
+        Ok(SceneFeatures::from(per_segment).into())
     }
 
     fn not_applicable(&self, entry: &KbEntry) -> Option<String> {
@@ -359,9 +353,9 @@ impl ObjectRecognizer for ClassifierRecognizer {
         }
     }
 
-    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {
+    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<StageOutput<Vec<f64>>> {
         let c = self.class_of(entry).ok_or_else(|| {
-            stage_err(
+            EngineError::stage(
                 CLASSIFIER_NAME,
                 self.not_applicable(entry).unwrap_or_default(),
             )
@@ -371,9 +365,10 @@ impl ObjectRecognizer for ClassifierRecognizer {
             .iter()
             .map(|p| {
                 p.get(c).map(|v| f64::from(*v)).ok_or_else(|| {
-                    stage_err(CLASSIFIER_NAME, "a segment's probabilities miss a class")
+                    EngineError::stage(CLASSIFIER_NAME, "a segment's probabilities miss a class")
                 })
             })
-            .collect()
+            .collect::<Result<Vec<f64>>>()
+            .map(StageOutput::from)
     }
 }

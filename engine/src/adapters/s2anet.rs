@@ -21,12 +21,10 @@
 //! mmrotate 0.3.4 ships) is assumed, and a le90 checkpoint needs
 //! [`S2ANetConfig::angle_version`] set by the caller. Zero detections give an
 //! empty list (the pipeline records `no_candidates`); non-finite or
-//! degenerate boxes are dropped and reported by [`S2ANetProposer::diagnostics`].
+//! degenerate boxes are dropped and reported in the diagnostics
+//! [`GraspProposer::propose`] returns with the candidates.
 
-use std::collections::hash_map::DefaultHasher;
-use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
-use std::sync::Mutex;
 
 use candle_core::{DType, Device};
 use image::RgbImage;
@@ -34,7 +32,7 @@ use tog_s2anet::{Detection, Detections, Detector, S2ANet, S2ANetConfig};
 use tog_weights::{KeyMap, LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
-use crate::stages::{GraspProposer, ProposalScope};
+use crate::stages::{GraspProposer, ProposalScope, StageOutput};
 use crate::types::{wrap_half_pi, Diagnostic, DiagnosticCode, Grasp, Segment};
 
 /// Stage name of the proposer.
@@ -44,13 +42,6 @@ pub const S2ANET_NAME: &str = "s2anet";
 pub const S2ANET_DOTA_ID: &str = "s2anet-r50-fpn-dota-le135";
 /// Stage name of S²A-Net on the DOTA weights (not grasp-trained).
 pub const S2ANET_DOTA_NAME: &str = "s2anet-dota";
-
-fn stage_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: S2ANET_NAME.to_string(),
-        message: e.to_string(),
-    }
-}
 
 /// Which side of a detected box the gripper's jaws close along.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -140,7 +131,9 @@ pub fn grasps_from_detections(
 pub fn checkpoint_classes(files: &[PathBuf], keys: &KeyMap) -> Result<usize> {
     let (mut odm, mut fam) = (None, None);
     for f in files {
-        for (name, shape) in tog_weights::tensor_shapes(f).map_err(stage_err)? {
+        for (name, shape) in
+            tog_weights::tensor_shapes(f).map_err(|e| EngineError::stage(S2ANET_NAME, e))?
+        {
             match keys.apply(&name).as_str() {
                 "odm_head.odm_cls.weight" => odm = shape.first().copied(),
                 "fam_head.retina_cls.weight" => fam = shape.first().copied(),
@@ -149,23 +142,32 @@ pub fn checkpoint_classes(files: &[PathBuf], keys: &KeyMap) -> Result<usize> {
         }
     }
     let Some(n) = odm else {
-        return Err(stage_err(format!(
-            "no `odm_head.odm_cls.weight` in {}: not an mmrotate S²A-Net checkpoint \
+        return Err(EngineError::stage(
+            S2ANET_NAME,
+            format!(
+                "no `odm_head.odm_cls.weight` in {}: not an mmrotate S²A-Net checkpoint \
              (csuhan/s2anet's original checkpoints use other names and are not drop-in)",
-            files
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        )));
+                files
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
     };
     if let Some(f) = fam.filter(|&f| f != n) {
-        return Err(stage_err(format!(
+        return Err(EngineError::stage(
+            S2ANET_NAME,
+            format!(
             "inconsistent checkpoint: odm_head.odm_cls has {n} classes, fam_head.retina_cls {f}"
-        )));
+        ),
+        ));
     }
     if n == 0 {
-        return Err(stage_err("odm_head.odm_cls.weight has 0 classes"));
+        return Err(EngineError::stage(
+            S2ANET_NAME,
+            "odm_head.odm_cls.weight has 0 classes",
+        ));
     }
     Ok(n)
 }
@@ -178,8 +180,6 @@ pub struct S2ANetProposer {
     /// Most candidates returned (highest scores).
     pub max_candidates: usize,
     name: String,
-    /// The diagnostics of the last image proposed on, keyed by its fingerprint.
-    last: Mutex<Option<(u64, Vec<Diagnostic>)>>,
 }
 
 impl S2ANetProposer {
@@ -190,7 +190,6 @@ impl S2ANetProposer {
             jaw_axis: JawAxis::default(),
             max_candidates: 2000,
             name: S2ANET_NAME.to_string(),
-            last: Mutex::new(None),
         }
     }
 
@@ -213,17 +212,20 @@ impl S2ANetProposer {
             .unwrap_or_else(S2ANetConfig::r50_fpn_le135)
             .with_classes(classes);
         let (net, report) =
-            tog_weights::load_checkpoint(files, keys, DType::F32, &Device::Cpu, |vb| {
-                S2ANet::new(&cfg, vb).map_err(|e| candle_core::Error::Msg(e.to_string()))
+            tog_weights::load_checkpoint_with(files, keys, DType::F32, &Device::Cpu, |vb| {
+                S2ANet::new(&cfg, vb)
             })
-            .map_err(stage_err)?;
+            .map_err(|e| EngineError::stage(S2ANET_NAME, e))?;
         Ok((Self::new(net), report))
     }
 
     /// Loads the manifest's DOTA checkpoint through `resolver` (never downloads).
     pub fn load_dota(resolver: &Resolver) -> Result<(Self, LoadReport)> {
-        let entry = tog_weights::entry(S2ANET_DOTA_ID).map_err(stage_err)?;
-        let files = resolver.resolve(entry).map_err(stage_err)?;
+        let entry =
+            tog_weights::entry(S2ANET_DOTA_ID).map_err(|e| EngineError::stage(S2ANET_NAME, e))?;
+        let files = resolver
+            .resolve(entry)
+            .map_err(|e| EngineError::stage(S2ANET_NAME, e))?;
         Self::load(&files.weights(), &KeyMap::identity(), None)
     }
 
@@ -236,38 +238,6 @@ impl S2ANetProposer {
     pub fn detector(&self) -> &Detector {
         &self.detector
     }
-
-    /// Candidates and diagnostics for `image`.
-    pub fn propose_with_diagnostics(
-        &self,
-        image: &RgbImage,
-    ) -> Result<(Vec<Grasp>, Vec<Diagnostic>)> {
-        let dets = self.detector.detect(image).map_err(stage_err)?;
-        let classes = self.detector.net().config().num_classes;
-        let (mut grasps, notes) = grasps_from_detections(&dets, self.jaw_axis, classes);
-        grasps.truncate(self.max_candidates);
-        Ok((grasps, notes))
-    }
-
-    /// The diagnostics of the last [`GraspProposer::propose`] call, if it was on `image`.
-    pub fn diagnostics(&self, image: &RgbImage) -> Vec<Diagnostic> {
-        let key = fingerprint(image);
-        match self.last.lock() {
-            Ok(g) => g
-                .as_ref()
-                .filter(|(k, _)| *k == key)
-                .map(|(_, d)| d.clone())
-                .unwrap_or_default(),
-            Err(_) => Vec::new(),
-        }
-    }
-}
-
-fn fingerprint(image: &RgbImage) -> u64 {
-    let mut h = DefaultHasher::new();
-    image.dimensions().hash(&mut h);
-    image.as_raw().hash(&mut h);
-    h.finish()
 }
 
 impl GraspProposer for S2ANetProposer {
@@ -284,16 +254,15 @@ impl GraspProposer for S2ANetProposer {
         image: &RgbImage,
         _segments: &[Segment],
         _target: Option<usize>,
-    ) -> Result<Vec<Grasp>> {
-        let (grasps, notes) = self.propose_with_diagnostics(image)?;
-        if let Ok(mut g) = self.last.lock() {
-            *g = Some((fingerprint(image), notes));
-        }
-        Ok(grasps)
-    }
-
-    fn diagnostics(&self, image: &RgbImage) -> Vec<Diagnostic> {
-        S2ANetProposer::diagnostics(self, image)
+    ) -> Result<StageOutput<Vec<Grasp>>> {
+        let dets = self
+            .detector
+            .detect(image)
+            .map_err(|e| EngineError::stage(S2ANET_NAME, e))?;
+        let classes = self.detector.net().config().num_classes;
+        let (mut grasps, notes) = grasps_from_detections(&dets, self.jaw_axis, classes);
+        grasps.truncate(self.max_candidates);
+        Ok(StageOutput::new(grasps, notes))
     }
 }
 

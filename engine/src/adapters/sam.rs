@@ -18,26 +18,11 @@ use tog_sam::{OutputMode, SamAutomaticMaskGenerator, Segmentation};
 use tog_weights::{LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};
-use crate::stages::Segmenter;
+use crate::stages::{Segmenter, StageOutput};
 use crate::types::Segment;
 
 /// Name of the stage in traces and errors.
 pub const SAM_SEGMENTER_NAME: &str = "sam-amg";
-
-fn stage_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: SAM_SEGMENTER_NAME.to_string(),
-        message: e.to_string(),
-    }
-}
-
-/// Errors while loading SAM's weights, whichever mode will use them.
-fn load_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: "sam".to_string(),
-        message: e.to_string(),
-    }
-}
 
 /// SAM in automatic mode (segment-anything's `SamAutomaticMaskGenerator`).
 #[derive(Debug)]
@@ -57,7 +42,8 @@ impl SamSegmenter {
             output_mode: OutputMode::BinaryMask,
             ..amg
         };
-        SamAutomaticMaskGenerator::new(&model, amg.clone()).map_err(stage_err)?;
+        SamAutomaticMaskGenerator::new(&model, amg.clone())
+            .map_err(|e| EngineError::stage(SAM_SEGMENTER_NAME, e))?;
         Ok(SamSegmenter { model, amg })
     }
 
@@ -101,22 +87,25 @@ impl SamSegmenter {
 /// mis-shaped tensor is an error naming it and the files.
 pub fn load_sam(files: &[PathBuf], config: &SamConfig) -> Result<(Sam, LoadReport)> {
     let naming = SamNaming::detect(files)?;
-    tog_weights::load_safetensors(files, DType::F32, &Device::Cpu, |vb| {
+    let keys = tog_weights::KeyMap::identity();
+    tog_weights::load_checkpoint_with(files, &keys, DType::F32, &Device::Cpu, |vb| {
         let vb = match naming {
             SamNaming::Meta => vb,
             SamNaming::Transformers => vb.rename_f(tog_weights::sam_rename::meta_to_transformers),
         };
-        Sam::new(config, vb).map_err(|e| candle_core::Error::Msg(e.to_string()))
+        Sam::new(config, vb)
     })
-    .map_err(load_err)
+    .map_err(|e| EngineError::stage("sam", e))
 }
 
 /// Resolves the weights of manifest entry `id` through `resolver` (no
 /// download) and builds the SAM of `config`. A missing file is an error
 /// naming it and the `tog weights pull` command that fetches it.
 pub fn resolve_sam(resolver: &Resolver, id: &str, config: &SamConfig) -> Result<(Sam, LoadReport)> {
-    let entry = tog_weights::entry(id).map_err(load_err)?;
-    let files = resolver.resolve(entry).map_err(load_err)?;
+    let entry = tog_weights::entry(id).map_err(|e| EngineError::stage("sam", e))?;
+    let files = resolver
+        .resolve(entry)
+        .map_err(|e| EngineError::stage("sam", e))?;
     load_sam(&files.weights(), config)
 }
 
@@ -269,7 +258,7 @@ pub fn sam_image(image: &RgbImage) -> Result<tog_sam::RgbImage> {
         image.height() as usize,
         image.as_raw().clone(),
     )
-    .map_err(stage_err)
+    .map_err(|e| EngineError::stage(SAM_SEGMENTER_NAME, e))
 }
 
 impl Segmenter for SamSegmenter {
@@ -277,19 +266,26 @@ impl Segmenter for SamSegmenter {
         SAM_SEGMENTER_NAME
     }
 
-    fn segment(&self, image: &RgbImage) -> Result<Vec<Segment>> {
+    fn segment(&self, image: &RgbImage) -> Result<StageOutput<Vec<Segment>>> {
         let img = sam_image(image)?;
-        let generator =
-            SamAutomaticMaskGenerator::new(&self.model, self.amg.clone()).map_err(stage_err)?;
-        let records = generator.generate(&img).map_err(stage_err)?;
+        let generator = SamAutomaticMaskGenerator::new(&self.model, self.amg.clone())
+            .map_err(|e| EngineError::stage(SAM_SEGMENTER_NAME, e))?;
+        let records = generator
+            .generate(&img)
+            .map_err(|e| EngineError::stage(SAM_SEGMENTER_NAME, e))?;
         records
             .into_iter()
             .map(|r| {
                 let mask = match r.segmentation {
                     Segmentation::Binary(m) => m,
-                    Segmentation::Rle(rle) => rle.decode().map_err(stage_err)?,
+                    Segmentation::Rle(rle) => rle
+                        .decode()
+                        .map_err(|e| EngineError::stage(SAM_SEGMENTER_NAME, e))?,
                     Segmentation::CocoRle { .. } => {
-                        return Err(stage_err("generator returned compressed RLE"))
+                        return Err(EngineError::stage(
+                            SAM_SEGMENTER_NAME,
+                            "generator returned compressed RLE",
+                        ))
                     }
                 };
                 Ok(Segment::new(
@@ -298,6 +294,7 @@ impl Segmenter for SamSegmenter {
                     SAM_SEGMENTER_NAME,
                 ))
             })
-            .collect()
+            .collect::<Result<Vec<_>>>()
+            .map(StageOutput::from)
     }
 }

@@ -120,9 +120,17 @@ pub struct Loaded {
     pub problems: Vec<Problem>,
 }
 
+/// The source of [`KnowledgeBase::id`].
+static NEXT_KB_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+
+fn next_kb_id() -> u64 {
+    NEXT_KB_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
 /// The knowledge base: entries by key, the affordance vocabulary and the task table.
 #[derive(Debug, Clone)]
 pub struct KnowledgeBase {
+    id: u64,
     entries: Vec<KbEntry>,
     index: BTreeMap<String, usize>,
     vocabulary: BTreeSet<String>,
@@ -147,6 +155,7 @@ impl KnowledgeBase {
             vocabulary.extend(e.affordances.keys().cloned());
         }
         Ok(KnowledgeBase {
+            id: next_kb_id(),
             entries,
             index,
             vocabulary,
@@ -167,6 +176,7 @@ impl KnowledgeBase {
             .map(|(i, e)| (e.key.clone(), i))
             .collect();
         KnowledgeBase {
+            id: next_kb_id(),
             entries,
             index,
             vocabulary,
@@ -223,6 +233,13 @@ impl KnowledgeBase {
         assemble::check_task_affordances(&overrides, &self.vocabulary, path, &mut problems);
         self.tasks.apply_json(&text, path)?;
         Ok(problems.into_vec())
+    }
+
+    /// A number no other knowledge base built in this process has (a clone
+    /// keeps it: its entries are the same, and no method changes entries).
+    /// Stages key work on a reference view by it ([`crate::stages::ReferenceKey`]).
+    pub fn id(&self) -> u64 {
+        self.id
     }
 
     /// The entries, in source order.

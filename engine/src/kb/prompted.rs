@@ -195,13 +195,6 @@ pub struct PromptSession<'a> {
     height: usize,
 }
 
-fn stage_err(e: impl std::fmt::Display) -> EngineError {
-    EngineError::Stage {
-        stage: PROMPTED_STAGE_NAME.to_string(),
-        message: e.to_string(),
-    }
-}
-
 impl<'a> PromptSession<'a> {
     /// Runs SAM's image encoder on `image` once (the slow part: seconds for
     /// ViT-L on a CPU). Errors: an image SAM cannot take (under 8 pixels a side).
@@ -210,7 +203,9 @@ impl<'a> PromptSession<'a> {
         let img = tog_sam::RgbImage::new(width, height, image.as_raw().clone())
             .map_err(|e| EngineError::Input(format!("reference image: {e}")))?;
         let mut predictor = SamPredictor::new(model);
-        predictor.set_image(&img).map_err(stage_err)?;
+        predictor
+            .set_image(&img)
+            .map_err(|e| EngineError::stage(PROMPTED_STAGE_NAME, e))?;
         Ok(PromptSession {
             predictor,
             threshold: model.config.mask_threshold,
@@ -231,9 +226,12 @@ impl<'a> PromptSession<'a> {
         let predictions = self
             .predictor
             .predict(&[prompt.to_sam()], true)
-            .map_err(stage_err)?;
+            .map_err(|e| EngineError::stage(PROMPTED_STAGE_NAME, e))?;
         let Some(p) = predictions.into_iter().next() else {
-            return Err(stage_err("the predictor returned no prediction"));
+            return Err(EngineError::stage(
+                PROMPTED_STAGE_NAME,
+                "the predictor returned no prediction",
+            ));
         };
         let mut choice = None;
         for (i, &iou) in p.iou.iter().enumerate() {
@@ -246,17 +244,23 @@ impl<'a> PromptSession<'a> {
             }
         }
         let (Some(choice), Some(logits)) = (choice, choice.and_then(|c| p.logits.get(c))) else {
-            return Err(stage_err(format!(
-                "no usable mask among the predictor's outputs (predicted IoUs {:?})",
-                p.iou
-            )));
+            return Err(EngineError::stage(
+                PROMPTED_STAGE_NAME,
+                format!(
+                    "no usable mask among the predictor's outputs (predicted IoUs {:?})",
+                    p.iou
+                ),
+            ));
         };
         let (h, w) = p.size;
         if (w, h) != (self.width, self.height) || logits.len() != w * h {
-            return Err(stage_err(format!(
-                "the predictor returned {w}x{h} logits for a {}x{} image",
-                self.width, self.height
-            )));
+            return Err(EngineError::stage(
+                PROMPTED_STAGE_NAME,
+                format!(
+                    "the predictor returned {w}x{h} logits for a {}x{} image",
+                    self.width, self.height
+                ),
+            ));
         }
         let t = self.threshold;
         let mask = BitMask::from_fn(w, h, |x, y| logits[y * w + x] > t);

@@ -7,7 +7,7 @@ use tog_kernels::BitMask;
 use crate::error::Result;
 use crate::kb::KbEntry;
 use crate::stages::{
-    AffordanceRecognizer, ObjectRecognizer, ReferenceView, SceneFeatures, SegmentCrop,
+    AffordanceRecognizer, ObjectRecognizer, ReferenceView, SceneFeatures, SegmentCrop, StageOutput,
 };
 use crate::types::Segment;
 
@@ -35,12 +35,17 @@ impl AffordanceRecognizer for AlignedTransfer {
         "aligned-transfer"
     }
 
-    fn recognise(&self, reference: &ReferenceView<'_>, target: &SegmentCrop) -> Result<BitMask> {
-        if self.clip_to_target {
-            Ok(reference.task_mask.and(&target.mask)?)
+    fn recognise(
+        &self,
+        reference: &ReferenceView<'_>,
+        target: &SegmentCrop,
+    ) -> Result<StageOutput<BitMask>> {
+        let region = if self.clip_to_target {
+            reference.task_mask.and(&target.mask)?
         } else {
-            Ok(reference.task_mask.clone())
-        }
+            reference.task_mask.clone()
+        };
+        Ok(region.into())
     }
 }
 
@@ -79,7 +84,7 @@ impl ObjectRecognizer for MeanColourRecognizer {
         image: &RgbImage,
         segments: &[Segment],
         _crops: &[SegmentCrop],
-    ) -> Result<SceneFeatures> {
+    ) -> Result<StageOutput<SceneFeatures>> {
         let per_segment: Vec<Vec<f32>> = segments
             .iter()
             .map(|s| {
@@ -89,18 +94,19 @@ impl ObjectRecognizer for MeanColourRecognizer {
                     .collect()
             })
             .collect();
-        Ok(per_segment.into())
+        Ok(SceneFeatures::from(per_segment).into())
     }
 
-    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<Vec<f64>> {
+    fn score(&self, features: &SceneFeatures, entry: &KbEntry) -> Result<StageOutput<Vec<f64>>> {
         let r = mean_colour(&entry.image, &entry.object_mask);
-        Ok(features
+        let scores: Vec<f64> = features
             .per_segment
             .iter()
             .map(|f| {
                 let d2: f64 = f.iter().zip(r).map(|(a, b)| (*a as f64 - b).powi(2)).sum();
                 -d2.sqrt()
             })
-            .collect())
+            .collect();
+        Ok(scores.into())
     }
 }

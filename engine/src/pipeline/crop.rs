@@ -27,7 +27,7 @@ use tog_kernels::{BitMask, PixelBox};
 use crate::error::{EngineError, Result};
 
 /// What to do with a box larger than the pad side.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Oversize {
     /// Negative padding: centre-crop to the pad side (os_tog / torchvision).
@@ -37,7 +37,7 @@ pub enum Oversize {
 }
 
 /// Sizes used by crop-and-pad.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(default)]
 pub struct CropConfig {
     /// Side of the square the crop is centre-padded to.

@@ -6,7 +6,7 @@ use image::RgbImage;
 use tog_kernels::BitMask;
 
 use crate::error::{EngineError, Result};
-use crate::stages::{GraspProposer, ProposalScope, Segmenter};
+use crate::stages::{GraspProposer, ProposalScope, Segmenter, StageOutput};
 use crate::types::{Grasp, Segment};
 
 /// Returns the same masks for every image (score 1, source `fixed`).
@@ -21,19 +21,20 @@ impl Segmenter for FixedSegmenter {
         "fixed"
     }
 
-    fn segment(&self, image: &RgbImage) -> Result<Vec<Segment>> {
+    fn segment(&self, image: &RgbImage) -> Result<StageOutput<Vec<Segment>>> {
         let dims = (image.width() as usize, image.height() as usize);
         if let Some(m) = self.masks.iter().find(|m| m.dims() != dims) {
-            return Err(EngineError::Stage {
-                stage: "fixed".into(),
-                message: format!("mask {:?} does not fit the {dims:?} image", m.dims()),
-            });
+            return Err(EngineError::stage(
+                "fixed",
+                format!("mask {:?} does not fit the {dims:?} image", m.dims()),
+            ));
         }
-        Ok(self
+        let segments: Vec<Segment> = self
             .masks
             .iter()
             .map(|m| Segment::new(m.clone(), 1.0, "fixed"))
-            .collect())
+            .collect();
+        Ok(segments.into())
     }
 }
 
@@ -58,8 +59,8 @@ impl GraspProposer for FixedGrasps {
         _image: &RgbImage,
         _segments: &[Segment],
         _target: Option<usize>,
-    ) -> Result<Vec<Grasp>> {
-        Ok(self.grasps.clone())
+    ) -> Result<StageOutput<Vec<Grasp>>> {
+        Ok(self.grasps.clone().into())
     }
 }
 
@@ -87,7 +88,7 @@ impl Segmenter for GivenSegments {
         GIVEN_NAME
     }
 
-    fn segment(&self, _image: &RgbImage) -> Result<Vec<Segment>> {
+    fn segment(&self, _image: &RgbImage) -> Result<StageOutput<Vec<Segment>>> {
         Err(EngineError::Input(
             "this framework has no segmenter: its segments come with each scene \
              (give the masks, e.g. `--segments DIR`, or build it with a segmenter such as SAM)"

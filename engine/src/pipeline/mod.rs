@@ -6,7 +6,14 @@
 //! [`Pipeline::query`] answers one (object, task) question on it and returns
 //! the [`Trace`] of every stage. Grasp candidates are computed lazily and
 //! cached in the scene (once per scene for scene-wide proposers, once per
-//! target segment for per-segment ones).
+//! target segment for per-segment ones), with the proposer's diagnostics.
+//!
+//! Each stage returns its value with its diagnostics
+//! ([`crate::stages::StageOutput`]); the scene keeps those of the segmenter
+//! and the recogniser's features, and every trace on the scene carries them
+//! first, then the query's in the order the stages ran. Caches belong to the
+//! scene (grasp candidates) or are bounded in a stage under keys the pipeline
+//! hands it ([`TargetKey`], [`ReferenceKey`]).
 //!
 //! Failures that are about the question — an object missing from the
 //! knowledge base, an unknown task — are typed errors. Findings about the
@@ -25,8 +32,8 @@ use tog_kernels::BitMask;
 use crate::error::{EngineError, Result};
 use crate::kb::{KbEntry, KnowledgeBase};
 use crate::stages::{
-    AffordanceRecognizer, GraspProposer, ObjectRecognizer, ProposalScope, ReferenceView,
-    SceneFeatures, SegmentCrop, Segmenter, TargetKey,
+    AffordanceRecognizer, GraspProposer, ObjectRecognizer, ProposalScope, ReferenceKey,
+    ReferenceView, SceneFeatures, SegmentCrop, Segmenter, StageOutput, TargetKey,
 };
 use crate::tasks::{task_region, RegionBranch, TaskRule};
 use crate::types::{
@@ -40,7 +47,6 @@ pub mod crop;
 pub mod fixed;
 pub mod select;
 pub mod ssf;
-pub mod testing;
 
 use align::{align_reference, AlignConfig};
 use crop::{CropConfig, CropGeometry};
@@ -98,7 +104,9 @@ pub struct Scene {
     segments: Vec<Segment>,
     crops: Vec<SegmentCrop>,
     features: SceneFeatures,
-    proposals: Mutex<BTreeMap<Option<usize>, Arc<Vec<Grasp>>>>,
+    /// What the segmenter and the recogniser's `prepare` reported.
+    diagnostics: Vec<Diagnostic>,
+    proposals: Mutex<BTreeMap<Option<usize>, Arc<StageOutput<Vec<Grasp>>>>>,
     /// The scene stages' wall times (the query fields stay zero).
     times: StageTimes,
 }
@@ -133,6 +141,11 @@ impl Scene {
     pub fn features(&self) -> &SceneFeatures {
         &self.features
     }
+    /// What the scene stages (segmenter, recogniser features) reported; every
+    /// trace on the scene starts with these.
+    pub fn diagnostics(&self) -> &[Diagnostic] {
+        &self.diagnostics
+    }
     /// Wall times of the scene stages (segmenter, SSF and crops, recogniser features).
     pub fn times(&self) -> StageTimes {
         self.times
@@ -157,13 +170,6 @@ impl std::fmt::Debug for Pipeline {
             .field("proposer", &self.proposer.name())
             .field("config", &self.config)
             .finish()
-    }
-}
-
-fn stage_err(stage: &str, message: impl Into<String>) -> EngineError {
-    EngineError::Stage {
-        stage: stage.to_string(),
-        message: message.into(),
     }
 }
 
@@ -208,18 +214,28 @@ impl Pipeline {
     /// Segments `image` and does the scene-level work.
     pub fn prepare(&self, image: RgbImage) -> Result<Scene> {
         let start = Instant::now();
-        let raw = self.segmenter.segment(&image)?;
+        let (raw, diagnostics) = self.segmenter.segment(&image)?.into_parts();
         let segment_s = start.elapsed().as_secs_f64();
-        let mut scene = self.prepare_with_segments(image, raw)?;
+        let mut scene = self.prepare_scene(image, raw, diagnostics)?;
         scene.times.segment_s = segment_s;
         Ok(scene)
     }
 
     /// Scene-level work on segments from elsewhere (e.g. ground-truth masks).
     pub fn prepare_with_segments(&self, image: RgbImage, raw: Vec<Segment>) -> Result<Scene> {
+        self.prepare_scene(image, raw, Vec::new())
+    }
+
+    /// Scene-level work on `raw`, which came with the segmenter's `diagnostics`.
+    fn prepare_scene(
+        &self,
+        image: RgbImage,
+        raw: Vec<Segment>,
+        mut diagnostics: Vec<Diagnostic>,
+    ) -> Result<Scene> {
         let dims = (image.width() as usize, image.height() as usize);
         if let Some((i, s)) = raw.iter().enumerate().find(|(_, s)| s.mask.dims() != dims) {
-            return Err(stage_err(
+            return Err(EngineError::stage(
                 self.segmenter.name(),
                 format!("segment {i} is {:?}, the image is {dims:?}", s.mask.dims()),
             ));
@@ -238,7 +254,12 @@ impl Pipeline {
         let features = if segments.is_empty() {
             SceneFeatures::default()
         } else {
-            self.recognizer.prepare(&image, &segments, &crops)?
+            let (features, notes) = self
+                .recognizer
+                .prepare(&image, &segments, &crops)?
+                .into_parts();
+            diagnostics.extend(notes);
+            features
         };
         Ok(Scene {
             id: NEXT_SCENE_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
@@ -249,6 +270,7 @@ impl Pipeline {
             segments,
             crops,
             features,
+            diagnostics,
             proposals: Mutex::new(BTreeMap::new()),
             times: StageTimes {
                 ssf_crops_s,
@@ -258,13 +280,14 @@ impl Pipeline {
         })
     }
 
-    /// Grasp candidates for `target` (cached in the scene).
-    pub fn candidates(&self, scene: &Scene, target: usize) -> Result<Arc<Vec<Grasp>>> {
+    /// Grasp candidates for `target` with the proposer's diagnostics (both
+    /// cached in the scene).
+    pub fn candidates(&self, scene: &Scene, target: usize) -> Result<Arc<StageOutput<Vec<Grasp>>>> {
         let key = match self.proposer.scope() {
             ProposalScope::Scene => None,
             ProposalScope::Segment => Some(target),
         };
-        let poisoned = || stage_err(self.proposer.name(), "candidate cache lock poisoned");
+        let poisoned = || EngineError::stage(self.proposer.name(), "candidate cache lock poisoned");
         if let Some(c) = scene.proposals.lock().map_err(|_| poisoned())?.get(&key) {
             return Ok(c.clone());
         }
@@ -305,6 +328,7 @@ impl Pipeline {
         let rule = kb.tasks().rule(task)?.clone();
         let (w, h) = (scene.image.width() as usize, scene.image.height() as usize);
         let mut trace = Trace::new(w, h, object, task);
+        trace.diagnostics = scene.diagnostics.clone();
         trace.timings = scene.times;
         trace.segments_raw = scene.raw.clone();
         trace.ssf = scene.ssf.clone();
@@ -395,7 +419,13 @@ impl Pipeline {
             diag(&mut trace, DiagnosticCode::EmptyReferenceRegion, msg);
             BitMask::new(w, h)
         } else {
-            self.transfer(scene, chosen, entry, &rule, &region.mask, &mut trace)?
+            let reference = Reference {
+                kb: kb.id(),
+                entry,
+                rule: &rule,
+                task_mask: &region.mask,
+            };
+            self.transfer(scene, chosen, &reference, &mut trace)?
         };
         trace.timings.affordance_s = t.elapsed().as_secs_f64();
         if q_hat.is_empty() {
@@ -407,18 +437,19 @@ impl Pipeline {
         }
 
         let t = Instant::now();
-        let candidates = self.candidates(scene, chosen)?;
+        let proposed = self.candidates(scene, chosen)?;
         trace.timings.grasps_s = t.elapsed().as_secs_f64();
-        trace.candidates = candidates.as_ref().clone();
+        let candidates = &proposed.value;
+        trace.candidates = candidates.clone();
         trace
             .diagnostics
-            .extend(self.proposer.diagnostics(&scene.image));
+            .extend(proposed.diagnostics.iter().cloned());
         if candidates.is_empty() {
             let msg = format!("proposer {:?} returned no candidate", self.proposer.name());
             diag(&mut trace, DiagnosticCode::NoCandidates, msg);
         }
         let sel = select::select(
-            &candidates,
+            candidates,
             &q_hat,
             &target.mask,
             self.config.fallback,
@@ -450,9 +481,10 @@ impl Pipeline {
 
     /// Scores the kept segments for `entry` and returns the argmax (first on ties).
     fn recognise(&self, scene: &Scene, entry: &KbEntry, trace: &mut Trace) -> Result<usize> {
-        let scores = self.recognizer.score(&scene.features, entry)?;
+        let (scores, notes) = self.recognizer.score(&scene.features, entry)?.into_parts();
+        trace.diagnostics.extend(notes);
         if scores.len() != scene.segments.len() {
-            return Err(stage_err(
+            return Err(EngineError::stage(
                 self.recognizer.name(),
                 format!(
                     "returned {} scores for {} segments",
@@ -476,7 +508,7 @@ impl Pipeline {
             }
         }
         let chosen = chosen.ok_or_else(|| {
-            stage_err(
+            EngineError::stage(
                 self.recognizer.name(),
                 format!("no finite score for {:?}", entry.key),
             )
@@ -491,11 +523,15 @@ impl Pipeline {
         &self,
         scene: &Scene,
         chosen: usize,
-        entry: &KbEntry,
-        rule: &TaskRule,
-        q: &BitMask,
+        reference: &Reference<'_>,
         trace: &mut Trace,
     ) -> Result<BitMask> {
+        let Reference {
+            kb,
+            entry,
+            rule,
+            task_mask: q,
+        } = *reference;
         let target = &scene.crops[chosen];
         let geom = CropGeometry::for_mask(&entry.object_mask, self.config.crop)?;
         let ref_image = geom.crop_image(&entry.image, Some(&entry.object_mask))?;
@@ -516,15 +552,25 @@ impl Pipeline {
             object_mask: aligned.object_mask,
             task_mask: aligned.task_mask,
             rotation_deg: aligned.trace.chosen_deg,
+            key: Some(ReferenceKey {
+                kb,
+                object: entry.key.clone(),
+                crop: self.config.crop,
+                rotation_bits: aligned.trace.chosen_deg.to_bits(),
+            }),
         };
         trace.alignment = Some(aligned.trace);
         let key = TargetKey {
             scene: scene.id,
             segment: chosen,
         };
-        let crop_q = self.affordance.recognise_target(&view, target, key)?;
+        let (crop_q, notes) = self
+            .affordance
+            .recognise_target(&view, target, key)?
+            .into_parts();
+        trace.diagnostics.extend(notes);
         if crop_q.dims() != target.mask.dims() {
-            return Err(stage_err(
+            return Err(EngineError::stage(
                 self.affordance.name(),
                 format!(
                     "returned a {:?} mask for a {:?} crop",
@@ -535,4 +581,14 @@ impl Pipeline {
         }
         target.geometry.uncrop_mask(&crop_q)
     }
+}
+
+/// The reference side of a transfer: the entry of knowledge base `kb`, the
+/// task's rule and its reference task region (in the entry's frame).
+#[derive(Clone, Copy)]
+struct Reference<'a> {
+    kb: u64,
+    entry: &'a KbEntry,
+    rule: &'a TaskRule,
+    task_mask: &'a BitMask,
 }

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use tog_kernels::BitMask;
 
 use crate::error::{EngineError, Result};
-use crate::stages::{GraspProposer, ProposalScope};
+use crate::stages::{GraspProposer, ProposalScope, StageOutput};
 use crate::types::{wrap_half_pi, Grasp, Segment};
 
 pub mod boundary;
@@ -99,14 +99,13 @@ impl GraspProposer for AntipodalProposer {
         _image: &RgbImage,
         segments: &[Segment],
         target: Option<usize>,
-    ) -> Result<Vec<Grasp>> {
-        let t = target.ok_or_else(|| EngineError::Stage {
-            stage: "antipodal".into(),
-            message: "needs a target segment".into(),
-        })?;
-        let seg = segments.get(t).ok_or_else(|| EngineError::Stage {
-            stage: "antipodal".into(),
-            message: format!("target {t} out of {} segments", segments.len()),
+    ) -> Result<StageOutput<Vec<Grasp>>> {
+        let t = target.ok_or_else(|| EngineError::stage("antipodal", "needs a target segment"))?;
+        let seg = segments.get(t).ok_or_else(|| {
+            EngineError::stage(
+                "antipodal",
+                format!("target {t} out of {} segments", segments.len()),
+            )
         })?;
         let others: Vec<&BitMask> = segments
             .iter()
@@ -114,7 +113,7 @@ impl GraspProposer for AntipodalProposer {
             .filter(|(i, _)| *i != t)
             .map(|(_, s)| &s.mask)
             .collect();
-        propose_antipodal(&seg.mask, &others, &self.config)
+        Ok(propose_antipodal(&seg.mask, &others, &self.config)?.into())
     }
 }
 

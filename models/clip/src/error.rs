@@ -6,8 +6,8 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ClipError {
-    /// A tensor operation or weight lookup failed (the message names the tensor).
-    #[error("CLIP model: {0}")]
+    /// A tensor operation or weight lookup failed (the source, candle's error, names the tensor).
+    #[error("CLIP model")]
     Model(#[from] candle_core::Error),
     /// A configuration file could not be read or parsed.
     #[error("CLIP config {path}: {message}")]

@@ -7,11 +7,11 @@ pub enum SamError {
     /// The caller's input (image, prompt, parameter) is unusable; the text says why and what to do.
     #[error("invalid input: {0}")]
     Input(String),
-    /// A tensor operation or weight lookup failed (a missing tensor is named here).
-    #[error("model: {0}")]
+    /// A tensor operation or weight lookup failed (the source, candle's error, names a missing tensor).
+    #[error("model")]
     Model(#[from] candle_core::Error),
     /// A mask/box kernel rejected its input.
-    #[error("mask kernel: {0}")]
+    #[error("mask kernel")]
     Kernel(#[from] tog_kernels::KernelError),
     /// A feature of the reference that tog-sam does not implement.
     #[error("unsupported: {0}")]
