@@ -68,9 +68,9 @@ fn tiny_checkpoint_proposes_the_reference_detections_as_grasps() {
 fn a_checkpoint_that_is_not_there_fails_with_the_weights_error_as_source() {
     use std::error::Error as _;
     let missing = PathBuf::from("/nonexistent/s2anet.pth");
-    let Err(err) = S2ANetProposer::load(&[missing], &KeyMap::identity(), None) else {
-        panic!("a missing checkpoint loaded");
-    };
+    let err = S2ANetProposer::load(&[missing], &KeyMap::identity(), None)
+        .err()
+        .expect("a missing checkpoint does not load");
     assert!(
         matches!(&err, tog_engine::EngineError::Stage { stage, .. } if stage == "s2anet"),
         "{err:?}"

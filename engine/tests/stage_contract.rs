@@ -3,6 +3,8 @@
 //! no image is hashed to find its scene), and a stage's failure keeps the
 //! model's error as its source.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeMap;
 use std::error::Error as _;
 use std::path::PathBuf;

@@ -281,6 +281,8 @@ pub fn run_timed(
             let message = match e {
                 // Its own message names the trial already.
                 EvalError::Pipeline { message, .. } => message,
+                // The engine's error and its causes, each once.
+                EvalError::Engine(e) => e.report().to_string(),
                 e => e.to_string(),
             };
             stopped(&image.file_name, message)

@@ -73,12 +73,8 @@ pub fn load_kb(
     source: &KbSource,
     tasks: Option<&Path>,
 ) -> anyhow::Result<(KnowledgeBase, Vec<Problem>)> {
-    let loaded = KnowledgeBase::load(source).with_context(|| {
-        format!(
-            "cannot read the knowledge base {}",
-            source.primary_file().display()
-        )
-    })?;
+    // The engine's error names the file (once); the context says what it is.
+    let loaded = KnowledgeBase::load(source).context("cannot read the knowledge base")?;
     let (mut kb, mut problems) = (loaded.kb, loaded.problems);
     if let Some(t) = tasks {
         problems.extend(kb.apply_task_overrides(t)?);

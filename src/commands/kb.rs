@@ -340,7 +340,7 @@ fn check(args: &ReadArgs) -> anyhow::Result<ExitCode> {
                         file: t.clone(),
                         field: "(file)".to_string(),
                         kind: ProblemKind::Malformed,
-                        message: e.to_string(),
+                        message: e.report().to_string(),
                     }),
                 }
             }

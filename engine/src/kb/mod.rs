@@ -350,7 +350,7 @@ fn fatal_problem(source: &KbSource, err: EngineError) -> Problem {
     let message = match &err {
         EngineError::Format { message, .. } => message.clone(),
         EngineError::Io { source: io, .. } => io.to_string(),
-        other => other.to_string(),
+        other => other.report().to_string(),
     };
     Problem {
         file,

@@ -90,6 +90,9 @@ impl Default for PipelineConfig {
     }
 }
 
+/// A proposer's candidates with its diagnostics, shared by the queries that use them.
+pub type Proposals = Arc<StageOutput<Vec<Grasp>>>;
+
 /// The source of [`Scene::id`].
 static NEXT_SCENE_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
 
@@ -106,7 +109,7 @@ pub struct Scene {
     features: SceneFeatures,
     /// What the segmenter and the recogniser's `prepare` reported.
     diagnostics: Vec<Diagnostic>,
-    proposals: Mutex<BTreeMap<Option<usize>, Arc<StageOutput<Vec<Grasp>>>>>,
+    proposals: Mutex<BTreeMap<Option<usize>, Proposals>>,
     /// The scene stages' wall times (the query fields stay zero).
     times: StageTimes,
 }
@@ -282,7 +285,7 @@ impl Pipeline {
 
     /// Grasp candidates for `target` with the proposer's diagnostics (both
     /// cached in the scene).
-    pub fn candidates(&self, scene: &Scene, target: usize) -> Result<Arc<StageOutput<Vec<Grasp>>>> {
+    pub fn candidates(&self, scene: &Scene, target: usize) -> Result<Proposals> {
         let key = match self.proposer.scope() {
             ProposalScope::Scene => None,
             ProposalScope::Segment => Some(target),

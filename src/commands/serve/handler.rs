@@ -162,7 +162,7 @@ impl<'a> Handler<'a> {
                     .map_err(|e| {
                         err(
                             ErrorKind::Failed,
-                            format!("grasping {:?} for {:?}: {e}", q.object, q.task),
+                            format!("grasping {:?} for {:?}: {}", q.object, q.task, e.report()),
                         )
                     })?;
                 let extras = Extras {
