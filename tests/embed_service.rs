@@ -161,3 +161,129 @@ fn typed_errors_name_what_is_wrong() {
         session.respond(br#"{"scene_id": "s", "queries": [{"object": "x", "task": "handover"}]}"#);
     assert_eq!(r.error_kind(), Some(service::ErrorKind::UnknownObject));
 }
+
+/// Lets `segment` through only when the gate is open, for images whose
+/// first pixel is the marker; other images pass at once.
+struct GatedSegmenter {
+    inner: tog_engine::pipeline::fixed::FixedSegmenter,
+    gate: std::sync::Arc<(std::sync::Mutex<bool>, std::sync::Condvar)>,
+}
+
+const MARKER: image::Rgb<u8> = image::Rgb([1, 2, 3]);
+
+impl tog_engine::stages::Segmenter for GatedSegmenter {
+    fn name(&self) -> &str {
+        "gated"
+    }
+    fn segment(
+        &self,
+        image: &image::RgbImage,
+    ) -> tog_engine::Result<tog_engine::stages::StageOutput<Vec<tog_engine::types::Segment>>> {
+        if *image.get_pixel(0, 0) == MARKER {
+            let (open, changed) = &*self.gate;
+            let mut open = open.lock().unwrap();
+            while !*open {
+                open = changed.wait(open).unwrap();
+            }
+        }
+        self.inner.segment(image)
+    }
+}
+
+#[test]
+fn a_scene_prepared_ahead_is_waited_for_while_other_scenes_are_answered() {
+    use std::sync::{Arc, Condvar, Mutex};
+    use std::time::{Duration, Instant};
+    use tog_engine::framework::FrameworkBuilder;
+    use tog_engine::service::{ScenePreparer, SceneState};
+
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/demo");
+    let scene_png = demo.join("scene.png");
+    let image = image::open(&scene_png).unwrap().to_rgb8();
+    let (w, h) = image.dimensions();
+    let masks = service::read_segments(
+        &PathPolicy::default(),
+        SegmentsSource::Path(demo.join("segments")),
+        w as usize,
+        h as usize,
+    )
+    .unwrap();
+    let gate = Arc::new((Mutex::new(false), Condvar::new()));
+    let config = FrameworkConfig {
+        recognizer: RecognizerSpec::MeanColour,
+        ..FrameworkConfig::default()
+    };
+    let kb = KnowledgeBase::open(&KbSource::Dir(demo.join("kb"))).unwrap();
+    let framework = FrameworkBuilder::new(config, kb)
+        .segmenter(Box::new(GatedSegmenter {
+            inner: tog_engine::pipeline::fixed::FixedSegmenter { masks },
+            gate: gate.clone(),
+        }))
+        .build(&tog_weights::Resolver::new(None))
+        .unwrap();
+    let session = Arc::new(Session::new(framework));
+    let preparer = ScenePreparer::start(session.clone()).unwrap();
+    let q = Question::new("hammer_01", "handover");
+
+    let mut marked = image.clone();
+    marked.put_pixel(0, 0, MARKER);
+    let id = preparer
+        .submit(
+            Some("slow".into()),
+            SceneInput::new(ImageSource::Rgb(marked)),
+        )
+        .unwrap();
+    assert_eq!(id, "slow");
+    let until = Instant::now() + Duration::from_secs(30);
+    while session.scene_state("slow").map(|s| s.0) != Some(SceneState::Preparing) {
+        assert!(Instant::now() < until, "{:?}", session.scene_state("slow"));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(preparer.preparing());
+    // The same id cannot be submitted again while it is pending.
+    let e = preparer
+        .submit(
+            Some("slow".into()),
+            SceneInput::new(ImageSource::Rgb(image.clone())),
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("still being prepared"), "{e}");
+    // Another scene is prepared and answered meanwhile.
+    let other = session
+        .prepare(SceneInput::new(ImageSource::Path(scene_png.clone())))
+        .unwrap();
+    let inline = session.ask(&other, &q).unwrap();
+    assert!(inline.record.grasp.is_some());
+    assert_eq!(
+        session.scene_state("slow").map(|s| s.0),
+        Some(SceneState::Preparing)
+    );
+    // A question on the pending scene waits for it.
+    let (tx, rx) = std::sync::mpsc::channel();
+    let waiter = {
+        let (session, q) = (session.clone(), q.clone());
+        std::thread::spawn(move || {
+            let scene = session.scene("slow").unwrap();
+            tx.send(session.ask(&scene, &q).unwrap()).unwrap();
+        })
+    };
+    assert!(
+        rx.recv_timeout(Duration::from_millis(300)).is_err(),
+        "answered before the scene was prepared"
+    );
+    *gate.0.lock().unwrap() = true;
+    gate.1.notify_all();
+    let answer = rx.recv_timeout(Duration::from_secs(30)).unwrap();
+    waiter.join().unwrap();
+    assert_eq!(answer.record.grasp, inline.record.grasp);
+    assert_eq!(
+        session.scene_state("slow").map(|s| s.0),
+        Some(SceneState::Ready)
+    );
+    // The thread marks itself idle just after it hands the scene over.
+    let until = Instant::now() + Duration::from_secs(10);
+    while preparer.preparing() {
+        assert!(Instant::now() < until, "the preparing thread stays busy");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
