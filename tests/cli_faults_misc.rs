@@ -1,7 +1,7 @@
 //! Faults found by probing `tog` as a new user (issue 23), through the
 //! binary: a closed stdout on every command, checkpoints of NaN weights in
 //! every network, Standard-TOG questions its Mask R-CNN cannot answer, the
-//! recogniser's confidence, and the smaller command-line cases.
+//! recognizer's confidence, and the smaller command-line cases.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 

@@ -1,5 +1,5 @@
 //! `tog predict` and `tog weights` through the binary, with no network and no
-//! model weights: PNG / RLE segments, the mean-colour recogniser, the
+//! model weights: PNG / RLE segments, the mean-colour recognizer, the
 //! aligned-transfer affordance baseline and the antipodal proposer.
 //!
 //! Documented behaviour under test: an object missing from the knowledge
@@ -486,7 +486,7 @@ fn clip_recognizer_runs_with_weights_from_the_weights_dir() {
 }
 
 /// `tog predict --segments … --recognizer <which>` on the fixture, plus `extra`.
-fn recognise_with(f: &Fixture, which: &str, extra: &[&str]) -> Output {
+fn recognize_with(f: &Fixture, which: &str, extra: &[&str]) -> Output {
     let mut args = question(f, "hammer_01", "hitting");
     args.extend(["--segments", p(&f.segments), "--recognizer", which]);
     args.extend_from_slice(extra);
@@ -503,7 +503,7 @@ fn resnet_fixture(name: &str) -> String {
 fn trained_nnet(f: &Fixture) -> Output {
     let ckpt = resnet_fixture("bottleneck_os_tog.pth");
     let arch = resnet_fixture("bottleneck.json");
-    recognise_with(
+    recognize_with(
         f,
         "nnet",
         &[
@@ -533,7 +533,7 @@ fn nnet_runs_a_trained_checkpoint_with_os_tog_names() {
     assert_eq!(v["weights"][0]["files"][0], ckpt.as_str());
     // Without the key map the names do not match: the error says which flag fixes it.
     fails_with(
-        &recognise_with(
+        &recognize_with(
             &f,
             "nnet",
             &["--nnet-checkpoint", &ckpt, "--resnet-arch", &arch],
@@ -546,7 +546,7 @@ fn nnet_runs_a_trained_checkpoint_with_os_tog_names() {
 fn nnet_without_a_checkpoint_needs_the_imagenet_weights() {
     let f = fixture();
     fails_with(
-        &recognise_with(&f, "nnet", &[]),
+        &recognize_with(&f, "nnet", &[]),
         &["model.safetensors", "tog weights pull resnet50-tv2-in1k"],
     );
 }
@@ -557,13 +557,13 @@ fn classifier_needs_matching_classes_and_reports_unknown_categories() {
     let ckpt = resnet_fixture("bottleneck.pth");
     let arch = resnet_fixture("bottleneck.json");
     fails_with(
-        &recognise_with(&f, "classifier", &["--classifier-checkpoint", &ckpt]),
+        &recognize_with(&f, "classifier", &["--classifier-checkpoint", &ckpt]),
         &["--classes FILE"],
     );
     let four = f.dir.join("four.txt");
     std::fs::write(&four, "hammer\nmug\nknife\nspoon\n").unwrap();
     fails_with(
-        &recognise_with(
+        &recognize_with(
             &f,
             "classifier",
             &[
@@ -581,7 +581,7 @@ fn classifier_needs_matching_classes_and_reports_unknown_categories() {
     // subcategory nor category is not.
     let known = f.dir.join("known.json");
     std::fs::write(&known, r#"["mug", "hammer_01", "knife", "spoon", "pan"]"#).unwrap();
-    let v = ok_json(&recognise_with(
+    let v = ok_json(&recognize_with(
         &f,
         "classifier",
         &[
@@ -598,7 +598,7 @@ fn classifier_needs_matching_classes_and_reports_unknown_categories() {
     assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)), "{scores:?}");
     let unknown = f.dir.join("unknown.json");
     std::fs::write(&unknown, r#"["mug", "cup", "knife", "spoon", "pan"]"#).unwrap();
-    let v = ok_json(&recognise_with(
+    let v = ok_json(&recognize_with(
         &f,
         "classifier",
         &[
@@ -615,9 +615,9 @@ fn classifier_needs_matching_classes_and_reports_unknown_categories() {
         v["diagnostics"][0]["code"], "recognizer_not_applicable",
         "{v}"
     );
-    // Flags of another recogniser are refused rather than ignored.
+    // Flags of another recognizer are refused rather than ignored.
     fails_with(
-        &recognise_with(&f, "mean-colour", &["--classes", p(&unknown)]),
+        &recognize_with(&f, "mean-colour", &["--classes", p(&unknown)]),
         &["--classes is only used with another --recognizer"],
     );
 }

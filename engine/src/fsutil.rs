@@ -7,7 +7,7 @@
 //!   A reader sees the old file or the new one, never a part of either; two
 //!   writers never share a temporary file; an error leaves the target as it
 //!   was and removes the temporary file. A process killed between staging
-//!   and rename leaves its temporary behind: [`is_stale_temp`] recognises
+//!   and rename leaves its temporary behind: [`is_stale_temp`] recognizes
 //!   such files for whoever cleans up under a lock.
 //! - [`DirLock`] is an exclusive (or shared) advisory lock on a directory
 //!   (`std::fs::File::lock`, i.e. `flock` on Unix, `LockFileEx` on Windows),
@@ -219,7 +219,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn temp_names_are_recognised_only_for_their_target() {
+    fn temp_names_are_recognized_only_for_their_target() {
         let t = Path::new("d/kb.json");
         assert!(is_stale_temp(".kb.json.a1B2c3.tmp", t));
         assert!(!is_stale_temp(".kb.json..tmp", t));

@@ -68,7 +68,7 @@ pub struct SegmentCrop {
 
 impl SegmentCrop {
     /// The crop of `mask` out of `image` (black outside the mask) with the
-    /// geometry `cfg` gives: what the pipeline hands the recognisers.
+    /// geometry `cfg` gives: what the pipeline hands the recognizers.
     pub fn from_mask(image: &RgbImage, mask: &BitMask, cfg: CropConfig) -> Result<Self> {
         let geometry = CropGeometry::for_mask(mask, cfg)?;
         Ok(SegmentCrop {
@@ -106,7 +106,7 @@ pub trait ObjectRecognizer: Send + Sync {
         segments: &[Segment],
         crops: &[SegmentCrop],
     ) -> Result<StageOutput<SceneFeatures>>;
-    /// Why this recogniser cannot look for `entry` at all (e.g. a closed-set
+    /// Why this recognizer cannot look for `entry` at all (e.g. a closed-set
     /// classifier that does not know its class), or `None` when it can. The
     /// pipeline records the reason as a diagnostic instead of scoring.
     fn not_applicable(&self, _entry: &KbEntry) -> Option<String> {
@@ -125,7 +125,7 @@ pub struct ReferenceView<'a> {
     /// The rule's affordance, if the rule names one.
     pub affordance: Option<&'a str>,
     /// Whether the rule is `NOT affordance`: the task region (and `task_mask`)
-    /// is the object outside the affordance. Recognisers that find the
+    /// is the object outside the affordance. Recognizers that find the
     /// affordance itself on the target (Mask R-CNN) need it; transfer
     /// methods (AffCorrs) move `task_mask` and ignore it.
     pub excludes: bool,
@@ -181,30 +181,30 @@ pub struct TargetKey {
 pub trait AffordanceRecognizer: Send + Sync {
     /// Short name for traces and errors.
     fn name(&self) -> &str;
-    /// Why this recogniser cannot find `affordance` at all (a closed-set
+    /// Why this recognizer cannot find `affordance` at all (a closed-set
     /// detector without that class), or `None` when it can. The pipeline
     /// records the reason as an `affordance_not_applicable` diagnostic
-    /// instead of calling [`Self::recognise`], so an evaluation counts the
+    /// instead of calling [`Self::recognize`], so an evaluation counts the
     /// trial apart rather than stopping.
     fn not_applicable(&self, _affordance: &str) -> Option<String> {
         None
     }
     /// The task region in the target crop's frame (same size as `target.mask`).
-    fn recognise(
+    fn recognize(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
     ) -> Result<StageOutput<BitMask>>;
-    /// [`Self::recognise`] on the kept segment `key` of a prepared scene,
+    /// [`Self::recognize`] on the kept segment `key` of a prepared scene,
     /// which the pipeline calls: a stage may reuse work on the same target
-    /// across questions. The result must equal [`Self::recognise`]'s.
-    fn recognise_target(
+    /// across questions. The result must equal [`Self::recognize`]'s.
+    fn recognize_target(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
         _key: TargetKey,
     ) -> Result<StageOutput<BitMask>> {
-        self.recognise(reference, target)
+        self.recognize(reference, target)
     }
 }
 

@@ -100,7 +100,7 @@ impl<'de> Deserialize<'de> for TaskRule {
     }
 }
 
-/// Normalises a category name for matching: lower-case ASCII letters and
+/// Normalizes a category name for matching: lower-case ASCII letters and
 /// digits only, so `"pizza cutter"`, `"pizza_cutter"` and `"PizzaCutter"`
 /// (and the paper's `"paint brush"` / `"paintbrush"`) compare equal.
 pub fn normalize_category(name: &str) -> String {

@@ -96,9 +96,9 @@ pub fn wrap_half_pi(theta_rad: f64) -> f64 {
 pub enum DiagnosticCode {
     /// The segmenter returned nothing, or SSF removed every segment.
     NoSegments,
-    /// A recogniser returned a non-finite score for some segment.
+    /// A recognizer returned a non-finite score for some segment.
     BadScore,
-    /// The recogniser cannot look for this object (a closed-set classifier that does not know its class).
+    /// The recognizer cannot look for this object (a closed-set classifier that does not know its class).
     RecognizerNotApplicable,
     /// The task does not apply to the object (category scope, or a required affordance it lacks).
     TaskNotApplicable,
@@ -263,7 +263,7 @@ pub struct StageTimes {
     pub segment_s: f64,
     /// Size-subset filtering and the masked crops of the kept segments.
     pub ssf_crops_s: f64,
-    /// The recogniser's per-scene features (e.g. CLIP image embeddings).
+    /// The recognizer's per-scene features (e.g. CLIP image embeddings).
     pub recognizer_prepare_s: f64,
     /// Scoring the kept segments against the knowledge-base entry.
     pub recognize_s: f64,
@@ -280,9 +280,9 @@ pub struct StageTimes {
 pub struct StageNames {
     /// Segmenter.
     pub segmenter: String,
-    /// Object recogniser.
+    /// Object recognizer.
     pub recognizer: String,
-    /// Affordance recogniser.
+    /// Affordance recognizer.
     pub affordance: String,
     /// Grasp proposer.
     pub proposer: String,

@@ -1,7 +1,7 @@
 //! The CLIP adapter end to end: the tiny random CLIP of tools/parity/clip.py
 //! (`tests/fixtures/clip/tiny/`) behind [`ClipRecognizer`], through
 //! `Pipeline::prepare` / `Pipeline::query` on a small synthetic scene. The
-//! recogniser's scores in the trace must be tog-clip's own scores for the
+//! recognizer's scores in the trace must be tog-clip's own scores for the
 //! same segments.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -124,7 +124,7 @@ fn clip_scores_in_the_trace_are_tog_clips_own() {
     for f in &scene.features().per_segment {
         assert_eq!(f.len(), width);
         let norm: f32 = f.iter().map(|v| v * v).sum::<f32>().sqrt();
-        assert!((norm - 1.0).abs() < 1e-5, "features are L2-normalised");
+        assert!((norm - 1.0).abs() < 1e-5, "features are L2-normalized");
     }
 
     let trace = pipeline.query(&scene, &kb, "hammer_01", "hitting").unwrap();

@@ -186,15 +186,15 @@ fn the_rule_selects_the_affordance_class_inside_or_outside_the_object() {
         rotation_deg: 0.0,
         key: None,
     };
-    let inside = stage.recognise(&view(false), &target).unwrap().value;
+    let inside = stage.recognize(&view(false), &target).unwrap().value;
     assert_eq!(inside, target.mask.and(&blade).unwrap());
-    let outside = stage.recognise(&view(true), &target).unwrap().value;
+    let outside = stage.recognize(&view(true), &target).unwrap().value;
     assert_eq!(outside, target.mask.and_not(&blade).unwrap());
     assert!(!inside.is_empty() && !outside.is_empty());
     // Fewer detections at a higher score bar, none above 1.
     stage.min_score = 1.01;
     assert!(stage
-        .recognise(&view(false), &target)
+        .recognize(&view(false), &target)
         .unwrap()
         .value
         .is_empty());

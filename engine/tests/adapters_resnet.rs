@@ -1,4 +1,4 @@
-//! The ResNet recognisers against the reference: N-net embeddings, distances
+//! The ResNet recognizers against the reference: N-net embeddings, distances
 //! and choice on tools/parity/resnet.py's port of os_tog's inference
 //! (tests/fixtures/resnet/nnet), the classifier's probabilities, checkpoint
 //! loading (.pth with os_tog's names vs safetensors), caching, and bad input.

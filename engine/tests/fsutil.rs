@@ -77,7 +77,7 @@ fn concurrent_writers_never_mix_their_bytes() {
 }
 
 #[test]
-fn stale_temporaries_are_recognised() {
+fn stale_temporaries_are_recognized() {
     let tmp = tempfile::tempdir().unwrap();
     let target = tmp.path().join("kb.json");
     // A temporary as write_atomic names it, left by a killed writer.

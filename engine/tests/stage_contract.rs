@@ -184,16 +184,16 @@ impl AffordanceRecognizer for Noting<AlignedTransfer> {
     fn name(&self) -> &str {
         "noting"
     }
-    fn recognise(
+    fn recognize(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
     ) -> tog_engine::Result<StageOutput<BitMask>> {
-        let mut out = self.0.recognise(reference, target)?;
-        out.diagnostics.push(note("recognise".into()));
+        let mut out = self.0.recognize(reference, target)?;
+        out.diagnostics.push(note("recognize".into()));
         Ok(out)
     }
-    fn recognise_target(
+    fn recognize_target(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
@@ -202,7 +202,7 @@ impl AffordanceRecognizer for Noting<AlignedTransfer> {
         // The pipeline names the view it shows, so a stage can key work on it.
         let k = reference.key.as_ref().expect("the pipeline keys its views");
         assert_eq!(k.object, reference.entry.key);
-        let mut out = self.recognise(reference, target)?;
+        let mut out = self.recognize(reference, target)?;
         out.diagnostics
             .push(note(format!("segment {}", key.segment)));
         Ok(out)
@@ -250,7 +250,7 @@ fn every_stages_diagnostics_reach_the_trace_in_stage_order() {
                 "segment",
                 "prepare",
                 "score",
-                "recognise",
+                "recognize",
                 "segment 1",
                 "propose"
             ]

@@ -220,7 +220,7 @@ fn applicability_follows_the_paper_categories() {
         names(t.applicable_tasks("cable", &[] as &[&str])),
         ["transport"]
     );
-    // Category spellings are normalised.
+    // Category spellings are normalized.
     assert_eq!(
         names(t.applicable_tasks("pizza_cutter", &["grasp"])),
         ["transport", "handover", "cutting"]

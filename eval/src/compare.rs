@@ -464,7 +464,7 @@ impl Comparison {
             self.annotations,
             split_name(self.split_kind)
         );
-        let _ = writeln!(s, "| Framework | Run | Segmenter | Recogniser | Affordance | Grasps | Trials | With a record | Not applicable |\n|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "| Framework | Run | Segmenter | Recognizer | Affordance | Grasps | Trials | With a record | Not applicable |\n|---|---|---|---|---|---|---|---|---|");
         for r in &self.runs {
             let st = &r.stages;
             let _ = writeln!(

@@ -24,7 +24,7 @@ use tog_kernels::RotatedRect;
 pub const GRASP_IOU_THRESHOLD: f64 = 0.25;
 /// Angle threshold of a correct grasp, radians (strict `<`).
 pub const GRASP_ANGLE_THRESHOLD_RAD: f64 = std::f64::consts::PI / 6.0;
-/// IoU a chosen segment needs with a ground truth to count as recognising it.
+/// IoU a chosen segment needs with a ground truth to count as recognizing it.
 pub const RECOGNITION_IOU_THRESHOLD: f64 = 0.5;
 
 /// Angle between two grasp axes modulo π, in [0, π/2].

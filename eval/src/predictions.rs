@@ -5,7 +5,7 @@
 //!  "annotation_id": 17,                 // target annotation                optional*
 //!  "object": "hammer_04",               // target category name (KB key)    required
 //!  "task": "hitting",                   //                                  required
-//!  "chosen_segment": RLE | null,        // the segment recognised as the target
+//!  "chosen_segment": RLE | null,        // the segment recognized as the target
 //!  "task_region": RLE | null,           // predicted task region Q̂ (scene-sized)
 //!  "grasp": {"cx","cy","w","h","theta_rad","score"} | [cx,cy,w,h,θ] | null,
 //!  "segments": [{"segmentation": RLE, "score": 0.93, "category_id": 3?}, …],

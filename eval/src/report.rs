@@ -26,7 +26,7 @@ pub struct SegmentationMetrics {
 pub struct TrialMetrics {
     /// Trials in the group.
     pub trials: usize,
-    /// Fraction whose chosen segment recognises the target.
+    /// Fraction whose chosen segment recognizes the target.
     pub recognition_accuracy: f64,
     /// Macro F1 of recognition labels.
     pub recognition_f1: f64,

@@ -48,13 +48,13 @@ pub struct TrialOutcome {
     pub trial: Trial,
     /// Whether the predictions file has a record for it.
     pub predicted: bool,
-    /// Annotation id the chosen segment recognises (best IoU ≥ 0.5), if any.
+    /// Annotation id the chosen segment recognizes (best IoU ≥ 0.5), if any.
     pub recognised_annotation: Option<i64>,
     /// Recognition correct.
     pub recognition_correct: bool,
     /// True label for F1 (category or subcategory by split kind).
     pub true_label: String,
-    /// Predicted label (label of the recognised annotation).
+    /// Predicted label (label of the recognized annotation).
     pub predicted_label: Option<String>,
     /// Affordance pixel F1.
     pub affordance_f1: f64,
@@ -284,7 +284,7 @@ pub fn score_trials(
         let pred = p.unwrap_or(&empty);
 
         // Recognition.
-        let mut recognised = None;
+        let mut recognized = None;
         if let Some(seg) = &pred.chosen_segment {
             let mut best = (0.0f64, None);
             for a in ds.annotations_of(t.image_id).filter(|a| !a.iscrowd) {
@@ -294,7 +294,7 @@ pub fn score_trials(
                 }
             }
             if best.0 >= metrics::RECOGNITION_IOU_THRESHOLD {
-                recognised = best.1;
+                recognized = best.1;
             }
         }
         // Ground-truth task region.
@@ -329,10 +329,10 @@ pub fn score_trials(
         out.push(TrialOutcome {
             trial: t.clone(),
             predicted: p.is_some(),
-            recognised_annotation: recognised.map(|a| a.id),
-            recognition_correct: recognised.is_some_and(|a| a.id == target.id),
+            recognised_annotation: recognized.map(|a| a.id),
+            recognition_correct: recognized.is_some_and(|a| a.id == target.id),
             true_label: label_of(target),
-            predicted_label: recognised.map(label_of),
+            predicted_label: recognized.map(label_of),
             affordance_f1,
             grasp_correct,
             tog_correct,

@@ -69,7 +69,7 @@ fn check(name: &str, kind: SplitKind) {
         assert_eq!(
             o.recognised_annotation,
             e["recognised_annotation"].as_i64(),
-            "{what}: recognised"
+            "{what}: recognized"
         );
         assert_eq!(
             o.recognition_correct,

@@ -38,7 +38,7 @@ pub enum PipelineArg {
     /// reference task region, the antipodal grasp proposer. Needs a knowledge
     /// base and the scene images. Recorded as `gt-segments-baseline` with mean
     /// colour and the aligned-transfer baseline, else
-    /// `gt-segments-<recogniser>[-<affordance>]`.
+    /// `gt-segments-<recognizer>[-<affordance>]`.
     GtSegmentsBaseline,
 }
 
@@ -74,7 +74,7 @@ pub struct EvalArgs {
     pub kb: KbArgs,
     /// The framework (`--framework PRESET` or `--framework-config FILE`, every
     /// stage flag of `tog predict`); with `--pipeline gt-segments-baseline` only
-    /// the recogniser, affordance and grasp flags apply (default `auto`
+    /// the recognizer, affordance and grasp flags apply (default `auto`
     /// affordances: AffCorrs when its weights resolve; antipodal grasps unless
     /// --s2anet-checkpoint is given).
     #[command(flatten)]
@@ -458,7 +458,7 @@ fn open_kb(args: &EvalArgs, tasks: &TaskTable) -> anyhow::Result<KnowledgeBase> 
 }
 
 /// The configuration of `--pipeline gt-segments-baseline`: the given
-/// segments (the annotation's object masks), and the recogniser, affordance
+/// segments (the annotation's object masks), and the recognizer, affordance
 /// and grasp flags.
 fn gt_config(args: &EvalArgs) -> anyhow::Result<FrameworkConfig> {
     Ok(FrameworkConfig {

@@ -104,7 +104,7 @@ pub struct StageArgs {
     pub segmenter: Option<SegmenterArg>,
     /// Below this best recognition score the object counts as absent: a
     /// `target_not_found` diagnostic and no grasp (default: off, as the paper,
-    /// which always takes the best segment). On the recogniser's scale: CLIP
+    /// which always takes the best segment). On the recognizer's scale: CLIP
     /// and the classifier give probabilities, N-net negative distances.
     #[arg(long, value_name = "SCORE", allow_negative_numbers = true)]
     pub min_recognition_score: Option<f64>,
@@ -137,7 +137,7 @@ pub struct StageArgs {
     /// The Mask R-CNN segmenter.
     #[command(flatten)]
     pub seg_maskrcnn: MaskRcnnSegmenterArgs,
-    /// Object recogniser and its weights.
+    /// Object recognizer and its weights.
     #[command(flatten)]
     pub recognizer: RecognizerArgs,
     /// Affordance stage and its weights.

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::bail;
 use tog_engine::framework::{RecognizerSpec, ResNetSpec};
 
-/// Which object recogniser runs.
+/// Which object recognizer runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum RecognizerArg {
     /// Binary-TOG: CLIP ViT-B/32 zero-shot against the entry's description (needs `clip-vit-b32`).
@@ -19,10 +19,10 @@ pub enum RecognizerArg {
     MeanColour,
 }
 
-/// The recogniser flags.
+/// The recognizer flags.
 #[derive(Debug, clap::Args)]
 pub struct RecognizerArgs {
-    /// Object recogniser (`tog predict`: clip by default; `tog eval`: mean-colour).
+    /// Object recognizer (`tog predict`: clip by default; `tog eval`: mean-colour).
     #[arg(long, value_enum)]
     pub recognizer: Option<RecognizerArg>,
     /// Trained N-net checkpoint (ResNet-50; .safetensors or .pth, e.g. os_tog's
@@ -50,9 +50,9 @@ pub struct RecognizerArgs {
 }
 
 impl RecognizerArgs {
-    /// The recogniser the flags choose (`default` when `--recognizer` is
+    /// The recognizer the flags choose (`default` when `--recognizer` is
     /// absent) as the framework's configuration; refuses flags that belong
-    /// to another recogniser.
+    /// to another recognizer.
     pub fn spec(&self, default: RecognizerSpec) -> anyhow::Result<RecognizerSpec> {
         let which = self.recognizer;
         let is = |r: RecognizerArg| match which {
@@ -65,7 +65,7 @@ impl RecognizerArgs {
         };
         let unused = |flag: &str, set: bool| -> anyhow::Result<()> {
             if set {
-                bail!("{flag} is only used with another --recognizer; drop it or pick that recogniser");
+                bail!("{flag} is only used with another --recognizer; drop it or pick that recognizer");
             }
             Ok(())
         };

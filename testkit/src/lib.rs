@@ -210,7 +210,7 @@ pub fn peak_rss_mib() -> f64 {
 
 /// A `VarBuilder` backend that hands out N(0, 0.02) values of whatever shape a
 /// model asks for, and ones for batch-norm variances (`*running_var`) so
-/// folded normalisations stay finite. For benchmarks of full-size models.
+/// folded normalizations stay finite. For benchmarks of full-size models.
 pub struct RandomWeights;
 
 impl RandomWeights {

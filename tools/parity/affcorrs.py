@@ -12,9 +12,9 @@ Writes descriptor_kmeans.safetensors:
   facet (heads=3, tokens=5*7, head_dim=4), desc (35, 12) head-interleaved,
   binned (35, 17*12) = _log_bin(facet) on a 5x7 grid;
   cls_attn (6, 35), saliency (35,) = CLS-row mean over heads [0,2,4,5], min-max
-  normalised (extract_saliency_maps' formula);
-  km_x (240, 16) L2-normalised rows in 6 noisy directions, km_init (6, 16),
-  km_centroids (6, 16) L2-normalised final centroids, km_labels (240,) int64
+  normalized (extract_saliency_maps' formula);
+  km_x (240, 16) L2-normalized rows in 6 noisy directions, km_init (6, 16),
+  km_centroids (6, 16) L2-normalized final centroids, km_labels (240,) int64
   (predict with the final centroids), and the same for an init with a
   duplicated row (km2_*: one cluster ends empty -> zero centroid);
   lanczos_src (90, 120, 3) uint8 and PIL LANCZOS resizes of it to 77x58

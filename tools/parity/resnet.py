@@ -318,7 +318,7 @@ def write_nnet(model):
         srt = np.array(sorted(st, key=lambda v: v[1]))
         chosen.append(int(srt[:, 0][0].astype(np.int32)))
 
-    # the classifier recogniser: the full model (with fc) on the same scene inputs
+    # the classifier recognizer: the full model (with fc) on the same scene inputs
     with torch.no_grad():
         logits = torch.cat([model(x[None]) for x in scene_inputs])
     probs = torch.softmax(logits, dim=1)

@@ -33,7 +33,7 @@ and many scores pass the 0.05 threshold (random-init scores would all be
                              odm_head.or_conv.indices (int32, 1-based)
   tiny.safetensors           the same tensors without the indices buffer
   io_{0,1}.safetensors       image (uint8 HWC original), resized (uint8 HWC,
-                             cv2; the network input is its normalised, padded
+                             cv2; the network input is its normalized, padded
                              copy, recomputed identically on the Rust side),
                              geometry [resized_h, resized_w, w_scale, h_scale],
                              per level l: rois_l (HW,5), aligned_l (1,C,H,W),

@@ -102,7 +102,7 @@ pub const MANIFEST: &[ModelEntry] = &[
     // torchvision's ImageNet ResNet-50 weights as timm publishes them
     // (safetensors; timm's ResNet-50 has torchvision's module names). `tv2` is
     // IMAGENET1K_V2, the initialisation os_tog's N-net was trained from and
-    // the recogniser used when no trained N-net checkpoint is given; `tv` is
+    // the recognizer used when no trained N-net checkpoint is given; `tv` is
     // IMAGENET1K_V1 (the backbone torchvision's detectors start from).
     ModelEntry {
         id: "resnet50-tv2-in1k",

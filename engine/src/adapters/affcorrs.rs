@@ -353,7 +353,7 @@ impl AffordanceRecognizer for AffCorrsAffordance {
         AFFCORRS_NAME
     }
 
-    fn recognise(
+    fn recognize(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
@@ -361,7 +361,7 @@ impl AffordanceRecognizer for AffCorrsAffordance {
         self.transfer(reference, target)
     }
 
-    fn recognise_target(
+    fn recognize_target(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,

@@ -16,14 +16,14 @@ use crate::types::Segment;
 
 const NAME: &str = "clip-zero-shot";
 
-/// CLIP zero-shot recogniser for the pipelines.
+/// CLIP zero-shot recognizer for the pipelines.
 #[derive(Debug)]
 pub struct ClipRecognizer {
     inner: ZeroShotRecognizer,
 }
 
 impl ClipRecognizer {
-    /// Wraps a ready recogniser.
+    /// Wraps a ready recognizer.
     pub fn new(inner: ZeroShotRecognizer) -> Self {
         Self { inner }
     }
@@ -54,7 +54,7 @@ impl ClipRecognizer {
         Ok((Self::new(ZeroShotRecognizer::new(model, tokenizer)), report))
     }
 
-    /// The wrapped recogniser.
+    /// The wrapped recognizer.
     pub fn inner(&self) -> &ZeroShotRecognizer {
         &self.inner
     }

@@ -4,7 +4,7 @@
 //! **What the affordance detector sees.** Standard-TOG's affordance Mask
 //! R-CNN is not public (`docs/reference.md`, "ResNet and the N-net"): its
 //! input is ours to define. It runs on the chosen segment's masked crop
-//! exactly as the pipeline makes it for the recognisers — the object cut out
+//! exactly as the pipeline makes it for the recognizers — the object cut out
 //! (black outside its mask), centre-padded to a square — which torchvision's transform then resizes to 800 on the
 //! short side. A detector trained on TD-TOG for this stage should therefore be
 //! trained on such crops, with one class per affordance (`handle`, `blade`,
@@ -220,7 +220,7 @@ impl AffordanceRecognizer for MaskRcnnAffordance {
         })
     }
 
-    fn recognise(
+    fn recognize(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,

@@ -2,7 +2,7 @@
 //!
 //! - [`SamSegmenter`]: tog-sam's automatic mask generator as a
 //!   [`crate::stages::Segmenter`] (SSF is applied by the pipeline, not here);
-//! - [`ClipRecognizer`]: tog-clip's zero-shot recogniser as a
+//! - [`ClipRecognizer`]: tog-clip's zero-shot recognizer as a
 //!   [`crate::stages::ObjectRecognizer`];
 //! - [`NNetRecognizer`] (OS-TOG's one-shot N-net) and [`ClassifierRecognizer`]
 //!   (Standard-TOG's ResNet-50 classifier): tog-resnet as

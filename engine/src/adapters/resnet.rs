@@ -1,14 +1,14 @@
-//! ResNet-50 recognisers: OS-TOG's one-shot N-net and Standard-TOG's classifier.
+//! ResNet-50 recognizers: OS-TOG's one-shot N-net and Standard-TOG's classifier.
 //!
 //! Both see the pipeline's scene crops as they are: each kept segment's
 //! masked image cropped to its box and centre-padded to 256² (os_tog's
 //! `pad_PIL_image`; larger boxes are centre-cropped, as torchvision's `Pad`
-//! with negative padding does), ImageNet-normalised.
+//! with negative padding does), ImageNet-normalized.
 //!
 //! - [`NNetRecognizer`] (OS-TOG): the knowledge-base reference is the masked
 //!   reference image resized to 256×256 (Pillow bilinear, aspect not kept: os_tog's
 //!   `Resize((256, 256))`); score = −‖e_segment − e_reference‖₂ of the
-//!   L2-normalised pooled embeddings, so the nearest segment wins. Reference
+//!   L2-normalized pooled embeddings, so the nearest segment wins. Reference
 //!   embeddings are cached per entry key and content (image and mask bytes),
 //!   so they are computed once per process and recomputed when a reloaded
 //!   entry's image or mask differs.
@@ -80,7 +80,7 @@ pub fn checkpoint_classes(files: &[PathBuf], keys: &KeyMap) -> Result<Option<usi
 /// Reference embeddings by (entry key, content hash).
 type ReferenceCache = HashMap<(String, u64), Arc<Vec<f32>>>;
 
-/// OS-TOG's one-shot recogniser over N-net embeddings.
+/// OS-TOG's one-shot recognizer over N-net embeddings.
 #[derive(Debug)]
 pub struct NNetRecognizer {
     nnet: NNet,
@@ -258,7 +258,7 @@ pub fn read_class_list(path: &Path) -> Result<Vec<String>> {
     Ok(names)
 }
 
-/// Standard-TOG's closed-set recogniser: a ResNet classifier over named classes.
+/// Standard-TOG's closed-set recognizer: a ResNet classifier over named classes.
 #[derive(Debug)]
 pub struct ClassifierRecognizer {
     classifier: Classifier,
@@ -344,7 +344,7 @@ impl ObjectRecognizer for ClassifierRecognizer {
         match self.class_of(entry) {
             Some(_) => None,
             None => Some(format!(
-                "the classifier does not know {:?} (neither its key, subcategory {:?} nor category {:?} is one of its {} classes): Standard-TOG cannot recognise unknown categories",
+                "the classifier does not know {:?} (neither its key, subcategory {:?} nor category {:?} is one of its {} classes): Standard-TOG cannot recognize unknown categories",
                 entry.key,
                 entry.subcategory,
                 entry.category,

@@ -181,7 +181,7 @@ fn arch(spec: &ResNetSpec) -> Result<ResNetConfig> {
     ResNetConfig::from_json_file(path).map_err(|e| EngineError::format(path, e.to_string()))
 }
 
-/// The object recogniser of `spec`.
+/// The object recognizer of `spec`.
 pub(super) fn recognizer(
     spec: &RecognizerSpec,
     resolver: &Resolver,
@@ -211,7 +211,7 @@ pub(super) fn recognizer(
         RecognizerSpec::Classifier(r) => {
             let (Some(ckpt), Some(classes)) = (&r.checkpoint, &r.classes) else {
                 return Err(EngineError::Input(
-                    "the classifier recogniser needs a checkpoint (a trained ResNet-50) and its class names \
+                    "the classifier recognizer needs a checkpoint (a trained ResNet-50) and its class names \
                      in output order (--classifier-checkpoint FILE --classes FILE); no public Standard-TOG classifier exists"
                         .into(),
                 ));

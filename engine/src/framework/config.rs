@@ -158,7 +158,7 @@ pub enum SegmenterSpec {
     MaskRcnn(MaskRcnnSpec),
 }
 
-/// A ResNet checkpoint of the recognisers.
+/// A ResNet checkpoint of the recognizers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ResNetSpec {
@@ -184,7 +184,7 @@ impl Default for ResNetSpec {
     }
 }
 
-/// The object recogniser.
+/// The object recognizer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum RecognizerSpec {
@@ -279,7 +279,7 @@ pub struct FrameworkConfig {
     pub preset: Option<Preset>,
     /// The segmenter.
     pub segmenter: SegmenterSpec,
-    /// The object recogniser.
+    /// The object recognizer.
     pub recognizer: RecognizerSpec,
     /// The affordance stage.
     pub affordance: AffordanceSpec,

@@ -89,7 +89,7 @@ impl FrameworkBuilder {
         self.segmenter = Some(stage);
         self
     }
-    /// Uses `stage` as the object recogniser instead of the configuration's.
+    /// Uses `stage` as the object recognizer instead of the configuration's.
     pub fn recognizer(mut self, stage: Box<dyn ObjectRecognizer>) -> Self {
         self.recognizer = Some(stage);
         self

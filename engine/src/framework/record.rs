@@ -131,10 +131,10 @@ pub fn stage_notes(stages: &StageNames, affordance_note: Option<&str>) -> Vec<St
     }
     match stages.recognizer.as_str() {
         "mean-colour" => notes.push(
-            "recogniser `mean-colour` compares mean RGB with the entry's object (no network)".into(),
+            "recognizer `mean-colour` compares mean RGB with the entry's object (no network)".into(),
         ),
         NNET_IMAGENET_NAME => notes.push(format!(
-            "recogniser `{NNET_IMAGENET_NAME}` is N-net on torchvision's ImageNet ResNet-50 (`{NNET_IMAGENET_ID}`): \
+            "recognizer `{NNET_IMAGENET_NAME}` is N-net on torchvision's ImageNet ResNet-50 (`{NNET_IMAGENET_ID}`): \
              no trained N-net checkpoint was given (--nnet-checkpoint)"
         )),
         _ => {}

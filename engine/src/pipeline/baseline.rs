@@ -1,5 +1,5 @@
 //! Baseline stages with no network: the aligned-transfer affordance stage
-//! and the mean-colour recogniser (dry runs, the demo, `tog eval`'s baseline).
+//! and the mean-colour recognizer (dry runs, the demo, `tog eval`'s baseline).
 
 use image::RgbImage;
 use tog_kernels::BitMask;
@@ -13,7 +13,7 @@ use crate::types::Segment;
 
 /// Transfers the reference task region by the alignment rotation only: the
 /// predicted crop region is the rotated reference `c_Q`, optionally clipped
-/// to the target segment. It recognises nothing; it shows how far crop,
+/// to the target segment. It recognizes nothing; it shows how far crop,
 /// pad and rotation alone carry the reference region, and lets a pipeline
 /// run end to end without affordance weights.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -35,7 +35,7 @@ impl AffordanceRecognizer for AlignedTransfer {
         "aligned-transfer"
     }
 
-    fn recognise(
+    fn recognize(
         &self,
         reference: &ReferenceView<'_>,
         target: &SegmentCrop,
@@ -69,7 +69,7 @@ pub fn mean_colour(image: &RgbImage, mask: &BitMask) -> [f64; 3] {
     sum
 }
 
-/// Recognises by colour: the score of a segment is minus the Euclidean
+/// Recognizes by colour: the score of a segment is minus the Euclidean
 /// distance between its mean RGB and the mean RGB of the reference object.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct MeanColourRecognizer;

@@ -1,4 +1,4 @@
-//! Pipeline composition: segment → SSF → recognise → crop/pad → align →
+//! Pipeline composition: segment → SSF → recognize → crop/pad → align →
 //! affordance recognition → un-crop → grasp filtering and selection.
 //!
 //! [`Pipeline::prepare`] does the scene-level work once (segments, SSF,
@@ -10,7 +10,7 @@
 //!
 //! Each stage returns its value with its diagnostics
 //! ([`crate::stages::StageOutput`]); the scene keeps those of the segmenter
-//! and the recogniser's features, and every trace on the scene carries them
+//! and the recognizer's features, and every trace on the scene carries them
 //! first, then the query's in the order the stages ran. Caches belong to the
 //! scene (grasp candidates) or are bounded in a stage under keys the pipeline
 //! hands it ([`TargetKey`], [`ReferenceKey`]).
@@ -72,7 +72,7 @@ pub struct PipelineConfig {
     /// When set, a best recognition score below it means "the object is not
     /// in the scene": the trace gets a `target_not_found` diagnostic and no
     /// grasp. `None` (the default, as the paper) always takes the argmax.
-    /// The scale is the recogniser's own (CLIP and the classifier:
+    /// The scale is the recognizer's own (CLIP and the classifier:
     /// probabilities in [0, 1]; N-net: negative embedding distances).
     pub min_recognition_score: Option<f64>,
 }
@@ -107,7 +107,7 @@ pub struct Scene {
     segments: Vec<Segment>,
     crops: Vec<SegmentCrop>,
     features: SceneFeatures,
-    /// What the segmenter and the recogniser's `prepare` reported.
+    /// What the segmenter and the recognizer's `prepare` reported.
     diagnostics: Vec<Diagnostic>,
     proposals: Mutex<BTreeMap<Option<usize>, Proposals>>,
     /// The scene stages' wall times (the query fields stay zero).
@@ -144,12 +144,12 @@ impl Scene {
     pub fn features(&self) -> &SceneFeatures {
         &self.features
     }
-    /// What the scene stages (segmenter, recogniser features) reported; every
+    /// What the scene stages (segmenter, recognizer features) reported; every
     /// trace on the scene starts with these.
     pub fn diagnostics(&self) -> &[Diagnostic] {
         &self.diagnostics
     }
-    /// Wall times of the scene stages (segmenter, SSF and crops, recogniser features).
+    /// Wall times of the scene stages (segmenter, SSF and crops, recognizer features).
     pub fn times(&self) -> StageTimes {
         self.times
     }
@@ -204,7 +204,7 @@ impl Pipeline {
         &self.config
     }
 
-    /// The names of the segmenter, recogniser, affordance stage and proposer.
+    /// The names of the segmenter, recognizer, affordance stage and proposer.
     pub fn stage_names(&self) -> (&str, &str, &str, &str) {
         (
             self.segmenter.name(),
@@ -380,7 +380,7 @@ impl Pipeline {
             return Ok(trace);
         }
         let t = Instant::now();
-        let chosen = self.recognise(scene, entry, &mut trace)?;
+        let chosen = self.recognize(scene, entry, &mut trace)?;
         trace.timings.recognize_s = t.elapsed().as_secs_f64();
         if let (Some(min), Some(r)) = (self.config.min_recognition_score, &trace.recognition) {
             let best = r.scores[r.chosen];
@@ -483,7 +483,7 @@ impl Pipeline {
     }
 
     /// Scores the kept segments for `entry` and returns the argmax (first on ties).
-    fn recognise(&self, scene: &Scene, entry: &KbEntry, trace: &mut Trace) -> Result<usize> {
+    fn recognize(&self, scene: &Scene, entry: &KbEntry, trace: &mut Trace) -> Result<usize> {
         let (scores, notes) = self.recognizer.score(&scene.features, entry)?.into_parts();
         trace.diagnostics.extend(notes);
         if scores.len() != scene.segments.len() {
@@ -502,7 +502,7 @@ impl Pipeline {
                 trace.diagnostics.push(Diagnostic::new(
                     DiagnosticCode::BadScore,
                     format!(
-                        "recogniser {:?} scored segment {i} {s}; ignored",
+                        "recognizer {:?} scored segment {i} {s}; ignored",
                         self.recognizer.name()
                     ),
                 ));
@@ -569,7 +569,7 @@ impl Pipeline {
         };
         let (crop_q, notes) = self
             .affordance
-            .recognise_target(&view, target, key)?
+            .recognize_target(&view, target, key)?
             .into_parts();
         trace.diagnostics.extend(notes);
         if crop_q.dims() != target.mask.dims() {

@@ -16,7 +16,7 @@
 //! `Q ← softmax(−U − Σ_k compat_k(K̃_k Q))`, with `softmax` densecrf's
 //! `expAndNormalize` (subtract the column max, exp, divide by the sum) and,
 //! for Potts weight w, `compat(x) = −w·x`. The kernel `K̃` of a pairwise term
-//! is the lattice filter with the normalisation of [`Normalization`]; for
+//! is the lattice filter with the normalization of [`Normalization`]; for
 //! `NORMALIZE_SYMMETRIC`, `K̃ Q = n ⊙ K(n ⊙ Q)` with `n = 1/√(K·1 + 1e-20)`
 //! ("filtering ones"). The filter includes each pixel's own term (densecrf
 //! does not subtract it). The kernel type (`DIAG_KERNEL`, densecrf's default
@@ -26,7 +26,7 @@
 //! [`DenseCrf2d::inference_exact`] is the same mean field with the Gaussian
 //! kernels summed directly (O(N²)), a test oracle for small images: it uses
 //! `K_ij = exp(−½‖f_i − f_j‖²)` (i = j included); under any of the
-//! normalisations it supports the lattice's overall scale cancels.
+//! normalizations it supports the lattice's overall scale cancels.
 
 mod exact;
 mod hash;
@@ -38,7 +38,7 @@ pub use lattice::Permutohedral;
 use crate::error::{AffCorrsError, Result};
 use rayon::prelude::*;
 
-/// How a pairwise kernel is normalised (densecrf's `NormalizationType`).
+/// How a pairwise kernel is normalized (densecrf's `NormalizationType`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum Normalization {
@@ -61,14 +61,14 @@ pub enum Compatibility {
     Potts(f32),
 }
 
-/// One pairwise term: features, lattice, normalisation vector, compatibility.
+/// One pairwise term: features, lattice, normalization vector, compatibility.
 #[derive(Debug, Clone)]
 struct Pairwise {
     /// Pixel-major `n × d`, already divided by the standard deviations.
     features: Vec<f32>,
     d: usize,
     lattice: Permutohedral,
-    /// Per-pixel factor of the normalisation (unused for `None`).
+    /// Per-pixel factor of the normalization (unused for `None`).
     norm: Vec<f32>,
     normalization: Normalization,
     compat: Compatibility,
@@ -132,7 +132,7 @@ impl DenseCrf2d {
 
     /// AffCorrs's CRF in one call: `unary` energies (`n_labels × H·W`), the
     /// RGB image (`H·W·3`, row-major), Gaussian sxy 3 weight 40, bilateral
-    /// sxy 5 srgb 13 weight 25, both Potts and symmetric-normalised.
+    /// sxy 5 srgb 13 weight 25, both Potts and symmetric-normalized.
     /// Run [`Self::inference`] with [`affcorrs_params::ITERATIONS`].
     pub fn affcorrs(
         width: usize,
@@ -227,7 +227,7 @@ impl DenseCrf2d {
         }
         let lattice = Permutohedral::new(&features, d)?;
         let n = self.n();
-        // Normalisation by filtering ones (densecrf's initLattice).
+        // Normalization by filtering ones (densecrf's initLattice).
         let mut norm = vec![0.0f32; n];
         lattice.compute(&vec![1.0f32; n], 1, false, &mut norm)?;
         match normalization {

@@ -114,7 +114,7 @@ pub fn log_bin(desc: &[f32], nh: usize, nw: usize, dim: usize) -> Result<Vec<f32
 
 /// The saliency map AffCorrs uses: the CLS row of a block's attention
 /// probabilities (`(heads, tokens)`, patch columns only, CLS column dropped),
-/// averaged over `heads_used`, min-max normalised to `[0, 1]`. A constant map
+/// averaged over `heads_used`, min-max normalized to `[0, 1]`. A constant map
 /// (max = min) gives NaN in the reference; here it gives all zeros, and the
 /// caller is told through the returned flag (`true` = degenerate).
 pub fn cls_saliency(

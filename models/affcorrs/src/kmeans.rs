@@ -1,8 +1,8 @@
 //! Cosine k-means as AffCorrs runs it (`fast_pytorch_kmeans.KMeans(mode='cosine',
-//! max_iter=300)`, tolerance 1e-4), then the centroids L2-normalised.
+//! max_iter=300)`, tolerance 1e-4), then the centroids L2-normalized.
 //!
 //! Each iteration assigns every row to the centroid of highest cosine
-//! similarity (both sides L2-normalised; a zero centroid has similarity 0;
+//! similarity (both sides L2-normalized; a zero centroid has similarity 0;
 //! ties go to the lowest index), replaces each centroid by the plain mean of
 //! its rows (an empty cluster becomes the zero vector: the reference's
 //! `nan_to_num` of 0/0), and stops after the iteration whose centroid change
@@ -50,11 +50,11 @@ impl KMeansConfig {
 /// The result of [`cosine_kmeans`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct KMeans {
-    /// `k × dim` centroids, L2-normalised (zero rows for empty clusters).
+    /// `k × dim` centroids, L2-normalized (zero rows for empty clusters).
     pub centroids: Vec<f32>,
     /// Feature width.
     pub dim: usize,
-    /// The cluster of each row under the final (unnormalised-equivalent) centroids.
+    /// The cluster of each row under the final (unnormalized-equivalent) centroids.
     pub labels: Vec<usize>,
     /// Iterations run.
     pub iterations: usize,
@@ -62,7 +62,7 @@ pub struct KMeans {
     pub empty_clusters: usize,
 }
 
-fn normalise_rows(x: &mut [f32], dim: usize) {
+fn normalize_rows(x: &mut [f32], dim: usize) {
     for r in x.chunks_exact_mut(dim.max(1)) {
         let n = r
             .iter()
@@ -76,8 +76,8 @@ fn normalise_rows(x: &mut [f32], dim: usize) {
     }
 }
 
-/// The index of the most similar (cosine) normalised centroid for each
-/// normalised row (first index on ties): similarities as one matrix product
+/// The index of the most similar (cosine) normalized centroid for each
+/// normalized row (first index on ties): similarities as one matrix product
 /// per block of rows, `rows · centroidsᵀ`.
 pub fn assign(rows: &[f32], centroids: &[f32], dim: usize) -> Result<Vec<usize>> {
     const BLOCK: usize = 256;
@@ -143,7 +143,7 @@ pub fn seeded_rows(n: usize, k: usize, seed: u64) -> Vec<usize> {
     idx
 }
 
-/// Clusters `rows` (`n × dim`, row-major; L2-normalised inside) into `cfg.k`
+/// Clusters `rows` (`n × dim`, row-major; L2-normalized inside) into `cfg.k`
 /// cosine clusters, from `init` (`k × dim`) when given.
 pub fn cosine_kmeans(
     rows: &[f32],
@@ -165,7 +165,7 @@ pub fn cosine_kmeans(
     let n = rows.len() / dim;
     let k = cfg.k;
     let mut x = rows.to_vec();
-    normalise_rows(&mut x, dim);
+    normalize_rows(&mut x, dim);
     let mut c = match init {
         Some(c0) => {
             if c0.len() != k * dim {
@@ -189,7 +189,7 @@ pub fn cosine_kmeans(
     for _ in 0..cfg.max_iter {
         iterations += 1;
         let mut cn = c.clone();
-        normalise_rows(&mut cn, dim);
+        normalize_rows(&mut cn, dim);
         let labels = assign(&x, &cn, dim)?;
         let mut sums = vec![0.0f32; k * dim];
         counts.iter_mut().for_each(|v| *v = 0);
@@ -221,7 +221,7 @@ pub fn cosine_kmeans(
             break;
         }
     }
-    normalise_rows(&mut c, dim);
+    normalize_rows(&mut c, dim);
     let labels = assign(&x, &c, dim)?;
     let empty_clusters = c
         .chunks_exact(dim)

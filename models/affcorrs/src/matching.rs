@@ -17,7 +17,7 @@
 //!   label 1 = constant), and label 1 wins where the score is high: the part.
 //!
 //! Cosine similarity is `pytorch_metric_learning`'s `CosineSimilarity`: both
-//! sides L2-normalised (eps 1e-12), so a zero (empty-cluster) centroid has
+//! sides L2-normalized (eps 1e-12), so a zero (empty-cluster) centroid has
 //! similarity 0 with everything.
 
 use tog_nn::gemm::{matmul, MatRef, Threads};
@@ -116,7 +116,7 @@ pub struct PartScores {
 /// The target's clusters, shared by every part.
 #[derive(Debug, Clone)]
 pub struct TargetClusters {
-    /// Foreground centroids `n_kt × dim`, L2-normalised.
+    /// Foreground centroids `n_kt × dim`, L2-normalized.
     pub foreground: KMeans,
     /// Background centroids.
     pub background: KMeans,
@@ -126,7 +126,7 @@ pub struct TargetClusters {
     pub diagnostics: Vec<String>,
 }
 
-fn normalised(v: &[f32]) -> Vec<f32> {
+fn normalized(v: &[f32]) -> Vec<f32> {
     let n = v
         .iter()
         .map(|x| f64::from(*x) * f64::from(*x))
@@ -137,7 +137,7 @@ fn normalised(v: &[f32]) -> Vec<f32> {
 }
 
 /// `a · bᵀ` for row-major `a` (`n_a × dim`) and `b` (`n_b × dim`): the cosine
-/// similarities of already normalised rows, `n_a × n_b`.
+/// similarities of already normalized rows, `n_a × n_b`.
 fn cosine_rows(a: &[f32], b: &[f32], dim: usize) -> Result<Vec<f32>> {
     let (na, nb) = (a.len() / dim, b.len() / dim);
     let mut out = vec![0.0f32; na * nb];
@@ -190,7 +190,7 @@ fn kmeans_or_empty(
     if first_rows && n >= k {
         let init: Vec<f32> = rows[..k * dim]
             .chunks_exact(dim)
-            .flat_map(normalised)
+            .flat_map(normalized)
             .collect();
         return cosine_kmeans(rows, dim, &cfg, Some(&init));
     }
@@ -239,7 +239,7 @@ pub fn target_clusters(
         &mut diagnostics,
     )?;
     let n = foreground.len();
-    let t_norm: Vec<f32> = (0..n).flat_map(|i| normalised(target.row(i))).collect();
+    let t_norm: Vec<f32> = (0..n).flat_map(|i| normalized(target.row(i))).collect();
     let fg_sims = cosine_rows(&t_norm, &foreground_km.centroids, dim)?;
     let bg_sims = cosine_rows(&t_norm, &background_km.centroids, dim)?;
     let (kf, kb) = (cfg.n_kt, background_km.centroids.len() / dim);
@@ -299,7 +299,7 @@ pub fn part_scores(
         )));
     }
     let n_src = source.rows * source.cols;
-    let src_norm: Vec<f32> = (0..n_src).flat_map(|i| normalised(source.row(i))).collect();
+    let src_norm: Vec<f32> = (0..n_src).flat_map(|i| normalized(source.row(i))).collect();
     // P_ts: one row per target cluster, softmax over source patches.
     let kt: Vec<&[f32]> = target.foreground.centroids.chunks_exact(dim).collect();
     let sims = cosine_rows(&target.foreground.centroids, &src_norm, dim)?;

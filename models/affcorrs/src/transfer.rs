@@ -7,7 +7,7 @@
 //! 2. DINO at stride 4, one pass to block 11: its keys (CLS dropped,
 //!    heads interleaved, log-binned → 6,528-d descriptors) and, for the
 //!    target, its CLS attention row (heads 0, 2, 4, 5 averaged, min-max
-//!    normalised, `> 0.065` = foreground) — or the given target mask.
+//!    normalized, `> 0.065` = foreground) — or the given target mask.
 //! 3. Part masks go to the load size and then to the patch grid by nearest
 //!    neighbour (skimage's `resize` of a boolean image: sample at
 //!    `(i + ½)·in/out − ½`, rounded).

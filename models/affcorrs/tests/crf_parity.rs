@@ -98,7 +98,7 @@ fn single_kernel(c: &Case, gauss: bool) -> DenseCrf2d {
 #[test]
 fn one_iteration_single_kernel_matches_pydensecrf() {
     // One mean-field step with one kernel isolates the lattice filter and
-    // its normalisation from the dynamics of ten steps.
+    // its normalization from the dynamics of ten steps.
     for name in CASES {
         let c = load(name);
         let n = c.width * c.height;

@@ -159,7 +159,7 @@ impl VisionTransformer {
         })
     }
 
-    /// `(B, C, S, S)` normalised pixels → `(B·width)` pooled (post-normed class token) values.
+    /// `(B, C, S, S)` normalized pixels → `(B·width)` pooled (post-normed class token) values.
     pub fn forward_pooled(&self, pixel_values: &Tensor) -> Result<(usize, Vec<f32>)> {
         let c = &self.cfg;
         let (b, ch, hgt, wid) = pixel_values.dims4()?;
@@ -360,7 +360,7 @@ impl ClipModel {
         Tensor::from_vec(v, (b, self.cfg.vision_config.hidden_size), &Device::Cpu)
     }
 
-    /// `(B, S, S)` normalised pixels → `(B, projection_dim)` image features (not normalised).
+    /// `(B, S, S)` normalized pixels → `(B, projection_dim)` image features (not normalized).
     pub fn get_image_features(&self, pixel_values: &Tensor) -> Result<Tensor> {
         let (b, v) = self.vision_model.forward_pooled(pixel_values)?;
         let f = self.visual_projection.forward(&v, b)?;
@@ -375,7 +375,7 @@ impl ClipModel {
         Tensor::from_vec(v, (b, self.cfg.text_config.hidden_size), &Device::Cpu)
     }
 
-    /// `(B, L)` integer ids → `(B, projection_dim)` text features (not normalised).
+    /// `(B, L)` integer ids → `(B, projection_dim)` text features (not normalized).
     pub fn get_text_features(&self, input_ids: &Tensor) -> Result<Tensor> {
         let (b, l) = input_ids.dims2()?;
         let ids = ids_u32(input_ids)?;

@@ -2,8 +2,8 @@
 //!
 //! The reference (`openai/CLIP` and transformers' PIL processor) resizes the
 //! shorter side to 224 with Pillow's bicubic filter, centre-crops 224×224,
-//! scales to `[0, 1]` and normalises with CLIP's mean and std. Ours matches
-//! that bit for bit up to the float normalisation: the resize is
+//! scales to `[0, 1]` and normalizes with CLIP's mean and std. Ours matches
+//! that bit for bit up to the float normalization: the resize is
 //! `tog_nn::resize::resize_bicubic_u8`, a port of Pillow's fixed-point path.
 
 use crate::error::{ClipError, Result};
@@ -16,7 +16,7 @@ pub const OPENAI_CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73]
 /// CLIP's per-channel standard deviation.
 pub const OPENAI_CLIP_STD: [f32; 3] = [0.268_629_54, 0.261_302_6, 0.275_777_1];
 
-/// Resize → centre crop → normalise, producing `(B, 3, size, size)` tensors.
+/// Resize → centre crop → normalize, producing `(B, 3, size, size)` tensors.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ClipImageProcessor {
     /// Target short side and crop side (224 for ViT-B/32).

@@ -82,7 +82,7 @@ pub struct ZeroShotRecognizer {
 }
 
 impl ZeroShotRecognizer {
-    /// A recogniser with Binary-TOG's settings (pad 256, scale 100, batches of 32)
+    /// A recognizer with Binary-TOG's settings (pad 256, scale 100, batches of 32)
     /// and the OpenAI processor at the model's input size.
     pub fn new(model: ClipModel, tokenizer: ClipTokenizer) -> Self {
         let processor = ClipImageProcessor::new(model.config().vision_config.image_size);
@@ -102,7 +102,7 @@ impl ZeroShotRecognizer {
         &self.model
     }
 
-    /// L2-normalised text features of `description`, computed once per distinct text.
+    /// L2-normalized text features of `description`, computed once per distinct text.
     pub fn text_features(&self, description: &str) -> Result<Vec<f32>> {
         if let Some(f) = self.cache().get(description) {
             return Ok(f.clone());
@@ -124,7 +124,7 @@ impl ZeroShotRecognizer {
         self.text_cache.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// L2-normalised image features of already padded crops, in batches.
+    /// L2-normalized image features of already padded crops, in batches.
     pub fn image_features(&self, crops: &[RgbImage]) -> Result<Vec<Vec<f32>>> {
         let mut out = Vec::with_capacity(crops.len());
         for chunk in crops.chunks(self.batch_size.max(1)) {
@@ -141,7 +141,7 @@ impl ZeroShotRecognizer {
         self.score_features(&images, description)
     }
 
-    /// Scores already computed (normalised) image features against `description`;
+    /// Scores already computed (normalized) image features against `description`;
     /// lets a caller encode a scene's segments once and query many descriptions.
     pub fn score_features(&self, images: &[Vec<f32>], description: &str) -> Result<Scores> {
         let text = self.text_features(description)?;

@@ -126,7 +126,7 @@ fn preprocessing_matches_pil_and_torchvision() {
 }
 
 #[test]
-fn normalisation_is_the_openai_formula() {
+fn normalization_is_the_openai_formula() {
     let proc = ClipImageProcessor::new(2);
     let img =
         image::RgbImage::from_raw(2, 2, vec![0, 128, 255, 10, 20, 30, 40, 50, 60, 70, 80, 90])

@@ -33,7 +33,7 @@ pub struct Detection {
 /// Wall time of each phase of one Mask R-CNN call.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct MaskRcnnTimes {
-    /// Normalise, resize, pad.
+    /// Normalize, resize, pad.
     pub transform: Duration,
     /// ResNet body and FPN.
     pub backbone: Duration,

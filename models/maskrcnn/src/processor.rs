@@ -1,4 +1,4 @@
-//! torchvision's `GeneralizedRCNNTransform` (normalise, resize, pad to 32)
+//! torchvision's `GeneralizedRCNNTransform` (normalize, resize, pad to 32)
 //! and the inverse maps of its `postprocess` (boxes back to the original
 //! frame, masks pasted with the one-pixel padding trick).
 
@@ -16,7 +16,7 @@ pub const MIN_IMAGE_SIDE: u32 = 32;
 /// The network input of one image and the sizes its outputs map back through.
 #[derive(Clone, Debug)]
 pub struct Transformed {
-    /// Normalised, resized and zero-padded `(1, Hp, Wp, 3)`, `Hp`, `Wp` multiples of 32.
+    /// Normalized, resized and zero-padded `(1, Hp, Wp, 3)`, `Hp`, `Wp` multiples of 32.
     pub input: FeatureMap,
     /// `(h, w)` after resizing, before padding (the frame of proposals and detections).
     pub resized: (usize, usize),
@@ -58,7 +58,7 @@ pub fn transform(image: &RgbImage, cfg: &MaskRcnnConfig) -> Result<Transformed> 
             data.push((v - cfg.image_mean[c]) / cfg.image_std[c]);
         }
     }
-    let normalised = FeatureMap::from_nhwc(data, 1, h, w, 3)?;
+    let normalized = FeatureMap::from_nhwc(data, 1, h, w, 3)?;
     let (rh, rw) = resized_size(h, w, cfg.min_size, cfg.max_size);
     if rh == 0 || rw == 0 {
         return Err(MaskRcnnError::Input {
@@ -68,8 +68,8 @@ pub fn transform(image: &RgbImage, cfg: &MaskRcnnConfig) -> Result<Transformed> 
             ),
         });
     }
-    let resized = resize_bilinear(&normalised, rh, rw)?;
-    drop(normalised);
+    let resized = resize_bilinear(&normalized, rh, rw)?;
+    drop(normalized);
     let (ph, pw) = (rh.div_ceil(32) * 32, rw.div_ceil(32) * 32);
     let mut padded = FeatureMap::zeros(1, ph, pw, 3);
     for y in 0..rh {

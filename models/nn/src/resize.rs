@@ -4,7 +4,7 @@
 //! Pillow resamples in two separable passes (horizontal, then vertical), each
 //! a convolution with the filter (cubic with a = −0.5, support 2; the
 //! triangle, support 1; or Lanczos-3, support 3) whose support is stretched by the downscale factor
-//! (antialiasing), with weights normalised per output pixel, converted to
+//! (antialiasing), with weights normalized per output pixel, converted to
 //! 22-bit fixed point, and the result rounded and clamped to `0..=255`
 //! between the passes. CLIP's OpenAI preprocessing (bicubic) and SAM's
 //! `ResizeLongestSide` (bilinear) both go through exactly this path, and so

@@ -9,8 +9,8 @@
 //! - [`ResNet`]: [`ResNet::pyramid`] (C2..C5 for detector backbones),
 //!   [`ResNet::pooled`] (the 2048-d global-average-pooled embedding),
 //!   [`ResNet::head`] / [`ResNet::logits`] (the `fc` classifier);
-//! - [`processor`]: ImageNet normalisation and Pillow-exact resizing;
-//! - [`recognition`]: OS-TOG's N-net embedder (L2-normalised embeddings,
+//! - [`processor`]: ImageNet normalization and Pillow-exact resizing;
+//! - [`recognition`]: OS-TOG's N-net embedder (L2-normalized embeddings,
 //!   Euclidean distance) and a softmax classifier over a class list.
 //!
 //! Inputs are channels-last [`tog_nn::conv::FeatureMap`]s, `(N, H, W, 3)`,

@@ -193,7 +193,7 @@ impl ResNet {
         Ok(kept)
     }
 
-    /// C2..C5 of a normalised batch `(N, H, W, 3)` (channels-last).
+    /// C2..C5 of a normalized batch `(N, H, W, 3)` (channels-last).
     pub fn pyramid(&self, x: &FeatureMap) -> Result<Pyramid> {
         let mut it = self.run(x, 0)?.into_iter();
         match (it.next(), it.next(), it.next(), it.next()) {
@@ -232,7 +232,7 @@ impl ResNet {
             .collect())
     }
 
-    /// Logits of a normalised batch.
+    /// Logits of a normalized batch.
     pub fn logits(&self, x: &FeatureMap) -> Result<Vec<Vec<f32>>> {
         self.head(&self.pooled(x)?)
     }

@@ -14,10 +14,10 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// `(v / 255 − mean) / std` per channel, computed in f32 as torchvision does,
 /// for a batch of equally sized images → `(N, H, W, 3)`.
-pub fn normalise_imagenet(images: &[&RgbImage]) -> Result<FeatureMap> {
+pub fn normalize_imagenet(images: &[&RgbImage]) -> Result<FeatureMap> {
     let Some(first) = images.first() else {
         return Err(ResNetError::Input {
-            message: "no image to normalise".into(),
+            message: "no image to normalize".into(),
         });
     };
     let (w, h) = first.dimensions();
@@ -70,7 +70,7 @@ pub fn resize_bilinear(image: &RgbImage, width: u32, height: u32) -> Result<RgbI
 }
 
 /// Scales `v` to unit L2 norm (`torch.nn.functional.normalize`, eps 1e-12).
-pub fn l2_normalise(v: &mut [f32]) {
+pub fn l2_normalize(v: &mut [f32]) {
     let norm = v
         .iter()
         .map(|x| f64::from(*x) * f64::from(*x))

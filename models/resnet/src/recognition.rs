@@ -8,7 +8,7 @@ use image::RgbImage;
 
 use crate::error::{ResNetError, Result};
 use crate::model::ResNet;
-use crate::processor::{l2_normalise, normalise_imagenet};
+use crate::processor::{l2_normalize, normalize_imagenet};
 
 /// Images per forward pass.
 pub const BATCH: usize = 16;
@@ -26,14 +26,14 @@ fn chunked(
         while end < images.len() && end - start < BATCH && images[end].dimensions() == dims {
             end += 1;
         }
-        out.extend(f(&normalise_imagenet(&images[start..end])?)?);
+        out.extend(f(&normalize_imagenet(&images[start..end])?)?);
         start = end;
     }
     Ok(out)
 }
 
 /// OS-TOG's N-net: a ResNet with its head removed; embeddings are the
-/// L2-normalised pooled C5 (2048-d for ResNet-50), compared by Euclidean distance.
+/// L2-normalized pooled C5 (2048-d for ResNet-50), compared by Euclidean distance.
 #[derive(Clone, Debug)]
 pub struct NNet {
     net: ResNet,
@@ -50,11 +50,11 @@ impl NNet {
         &self.net
     }
 
-    /// L2-normalised embeddings of RGB images (ImageNet-normalised inside).
+    /// L2-normalized embeddings of RGB images (ImageNet-normalized inside).
     pub fn embed(&self, images: &[&RgbImage]) -> Result<Vec<Vec<f32>>> {
         let mut e = chunked(images, |x| self.net.pooled(x))?;
         for v in &mut e {
-            l2_normalise(v);
+            l2_normalize(v);
         }
         Ok(e)
     }

@@ -5,7 +5,7 @@ use tog_resnet::ResNetConfig;
 
 use crate::error::{Result, S2ANetError};
 
-/// How a box angle is normalised (mmrotate's `angle_version`).
+/// How a box angle is normalized (mmrotate's `angle_version`).
 ///
 /// The weights do not record it: a checkpoint trained for another version
 /// loads without error and decodes angles into the wrong range, so the
@@ -62,7 +62,7 @@ pub struct S2ANetConfig {
     pub strides: [usize; 5],
     /// Anchor side in strides (`scales=[4]`: a `4s × 4s` square per location).
     pub anchor_scale: f32,
-    /// Angle normalisation of both heads' decoders.
+    /// Angle normalization of both heads' decoders.
     pub angle_version: AngleVersion,
     /// The test resize: fit the image into `test_scale × test_scale` keeping its aspect ratio.
     pub test_scale: usize,

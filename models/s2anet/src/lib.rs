@@ -15,7 +15,7 @@
 //! - [`coder`]: anchors and the le135 `DeltaXYWHAOBBoxCoder` decode;
 //! - [`postprocess`]: top-k per level, decode, rescale, score threshold,
 //!   rotated NMS (suppression at IoU ≥ threshold, as mmcv);
-//! - [`processor`]: the test resize (OpenCV-exact bilinear), normalisation, padding;
+//! - [`processor`]: the test resize (OpenCV-exact bilinear), normalization, padding;
 //! - [`Detector`]: all of it on an RGB image.
 //!
 //! Parity with a torch port of mmrotate's code is tested on a tiny network

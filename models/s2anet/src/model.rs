@@ -87,7 +87,7 @@ impl S2ANet {
         &self.cfg
     }
 
-    /// Backbone and FPN: a normalised, padded `(1, H, W, 3)` input → P3..P7.
+    /// Backbone and FPN: a normalized, padded `(1, H, W, 3)` input → P3..P7.
     pub fn features(&self, x: &FeatureMap) -> Result<Vec<FeatureMap>> {
         if x.batch != 1 {
             return Err(S2ANetError::Input {

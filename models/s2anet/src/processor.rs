@@ -1,7 +1,7 @@
 //! Image → network input as mmrotate's test pipeline makes it: `RResize`
 //! (mmcv `imrescale`: fit into `scale × scale` keeping the aspect ratio,
 //! OpenCV `INTER_LINEAR`), `Normalize` (RGB mean / std), `Pad`
-//! (`size_divisor`, zeros bottom/right, after normalisation).
+//! (`size_divisor`, zeros bottom/right, after normalization).
 
 use image::RgbImage;
 use tog_nn::conv::FeatureMap;
@@ -25,13 +25,13 @@ pub fn rescaled_size(width: usize, height: usize, scale: usize) -> (usize, usize
 /// A network input and the geometry to map detections back.
 #[derive(Clone, Debug)]
 pub struct Prepared {
-    /// `(1, H', W', 3)`, normalised, zero-padded to the divisor.
+    /// `(1, H', W', 3)`, normalized, zero-padded to the divisor.
     pub input: FeatureMap,
     /// Resized size and per-axis scale.
     pub geometry: ImageGeometry,
 }
 
-/// Resizes, normalises and pads `image` (RGB).
+/// Resizes, normalizes and pads `image` (RGB).
 pub fn prepare(image: &RgbImage, scale: usize, pad_divisor: usize) -> Result<Prepared> {
     let (w, h) = (image.width() as usize, image.height() as usize);
     if w == 0 || h == 0 || scale == 0 || pad_divisor == 0 {
@@ -47,7 +47,7 @@ pub fn prepare(image: &RgbImage, scale: usize, pad_divisor: usize) -> Result<Pre
     }
     let resized = resize_linear_cv2(image.as_raw(), w, h, nw, nh);
     Ok(Prepared {
-        input: normalise_pad(&resized, nw, nh, pad_divisor)?,
+        input: normalize_pad(&resized, nw, nh, pad_divisor)?,
         geometry: ImageGeometry {
             resized: (nh, nw),
             scale: ((nw as f64 / w as f64) as f32, (nh as f64 / h as f64) as f32),
@@ -58,7 +58,7 @@ pub fn prepare(image: &RgbImage, scale: usize, pad_divisor: usize) -> Result<Pre
 /// mmcv's `imnormalize` (`(v − mean) · (1/std)` in f32, RGB) of a resized
 /// 8-bit RGB image `width × height`, zero-padded bottom/right to multiples
 /// of `pad_divisor` → `(1, H', W', 3)`.
-pub fn normalise_pad(
+pub fn normalize_pad(
     rgb: &[u8],
     width: usize,
     height: usize,

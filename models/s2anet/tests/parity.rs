@@ -13,7 +13,7 @@ use candle_nn::VarBuilder;
 use tog_kernels::rotated::{rotated_iou, RotatedRect};
 use tog_nn::conv::{Activation, ConvSpec, DeformConv2d, FeatureMap};
 use tog_s2anet::postprocess::{detect, ImageGeometry};
-use tog_s2anet::processor::{normalise_pad, rescaled_size, resize_linear_cv2};
+use tog_s2anet::processor::{normalize_pad, rescaled_size, resize_linear_cv2};
 use tog_s2anet::{arf, S2ANet, S2ANetConfig};
 use tog_testkit::{assert_close, fixture_path, load_fixture, Tolerance};
 
@@ -112,7 +112,7 @@ fn active_rotating_filter_matches_mmcv_for_all_eight_rotations() {
 fn check_image(net: &S2ANet, i: usize) {
     let io = load_fixture(fixture(&format!("io_{i}.safetensors")));
     let (resized, w, h) = u8_image(&io["resized"]);
-    let input = normalise_pad(&resized, w, h, 32).unwrap();
+    let input = normalize_pad(&resized, w, h, 32).unwrap();
     let levels = net.forward_levels(&input, true).unwrap();
     let nc = net.config().num_classes;
     for (l, lvl) in levels.iter().enumerate() {
@@ -235,7 +235,7 @@ fn pth_and_safetensors_with_or_without_the_indices_buffer_give_the_same_network(
     with_indices.insert("odm_head.or_conv.indices".into(), idx);
     let io = load_fixture(fixture("io_1.safetensors"));
     let (resized, w, h) = u8_image(&io["resized"]);
-    let input = normalise_pad(&resized, w, h, 32).unwrap();
+    let input = normalize_pad(&resized, w, h, 32).unwrap();
     let base = net_from(st).forward_levels(&input, false).unwrap();
     for (name, tensors) in [("pth", pth.clone()), ("with indices", with_indices)] {
         let other = net_from(tensors).forward_levels(&input, false).unwrap();

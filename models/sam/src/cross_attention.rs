@@ -259,7 +259,7 @@ impl CrossAttention {
 /// `norm(image + Aᵀ·V)` per prompt, written once: `image (1 | B, N, C)` (the
 /// residual), `a (B, H·T, N)` attention weights, `vo (B, H·T, C)` the
 /// token-side values through the output projection. Each prompt's product
-/// accumulates into its copy of the residual and is normalised in place, so
+/// accumulates into its copy of the residual and is normalized in place, so
 /// no other image-sized tensor is made.
 pub(crate) fn residual_attention_norm(
     image: &Tensor,

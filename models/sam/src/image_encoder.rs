@@ -598,7 +598,7 @@ impl ImageEncoderViT {
         &self.cfg
     }
 
-    /// `(B, 3, S, S) → (B, out_chans, S/16, S/16)`: normalised, padded images to embeddings.
+    /// `(B, 3, S, S) → (B, out_chans, S/16, S/16)`: normalized, padded images to embeddings.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let s = self.cfg.img_size;
         let (_, c, h, w) = x.dims4()?;

@@ -59,7 +59,7 @@ pub(crate) struct Norm {
     weight: Tensor,
     bias: Tensor,
     eps: f32,
-    /// The same parameters for in-place row normalisation of plain buffers.
+    /// The same parameters for in-place row normalization of plain buffers.
     rows: LayerNorm,
 }
 
@@ -76,13 +76,13 @@ impl Norm {
         })
     }
 
-    /// Normalises each row of `x` (rows of the norm's width) in place, on the
+    /// Normalizes each row of `x` (rows of the norm's width) in place, on the
     /// calling thread.
     pub(crate) fn normalize_rows(&self, x: &mut [f32]) -> Result<()> {
         self.rows.forward_in_place(x)
     }
 
-    /// Normalises the last dimension.
+    /// Normalizes the last dimension.
     pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let x = x.contiguous()?;
         candle_nn::ops::layer_norm(&x, &self.weight, &self.bias, self.eps)
@@ -107,7 +107,7 @@ pub(crate) fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<R>) -> Re
 }
 
 /// segment-anything's `LayerNorm2d` applied to a channels-last tensor: it
-/// normalises over channels, which is the last dimension here. Same
+/// normalizes over channels, which is the last dimension here. Same
 /// arithmetic as upstream's mean/variance form.
 #[derive(Debug, Clone)]
 pub(crate) struct Norm2d {
@@ -126,7 +126,7 @@ impl Norm2d {
         })
     }
 
-    /// Normalises the last (channel) dimension.
+    /// Normalizes the last (channel) dimension.
     pub(crate) fn forward_channels_last(&self, x: &Tensor) -> Result<Tensor> {
         let u = x.mean_keepdim(D::Minus1)?;
         let xc = x.broadcast_sub(&u)?;

@@ -3,7 +3,7 @@
 //!
 //! - [`config`]: presets `SamConfig::vit_b/vit_l/vit_h`;
 //! - [`sam::Sam`]: the networks ([`image_encoder`], [`prompt_encoder`], [`mask_decoder`]);
-//! - [`processor`]: `ResizeLongestSide` (Pillow-exact bilinear), normalisation, padding,
+//! - [`processor`]: `ResizeLongestSide` (Pillow-exact bilinear), normalization, padding,
 //!   coordinate maps and logit upsampling;
 //! - [`predictor::SamPredictor`]: caches the image embedding, decodes point, box and
 //!   low-res mask prompts;

@@ -59,7 +59,7 @@ pub struct SamPredictor<'a> {
 }
 
 impl Sam {
-    /// Encodes one RGB image: resize, normalise, pad, run the encoder.
+    /// Encodes one RGB image: resize, normalize, pad, run the encoder.
     pub fn embed_image(&self, img: &RgbImage) -> Result<ImageEmbedding> {
         let cfg = &self.config;
         let dev = Device::Cpu;

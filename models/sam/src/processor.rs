@@ -1,5 +1,5 @@
 //! Pre- and post-processing around the networks: segment-anything's
-//! `ResizeLongestSide` (Pillow bilinear resize of 8-bit RGB), normalisation
+//! `ResizeLongestSide` (Pillow bilinear resize of 8-bit RGB), normalization
 //! and zero padding, the coordinate maps, and the upsampling of low-resolution
 //! logits back to the image (`Sam.postprocess_masks`).
 
@@ -149,7 +149,7 @@ impl RgbImage {
     }
 }
 
-/// The network input for one image: `(1, 3, S, S)` normalised and padded,
+/// The network input for one image: `(1, 3, S, S)` normalized and padded,
 /// plus the sizes needed to undo it.
 #[derive(Debug, Clone)]
 pub struct Prepared {

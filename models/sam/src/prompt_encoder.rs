@@ -4,7 +4,7 @@
 //! a low-resolution mask input (`mask_downscaling`).
 //!
 //! Sparse embeddings are computed on plain `f32` rows: coordinates are
-//! normalised in `f64` and rounded to `f32` before the Fourier features, as
+//! normalized in `f64` and rounded to `f32` before the Fourier features, as
 //! upstream does (`coords.to(torch.float)` after dividing by the input size).
 
 use crate::config::SamConfig;
@@ -70,7 +70,7 @@ impl PromptEncoder {
         Ok(pe)
     }
 
-    /// Fourier features of a normalised `(x, y)` in `[0, 1]`.
+    /// Fourier features of a normalized `(x, y)` in `[0, 1]`.
     fn pe(&self, x: f32, y: f32, out: &mut [f32]) {
         let half = self.embed_dim / 2;
         let (u, v) = (2.0 * x - 1.0, 2.0 * y - 1.0);

@@ -4,7 +4,7 @@
 //! the true Gaussian `K_ij = exp(−½‖f_i − f_j‖²)` (self term included, as the
 //! lattice includes it), summed directly in f64. The lattice filter equals
 //! `c·K` only approximately and for an unknown constant c; every supported
-//! normalisation divides c out (symmetric: `c/√c·√c`), so no constant is
+//! normalization divides c out (symmetric: `c/√c·√c`), so no constant is
 //! needed here.
 
 use super::{Compatibility, DenseCrf2d, Normalization};
@@ -14,7 +14,7 @@ use rayon::prelude::*;
 /// Largest image (pixels) the exact mean field accepts: 4·N² bytes per kernel.
 pub const MAX_PIXELS: usize = 4096;
 
-/// Dense kernel matrix and its normalisation vector.
+/// Dense kernel matrix and its normalization vector.
 struct DenseKernel {
     k: Vec<f32>,
     /// `None` → identity (never: `None` is rejected).
@@ -35,7 +35,7 @@ pub(super) fn inference(crf: &DenseCrf2d, n_iter: usize) -> Result<Vec<f32>> {
     for pw in &crf.pairwise {
         if pw.normalization == Normalization::None {
             return Err(AffCorrsError::Input(
-                "dense CRF: the exact mean field needs a normalised kernel (not Normalization::None)".into(),
+                "dense CRF: the exact mean field needs a normalized kernel (not Normalization::None)".into(),
             ));
         }
         let d = pw.d;

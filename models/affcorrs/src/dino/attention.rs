@@ -6,11 +6,11 @@
 //! output rows `softmax(q_r kᵀ·scale) v` of a block of query rows need only
 //! that block's scores: each task holds `rows × seq` scores for one head
 //! (≤ 5.4 MB at 256 rows), and at most one task per thread is live. The
-//! normalisation `1/Σ` is applied to the `rows × head_dim` product instead
+//! normalization `1/Σ` is applied to the `rows × head_dim` product instead
 //! of the `rows × seq` probabilities (same value, fewer multiplies), except
 //! where probabilities are returned.
 
-use crate::dino::math::{softmax_chunk_online, softmax_unnormalised};
+use crate::dino::math::{softmax_chunk_online, softmax_unnormalized};
 use candle_core::{bail, Result};
 use rayon::prelude::*;
 use tog_nn::gemm::{matmul, MatRef, Threads};
@@ -174,7 +174,7 @@ pub(crate) fn attention(
                             Threads::Single,
                         )?;
                         inv.resize(1, 0.0);
-                        softmax_unnormalised(dst, n, scale, inv);
+                        softmax_unnormalized(dst, n, scale, inv);
                         let z = inv[0];
                         dst.iter_mut().for_each(|p| *p *= z);
                     }
@@ -197,7 +197,7 @@ pub(crate) fn attention(
                     Threads::Single,
                 )?;
                 inv.resize(rows, 0.0);
-                softmax_unnormalised(scores, n, scale, inv);
+                softmax_unnormalized(scores, n, scale, inv);
                 let mut o = vec![0.0f32; rows * hd];
                 matmul(
                     &mut o,

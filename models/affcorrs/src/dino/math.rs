@@ -14,7 +14,7 @@ use tog_nn::fastmath::{exp, lane_fold};
 /// place; writes each row's `1 / Σ` into `inv_sums[row]`. Three simple
 /// passes (max, exp, sum) each vectorise fully; one fused loop did not.
 #[inline(always)]
-fn softmax_unnormalised_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums: &mut [f32]) {
+fn softmax_unnormalized_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums: &mut [f32]) {
     for (row, inv) in scores.chunks_exact_mut(n).zip(inv_sums.iter_mut()) {
         let max = lane_fold(row, f32::NEG_INFINITY, |a, v| if v > a { v } else { a });
         for v in row.iter_mut() {
@@ -25,14 +25,14 @@ fn softmax_unnormalised_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums:
 }
 
 tog_nn::simd_dispatch! {
-    /// Row-wise unnormalised softmax of `scale · scores` (see [`softmax_unnormalised_impl`]).
-    pub(crate) fn softmax_unnormalised => softmax_unnormalised_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums: &mut [f32])
+    /// Row-wise unnormalized softmax of `scale · scores` (see [`softmax_unnormalized_impl`]).
+    pub(crate) fn softmax_unnormalized => softmax_unnormalized_impl(scores: &mut [f32], n: usize, scale: f32, inv_sums: &mut [f32])
 }
 
 /// One key chunk of an online (streaming) softmax, for `rows` query rows:
 /// `scores` is the `rows × n` chunk of raw scores `q kᵀ`, `maxes` / `sums`
 /// the running row maxima and `Σ exp`, `out` the running `rows × hd`
-/// unnormalised outputs. Raises each row's maximum to cover the chunk,
+/// unnormalized outputs. Raises each row's maximum to cover the chunk,
 /// rescales that row's sum and output by `exp((old − new) · scale)`, and
 /// turns the chunk into `exp((s − max) · scale)` in place, added into the
 /// sums. `out` then takes `+= chunk · v` and, after the last chunk,
@@ -84,7 +84,7 @@ mod tests {
         let mut s: Vec<f32> = (0..3 * n).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
         let orig = s.clone();
         let mut inv = [0.0; 3];
-        softmax_unnormalised(&mut s, n, 0.5, &mut inv);
+        softmax_unnormalized(&mut s, n, 0.5, &mut inv);
         for r in 0..3 {
             let row = &orig[r * n..(r + 1) * n];
             let m = row.iter().cloned().fold(f32::MIN, f32::max);

@@ -326,7 +326,7 @@ impl Dino {
         }
     }
 
-    /// `(B, C, H, W)` normalised pixels → the facets `taps` ask for, running the
+    /// `(B, C, H, W)` normalized pixels → the facets `taps` ask for, running the
     /// patch convolution at `stride` (AffCorrs: 4; the model's own: the patch
     /// size) and stopping after the last tapped block. At most one tap per block.
     pub fn forward_taps(

@@ -10,7 +10,7 @@
 //! tile while it is in cache: the output is initialised with `bias (+
 //! residual)` and the product accumulated into it (`gemm`'s `dst += lhs·rhs`).
 //!
-//! Batch normalisation in inference mode is affine per output channel, so it
+//! Batch normalization in inference mode is affine per output channel, so it
 //! is folded into the weights and bias at load ([`Conv2d::fold_batch_norm`]):
 //! `W' = W · γ/√(σ²+ε)`, `b' = (b − μ) · γ/√(σ²+ε) + β`.
 

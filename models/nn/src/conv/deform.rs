@@ -8,7 +8,7 @@
 //! (the reference's layout, here channels-last). The value is bilinear in the
 //! four surrounding pixels with the reference's rule: 0 when `y ≤ −1`,
 //! `y ≥ H`, `x ≤ −1` or `x ≥ W`; otherwise corners outside the image count 0
-//! (so the weights of the inside corners are not renormalised). After the
+//! (so the weights of the inside corners are not renormalized). After the
 //! sampling, the convolution is the same patch-matrix product as
 //! [`Conv2d`](super::Conv2d): sampled patches of a tile of output pixels
 //! times the `(kh·kw·Cin) × Cout` weight, the bias fused into the product.

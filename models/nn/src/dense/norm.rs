@@ -1,4 +1,4 @@
-//! Layer normalisation over the last axis.
+//! Layer normalization over the last axis.
 
 use super::{to_vec, PAR_MIN};
 use candle_core::{bail, Result};
@@ -35,7 +35,7 @@ impl LayerNorm {
         Ok(Self { weight, bias, eps })
     }
 
-    /// Normalises each `dim`-wide row of `x` into a new buffer.
+    /// Normalizes each `dim`-wide row of `x` into a new buffer.
     pub fn forward(&self, x: &[f32]) -> Result<Vec<f32>> {
         let mut out = Vec::new();
         self.forward_into(x, &mut out)?;
@@ -62,7 +62,7 @@ impl LayerNorm {
         Ok(())
     }
 
-    /// Normalises each `dim`-wide row of `x` in place on the calling thread
+    /// Normalizes each `dim`-wide row of `x` in place on the calling thread
     /// (for use inside an outer parallel loop).
     pub fn forward_in_place(&self, x: &mut [f32]) -> Result<()> {
         self.check(x.len())?;
@@ -120,7 +120,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn normalises_rows() {
+    fn normalizes_rows() {
         let ln =
             LayerNorm::from_parts(vec![1.0, 2.0, 1.0, 1.0], vec![0.0, 0.0, 1.0, 0.0], 0.0).unwrap();
         let y = ln

@@ -50,7 +50,7 @@ pub struct AmgConfig {
     pub crop_overlap_ratio: f64,
     /// Points per side shrink by this factor per layer (1).
     pub crop_n_points_downscale_factor: usize,
-    /// Explicit normalised `(x, y)` grids, one per layer (exclusive with `points_per_side`).
+    /// Explicit normalized `(x, y)` grids, one per layer (exclusive with `points_per_side`).
     pub point_grids: Option<Vec<Vec<[f64; 2]>>>,
     /// Remove islands and fill holes smaller than this many pixels (0 = off).
     pub min_mask_region_area: usize,
