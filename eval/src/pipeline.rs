@@ -286,7 +286,7 @@ pub fn run_timed(
                 EvalError::Pipeline { message, .. } => message,
                 // The engine's error and its causes, each once.
                 EvalError::Engine(e) => e.report().to_string(),
-                e => e.to_string(),
+                e => tog_engine::error::Report(&e).to_string(),
             };
             stopped(&image.file_name, message)
         })?;

@@ -144,9 +144,9 @@ impl KnowledgeBase {
     /// plus every affordance of the entries.
     pub fn from_entries(entries: Vec<KbEntry>, tasks: TaskTable, source: KbSource) -> Result<Self> {
         let mut vocabulary = tasks.affordances();
-        let mut index = BTreeMap::new();
-        for (i, e) in entries.iter().enumerate() {
-            if index.insert(e.key.clone(), i).is_some() {
+        let mut keys = BTreeSet::new();
+        for e in &entries {
+            if !keys.insert(e.key.as_str()) {
                 return Err(EngineError::Input(format!(
                     "duplicate knowledge-base key {:?}",
                     e.key
@@ -154,14 +154,7 @@ impl KnowledgeBase {
             }
             vocabulary.extend(e.affordances.keys().cloned());
         }
-        Ok(KnowledgeBase {
-            id: next_kb_id(),
-            entries,
-            index,
-            vocabulary,
-            tasks,
-            source,
-        })
+        Ok(Self::assembled(entries, vocabulary, tasks, source))
     }
 
     pub(crate) fn assembled(

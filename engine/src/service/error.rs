@@ -131,13 +131,6 @@ impl ServiceError {
     /// The error and its causes, outermost first, joined by `": "` (what
     /// `{:#}` of an `anyhow::Error` shows): each cause once.
     pub fn chain(&self) -> String {
-        let mut out = self.to_string();
-        let mut cause = std::error::Error::source(self);
-        while let Some(c) = cause {
-            out.push_str(": ");
-            out.push_str(&c.to_string());
-            cause = c.source();
-        }
-        out
+        crate::error::Report(self).to_string()
     }
 }

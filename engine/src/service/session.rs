@@ -9,7 +9,7 @@ use std::sync::Arc;
 use super::answer::{pose_of, Answer};
 use super::error::ServiceError;
 use super::files::PathPolicy;
-use super::input::{Depth, LoadedScene, SceneInput, SegmentsSource};
+use super::input::{read_segments, Depth, LoadedScene, SceneInput, SegmentsSource};
 use super::scenes::{SceneBoard, SceneState};
 use crate::framework::Framework;
 use crate::kb::KnowledgeBase;
@@ -114,7 +114,9 @@ impl Session {
         self
     }
 
-    /// The segments of every scene that comes without its own.
+    /// The segments of every scene that comes without its own (read
+    /// wherever the process can, not under [`Self::with_files`]' policy:
+    /// they are the session owner's, not a request's).
     pub fn with_default_segments(mut self, segments: Option<SegmentsSource>) -> Self {
         self.default_segments = segments;
         self
@@ -143,11 +145,22 @@ impl Session {
 
     /// Reads `input` (with the default segments when it has none) and does
     /// the scene work.
-    pub fn prepare(&self, mut input: SceneInput) -> Result<PreparedScene, ServiceError> {
-        if input.segments.is_none() {
-            input.segments = self.default_segments.clone();
+    pub fn prepare(&self, input: SceneInput) -> Result<PreparedScene, ServiceError> {
+        let own_segments = input.segments.is_some();
+        let mut loaded = input.load(&self.files)?;
+        if let (false, Some(defaults)) = (own_segments, &self.default_segments) {
+            // The session's own segments come from whoever built it (e.g.
+            // `tog serve --segments`), not from a request: they are read
+            // wherever the process can read, not under the request policy.
+            let (w, h) = loaded.image.dimensions();
+            loaded.segments = Some(read_segments(
+                &PathPolicy::default(),
+                defaults.clone(),
+                w as usize,
+                h as usize,
+            )?);
         }
-        self.prepare_loaded(input.load(&self.files)?)
+        self.prepare_loaded(loaded)
     }
 
     /// The scene work on an input already read ([`SceneInput::load`]).
