@@ -51,22 +51,20 @@ impl fmt::Display for Field {
 #[non_exhaustive]
 pub enum ServiceError {
     /// The object of a question is not in the knowledge base.
-    #[error("object {object:?}")]
+    #[error("{message}")]
     UnknownObject {
         /// The key asked for.
         object: String,
-        /// The knowledge base's answer (with the keys it has).
-        #[source]
-        source: EngineError,
+        /// The knowledge base's answer (with some of the keys it has).
+        message: String,
     },
     /// The task of a question is not in the task table.
-    #[error("task {task:?}")]
+    #[error("{message}")]
     UnknownTask {
         /// The task asked for.
         task: String,
         /// The task table's answer (with the tasks it has).
-        #[source]
-        source: EngineError,
+        message: String,
     },
     /// An input could not be read, decoded or does not fit the scene; the
     /// message names the input as the caller wrote it and the fix.
@@ -117,6 +115,15 @@ pub enum ServiceError {
         #[source]
         source: EngineError,
     },
+}
+
+/// The message of a lookup error (`EngineError::Input`'s text without its
+/// "invalid input" prefix; any other error's whole chain).
+pub(super) fn lookup_message(e: &EngineError) -> String {
+    match e {
+        EngineError::Input(m) => m.clone(),
+        e => e.report().to_string(),
+    }
 }
 
 impl ServiceError {

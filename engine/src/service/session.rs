@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use super::answer::{pose_of, Answer};
-use super::error::ServiceError;
+use super::error::{lookup_message, ServiceError};
 use super::files::PathPolicy;
 use super::input::{read_segments, Depth, LoadedScene, SceneInput, SegmentsSource};
 use super::scenes::{SceneBoard, SceneState};
@@ -42,15 +42,15 @@ impl Question {
 /// so a bad question fails before any scene work (or any model is loaded).
 pub fn check_question(kb: &KnowledgeBase, q: &Question) -> Result<(), ServiceError> {
     kb.entry(&q.object)
-        .map_err(|source| ServiceError::UnknownObject {
+        .map_err(|e| ServiceError::UnknownObject {
             object: q.object.clone(),
-            source,
+            message: lookup_message(&e),
         })?;
     kb.tasks()
         .rule(&q.task)
-        .map_err(|source| ServiceError::UnknownTask {
+        .map_err(|e| ServiceError::UnknownTask {
             task: q.task.clone(),
-            source,
+            message: lookup_message(&e),
         })?;
     Ok(())
 }
