@@ -15,6 +15,10 @@
 //!   logs the tensors a preset asks for.
 //! - [`peak_rss_mib`] and [`bench_server`]: the benchmark servers' memory
 //!   report and stdin loop (`tools/bench/*`).
+//! - [`simd`]: every build of a `tog_nn::simd_dispatch!` loop (`name::on(path)`)
+//!   compared with the baseline's bits ([`simd::compare_paths`]), a path the
+//!   CPU lacks skipped with a printed line or, where `TOG_SIMD_REQUIRE` names
+//!   it, failed ([`simd::each_path`]).
 
 #![warn(missing_docs)]
 
@@ -321,6 +325,96 @@ impl candle_nn::var_builder::SimpleBackend for ShapeRecorder {
     }
 }
 
+/// Per-path checks of `tog_nn::simd_dispatch!` loops: each build a loop's
+/// `name::on(path)` hands out runs on the same fixed inputs as the baseline
+/// and must give the same bits (`docs/conventions.md`, SIMD dispatch).
+///
+/// ```ignore
+/// use tog_testkit::simd::{compare_paths, test_values};
+/// let x = test_values(67, 1, 4.0);
+/// compare_paths("relu", |p| {
+///     let mut y = x.clone();
+///     relu::on(p).expect("available")(&mut y);
+///     y
+/// });
+/// ```
+pub mod simd {
+    pub use tog_nn::simd::Path;
+
+    /// Runs `check` once for every [`Path`] this CPU has and prints, for each
+    /// path, whether it ran or was skipped (so a skip is never silent). A path
+    /// named in `TOG_SIMD_REQUIRE` (comma-separated name prefixes, e.g.
+    /// `avx512,avx2`, or `all`) that this CPU lacks fails the test instead: a CI
+    /// runner known to have AVX-512 sets it so that a detection bug cannot turn
+    /// the comparison into a skip.
+    pub fn each_path(what: &str, mut check: impl FnMut(Path)) {
+        for p in Path::ALL {
+            if p.is_available() {
+                check(p);
+                eprintln!("simd {what}: {p} ran");
+            } else {
+                skipped(what, p);
+            }
+        }
+    }
+
+    /// Reports that `path` was not run for `what` because this CPU lacks it:
+    /// prints the skip line, or fails when `TOG_SIMD_REQUIRE` names the path
+    /// (as [`each_path`] does; for hand-dispatched loops outside
+    /// `simd_dispatch!` that test their own builds).
+    pub fn skipped(what: &str, path: Path) {
+        assert!(
+            !is_required(path),
+            "simd {what}: {path} is required (TOG_SIMD_REQUIRE) but this CPU lacks it"
+        );
+        eprintln!("simd {what}: {path} SKIPPED, not available on this CPU");
+    }
+
+    /// Whether `TOG_SIMD_REQUIRE` (comma-separated name prefixes, or `all`)
+    /// names `path`.
+    pub fn is_required(path: Path) -> bool {
+        std::env::var("TOG_SIMD_REQUIRE")
+            .unwrap_or_default()
+            .split(',')
+            .map(str::trim)
+            .any(|r| r == "all" || (!r.is_empty() && path.name().starts_with(r)))
+    }
+
+    /// Asserts that `got` (the build of `path`) and `want` (the baseline's) are
+    /// the same bits.
+    pub fn assert_same_bits(what: &str, path: Path, got: &[f32], want: &[f32]) {
+        assert_eq!(got.len(), want.len(), "simd {what}: {path} length");
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                g.to_bits() == w.to_bits(),
+                "simd {what}: {path} gives {g} at {i}, the baseline {w}"
+            );
+        }
+    }
+
+    /// Runs `run` (a loop's build for the given path, on fixed inputs) for
+    /// every available path ([`each_path`]) and asserts each gives the
+    /// baseline's bits; returns the baseline's output.
+    pub fn compare_paths(what: &str, mut run: impl FnMut(Path) -> Vec<f32>) -> Vec<f32> {
+        let want = run(Path::Baseline);
+        each_path(what, |p| assert_same_bits(what, p, &run(p), &want));
+        want
+    }
+
+    /// `n` reproducible values in `[-scale, scale]` (xorshift), for the path comparisons.
+    pub fn test_values(n: usize, seed: u32, scale: f32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(0x9e37_79b9) | 1;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                ((s >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0) * scale
+            })
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -355,5 +449,26 @@ mod tests {
         let tok = fixture_path("clip/tokenizer/tokenizer.json");
         assert!(tok.is_file(), "{}", tok.display());
         assert_eq!(tok.parent(), Some(dir.join("clip/tokenizer").as_path()));
+    }
+
+    #[test]
+    fn simd_helpers_compare_bits_and_name_required_paths() {
+        use simd::*;
+        let x = test_values(9, 3, 2.0);
+        assert_eq!(x, test_values(9, 3, 2.0));
+        assert!(x.iter().all(|v| v.abs() <= 2.0) && x[0] != x[1]);
+        let mut ran = Vec::new();
+        let want = compare_paths("copy", |p| {
+            ran.push(p);
+            x.clone()
+        });
+        assert_eq!(want, x);
+        assert_eq!(ran.len(), 1 + tog_nn::simd::available_paths().len());
+        // -0.0 == 0.0 but the bits differ.
+        let same = std::panic::catch_unwind(|| {
+            assert_same_bits("zero", Path::Baseline, &[0.0], &[-0.0]);
+        });
+        assert!(same.is_err());
+        assert_same_bits("nan", Path::Baseline, &[f32::NAN], &[f32::NAN]);
     }
 }

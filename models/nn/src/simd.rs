@@ -179,71 +179,49 @@ pub fn path_name() -> &'static str {
     Path::best().name()
 }
 
-/// Runs `check` once for every [`Path`] this CPU has and prints, for each
-/// path, whether it ran or was skipped (so a skip is never silent). A path
-/// named in `TOG_SIMD_REQUIRE` (comma-separated name prefixes, e.g.
-/// `avx512,avx2`, or `all`) that this CPU lacks fails the test instead: a CI
-/// runner known to have AVX-512 sets it so that a detection bug cannot turn
-/// the comparison into a skip.
+// The path-comparison helpers are tog-testkit's (`tog_testkit::simd`). This
+// crate's unit tests are a second build of tog-nn, so their `Path` is not the
+// `tog_nn::simd::Path` tog-testkit was built against; these thin wrappers
+// convert between the two by name and leave all the logic to tog-testkit.
+
+/// This build's `path` as tog-testkit's.
+#[cfg(test)]
+fn kit_path(path: Path) -> tog_testkit::simd::Path {
+    tog_testkit::simd::Path::ALL
+        .into_iter()
+        .find(|k| k.name() == path.name())
+        .expect("the same paths")
+}
+
+/// tog-testkit's `path` as this build's.
+#[cfg(test)]
+fn own_path(path: tog_testkit::simd::Path) -> Path {
+    Path::ALL
+        .into_iter()
+        .find(|p| p.name() == path.name())
+        .expect("the same paths")
+}
+
+/// [`tog_testkit::simd::each_path`] for this crate's loops.
 #[cfg(test)]
 pub(crate) fn each_path(what: &str, mut check: impl FnMut(Path)) {
-    let required = std::env::var("TOG_SIMD_REQUIRE").unwrap_or_default();
-    let required = |p: Path| {
-        required
-            .split(',')
-            .map(str::trim)
-            .any(|r| r == "all" || (!r.is_empty() && p.name().starts_with(r)))
-    };
-    for p in Path::ALL {
-        if p.is_available() {
-            check(p);
-            eprintln!("simd {what}: {p} ran");
-        } else {
-            assert!(
-                !required(p),
-                "simd {what}: {p} is required (TOG_SIMD_REQUIRE) but this CPU lacks it"
-            );
-            eprintln!("simd {what}: {p} SKIPPED, not available on this CPU");
-        }
-    }
+    tog_testkit::simd::each_path(what, |p| check(own_path(p)));
 }
 
-/// Asserts that `got` (the build of `path`) and `want` (the baseline's) are
-/// the same bits.
+/// [`tog_testkit::simd::assert_same_bits`] for this crate's loops.
 #[cfg(test)]
 pub(crate) fn assert_same_bits(what: &str, path: Path, got: &[f32], want: &[f32]) {
-    assert_eq!(got.len(), want.len(), "simd {what}: {path} length");
-    for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!(
-            g.to_bits() == w.to_bits(),
-            "simd {what}: {path} gives {g} at {i}, the baseline {w}"
-        );
-    }
+    tog_testkit::simd::assert_same_bits(what, kit_path(path), got, want);
 }
 
-/// Runs `run` (a loop's build for the given path, on fixed inputs) for
-/// every available path ([`each_path`]) and asserts each gives the
-/// baseline's bits; returns the baseline's output.
+/// [`tog_testkit::simd::compare_paths`] for this crate's loops.
 #[cfg(test)]
 pub(crate) fn compare_paths(what: &str, mut run: impl FnMut(Path) -> Vec<f32>) -> Vec<f32> {
-    let want = run(Path::Baseline);
-    each_path(what, |p| assert_same_bits(what, p, &run(p), &want));
-    want
+    tog_testkit::simd::compare_paths(what, |p| run(own_path(p)))
 }
 
-/// `n` reproducible values in `[-scale, scale]` (xorshift), for the path comparisons.
 #[cfg(test)]
-pub(crate) fn test_values(n: usize, seed: u32, scale: f32) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(0x9e37_79b9) | 1;
-    (0..n)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            ((s >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0) * scale
-        })
-        .collect()
-}
+pub(crate) use tog_testkit::simd::test_values;
 
 #[cfg(test)]
 mod tests {
@@ -268,6 +246,10 @@ mod tests {
                 Path::Avx512f.is_available(),
                 std::arch::is_x86_feature_detected!("avx512f")
             );
+        }
+        for p in Path::ALL {
+            assert_eq!(own_path(kit_path(p)), p);
+            assert_eq!(kit_path(p).is_available(), p.is_available(), "{p}");
         }
         eprintln!(
             "simd paths on this CPU: {paths:?}; dispatch takes {}",

@@ -232,6 +232,133 @@ mod tests {
     }
 
     #[test]
+    fn threshold_rows_avx2_build_gives_the_scalar_twins_words_and_counts() {
+        use tog_testkit::simd::{skipped, test_values, Path};
+        let what = "threshold_row";
+        if !Path::Avx2.is_available() {
+            skipped(what, Path::Avx2);
+            return;
+        }
+        let cuts = Cuts {
+            t: 0.0,
+            hi: 1.5,
+            lo: -1.5,
+        };
+        // Full 64-value words and every remainder kind; NaN, ±∞, huge values,
+        // the signed zeros and values exactly on the cuts (not above them).
+        for len in [1usize, 7, 63, 64, 65, 129, 200, 640, 645] {
+            let mut row = test_values(len, len as u32, 3.0);
+            let specials = [
+                f32::NAN,
+                0.0,
+                -0.0,
+                1.5,
+                -1.5,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                1e30,
+                -1e30,
+                f32::MIN_POSITIVE,
+            ];
+            for (k, v) in specials.into_iter().enumerate() {
+                if let Some(x) = row.get_mut(k * 7 % len) {
+                    *x = v;
+                }
+            }
+            if len > 64 {
+                row[64] = f32::NAN;
+                row[len - 1] = 1.5;
+            }
+            let mut scalar = vec![u64::MAX; len.div_ceil(64)];
+            let want = threshold_row_scalar(&row, cuts, &mut scalar);
+            #[cfg(target_arch = "x86_64")]
+            {
+                let mut words = vec![u64::MAX; len.div_ceil(64)];
+                // SAFETY: AVX2 was detected at run time (`Path::Avx2.is_available()`).
+                let got = unsafe { threshold_row_avx2(&row, cuts, &mut words) };
+                assert_eq!(got, want, "simd {what}: avx2 counts, len {len}");
+                assert_eq!(words, scalar, "simd {what}: avx2 words, len {len}");
+            }
+        }
+        eprintln!("simd {what}: avx2 ran");
+    }
+
+    #[test]
+    fn every_simd_path_of_the_softmaxes_gives_the_baselines_bits() {
+        use tog_testkit::simd::{compare_paths, test_values};
+        // Columns off the 8- and 16-lane widths, a trailing partial block
+        // (left alone), values past exp's clamp and the signed zeros.
+        let (t, n) = (5usize, 37usize);
+        let mut x = test_values(2 * t * n + 11, 11, 40.0);
+        x[..6].copy_from_slice(&[0.0, -0.0, 200.0, -200.0, 1e-30, 3e4]);
+        for (t, n) in [(t, n), (1, 3), (t * n, 2)] {
+            let want = compare_paths("softmax_cols", |p| {
+                let mut y = x.clone();
+                softmax_cols::on(p).expect("available")(&mut y, t, n);
+                y
+            });
+            let mut y = x.clone();
+            softmax_cols(&mut y, t, n);
+            assert_eq!(y, want);
+        }
+
+        // Two key chunks of a 7 × 7 key grid (3, then 4 key rows) for 3 query
+        // rows and head width 5, the second raising some rows' maxima; with
+        // and without the relative positions.
+        let (rows, kw, hd) = (3usize, 7usize, 5usize);
+        let rel_h = test_values(rows * kw, 12, 6.0);
+        let rel_w = test_values(rows * kw, 13, 6.0);
+        let chunk_a = test_values(rows * 3 * kw, 14, 30.0);
+        let mut chunk_b = test_values(rows * 4 * kw, 15, 60.0);
+        chunk_b[..3].copy_from_slice(&[-0.0, 1e4, -1e4]);
+        let out0 = test_values(rows * hd, 16, 2.0);
+        type RelChunk =
+            fn(&mut [f32], usize, ScoreTerms<'_>, &mut [f32], &mut [f32], &mut [f32], usize);
+        for rel in [true, false] {
+            let run = |f: RelChunk| {
+                let (mut a, mut b) = (chunk_a.clone(), chunk_b.clone());
+                let mut maxes = vec![f32::NEG_INFINITY; rows];
+                let mut sums = vec![0f32; rows];
+                let mut out = out0.clone();
+                let terms = |kh0| ScoreTerms {
+                    scale: 0.125,
+                    rel_h: if rel { &rel_h } else { &[] },
+                    rel_w: if rel { &rel_w } else { &[] },
+                    kw,
+                    kh0,
+                };
+                f(
+                    &mut a,
+                    3 * kw,
+                    terms(0),
+                    &mut maxes,
+                    &mut sums,
+                    &mut out,
+                    hd,
+                );
+                f(
+                    &mut b,
+                    4 * kw,
+                    terms(3),
+                    &mut maxes,
+                    &mut sums,
+                    &mut out,
+                    hd,
+                );
+                [a, b, maxes, sums, out].concat()
+            };
+            let what = if rel {
+                "rel_softmax_chunk"
+            } else {
+                "rel_softmax_chunk (no rel)"
+            };
+            let want = compare_paths(what, |p| run(rel_softmax_chunk::on(p).expect("available")));
+            assert_eq!(run(rel_softmax_chunk), want);
+            assert!(want.iter().all(|v| v.is_finite()));
+        }
+    }
+
+    #[test]
     fn softmaxes_match_f64_and_each_other() {
         let (t, n) = (7usize, 37usize);
         let data: Vec<f32> = (0..t * n)

@@ -396,6 +396,47 @@ mod tests {
     use super::*;
 
     #[test]
+    fn every_simd_path_of_the_lerps_gives_the_baselines_bits() {
+        use tog_testkit::simd::{compare_paths, each_path, test_values};
+        // A length off the 8- and 16-lane widths, huge and signed-zero values.
+        let n = 67;
+        let mut a = test_values(n, 21, 1e3);
+        let b = test_values(n, 22, 50.0);
+        a[..4].copy_from_slice(&[-0.0, 3e38, -3e38, 1e-40]);
+        let (wa, wb) = (test_values(n, 23, 1.0), test_values(n, 24, 1.0));
+        let want = compare_paths("lerp_rows", |p| {
+            let mut d = vec![0f32; n];
+            lerp_rows::on(p).expect("available")(&mut d, &a, 0.3, &b, -0.7);
+            d
+        });
+        let mut d = vec![0f32; n];
+        lerp_rows(&mut d, &a, 0.3, &b, -0.7);
+        assert_eq!(d, want);
+        let want = compare_paths("lerp_cols", |p| {
+            let mut d = vec![0f32; n];
+            lerp_cols::on(p).expect("available")(&mut d, &a, &wa, &b, &wb);
+            d
+        });
+        let mut d = vec![0f32; n];
+        lerp_cols(&mut d, &a, &wa, &b, &wb);
+        assert_eq!(d, want);
+        // NaN in an input stays NaN on every path, and only there.
+        let mut nan = b.clone();
+        nan[5] = f32::NAN;
+        nan[66] = f32::NAN;
+        each_path("lerp_rows / lerp_cols NaN", |p| {
+            let mut d = vec![0f32; n];
+            lerp_rows::on(p).expect("available")(&mut d, &a, 0.3, &nan, -0.7);
+            let mut e = vec![0f32; n];
+            lerp_cols::on(p).expect("available")(&mut e, &a, &wa, &nan, &wb);
+            for d in [d, e] {
+                assert!(d[5].is_nan() && d[66].is_nan(), "{p}");
+                assert_eq!(d.iter().filter(|x| x.is_nan()).count(), 2, "{p}");
+            }
+        });
+    }
+
+    #[test]
     fn preprocess_shape_rounds_half_up() {
         assert_eq!(preprocess_shape(480, 640, 1024), (768, 1024));
         assert_eq!(preprocess_shape(90, 120, 256), (192, 256));

@@ -96,4 +96,54 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn every_simd_path_of_the_softmaxes_gives_the_baselines_bits() {
+        use tog_testkit::simd::{compare_paths, test_values};
+        // Rows off the 8- and 16-lane widths, values past exp's clamp and the
+        // signed zeros.
+        let mut x = test_values(4 * 37, 31, 40.0);
+        x[..6].copy_from_slice(&[0.0, -0.0, 200.0, -200.0, 1e-30, 3e4]);
+        for (n, scale) in [(37usize, 0.125f32), (1, 1.0), (148, 3.0), (3, -0.5)] {
+            let run = |f: fn(&mut [f32], usize, f32, &mut [f32])| {
+                let mut y = x.clone();
+                let mut inv = vec![0f32; y.len() / n];
+                f(&mut y, n, scale, &mut inv);
+                [y, inv].concat()
+            };
+            let want = compare_paths("softmax_unnormalized", |p| {
+                run(softmax_unnormalized::on(p).expect("available"))
+            });
+            assert_eq!(run(softmax_unnormalized), want);
+        }
+
+        // Three key chunks (19, 23, then 5 keys) for 3 query rows and head
+        // width 5; later chunks raise some rows' maxima, one stays below.
+        let (rows, hd) = (3usize, 5usize);
+        let mut chunks = vec![
+            (19, test_values(rows * 19, 32, 20.0)),
+            (23, test_values(rows * 23, 33, 45.0)),
+            (5, test_values(rows * 5, 34, 5.0)),
+        ];
+        chunks[1].1[..3].copy_from_slice(&[-0.0, 1e4, -1e4]);
+        let out0 = test_values(rows * hd, 35, 2.0);
+        type Online = fn(&mut [f32], usize, f32, &mut [f32], &mut [f32], &mut [f32], usize);
+        let run = |f: Online| {
+            let mut maxes = vec![f32::NEG_INFINITY; rows];
+            let mut sums = vec![0f32; rows];
+            let mut out = out0.clone();
+            let mut all = Vec::new();
+            for (n, c) in &chunks {
+                let mut c = c.clone();
+                f(&mut c, *n, 0.35, &mut maxes, &mut sums, &mut out, hd);
+                all.extend(c);
+            }
+            [all, maxes, sums, out].concat()
+        };
+        let want = compare_paths("softmax_chunk_online", |p| {
+            run(softmax_chunk_online::on(p).expect("available"))
+        });
+        assert_eq!(run(softmax_chunk_online), want);
+        assert!(want.iter().all(|v| v.is_finite()));
+    }
 }
