@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 
 use common::frameworks::{eval, lines, mini};
-use common::{fails_with, ok, p, snapshot, stderr, tog};
+use common::{fails_with, ok, p, snapshot, stderr, strs, tog};
 
 /// `tog eval --split <mini test split> --out out` with `extra` flags.
 fn eval_with(data: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
@@ -31,10 +31,6 @@ fn gt(data: &Path) -> Vec<String> {
         "--kb-td-tog".into(),
         p(&data.join("reference/annotations.json")).into(),
     ]
-}
-
-fn strs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
 }
 
 fn pipelines(run: &Path) -> Vec<String> {

@@ -17,43 +17,16 @@ use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::server::{root, Server, DEMO};
-use common::{fixture_path, p};
+use common::server::{call, http, root, tiny_networks, Server, DEMO};
+use common::{p, strs};
 use serde_json::{json, Value};
 
-fn agent() -> ureq::Agent {
-    ureq::AgentBuilder::new()
-        .timeout(Duration::from_secs(120))
-        .build()
-}
-
-/// The status, headers we look at (`Allow`) and JSON body of a response.
-fn call(r: Result<ureq::Response, ureq::Error>) -> (u16, Option<String>, Value) {
-    let resp = match r {
-        Ok(resp) => resp,
-        Err(ureq::Error::Status(_, resp)) => resp,
-        Err(e) => panic!("{e}"),
-    };
-    let status = resp.status();
-    let allow = resp.header("Allow").map(str::to_string);
-    let text = resp.into_string().unwrap();
-    let v = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
-    (status, allow, v)
-}
-
 fn post(url: &str, body: &Value) -> (u16, Value) {
-    let (s, _, v) = call(
-        agent()
-            .post(&format!("{url}/predict"))
-            .set("Content-Type", "application/json")
-            .send_string(&body.to_string()),
-    );
-    (s, v)
+    http("POST", &format!("{url}/predict"), Some(&body.to_string()))
 }
 
 fn get(url: &str, path: &str) -> (u16, Value) {
-    let (s, _, v) = call(agent().get(&format!("{url}{path}")).call());
-    (s, v)
+    http("GET", &format!("{url}{path}"), None)
 }
 
 /// `GET /health`, and how long it took.
@@ -71,36 +44,9 @@ fn demo_request(id: u64) -> Value {
 
 /// A server whose scenes take seconds: the tiny SAM (16² points) and CLIP checkpoints.
 fn slow_networks() -> Vec<String> {
-    let sam = fixture_path("sam/tiny_sam.safetensors");
-    let cfg = fixture_path("sam/tiny_sam_config.json");
-    let clip = fixture_path("clip/tiny");
-    [
-        "--kb",
-        "examples/demo/kb",
-        "--segmenter",
-        "sam",
-        "--sam-checkpoint",
-        p(&sam),
-        "--sam-config",
-        p(&cfg),
-        "--sam-points-per-side",
-        "16",
-        "--recognizer",
-        "clip",
-        "--weights-dir",
-        p(&clip),
-        "--affordance",
-        "aligned-transfer",
-        "--listen",
-        "127.0.0.1:0",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
-}
-
-fn strs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
+    let mut args = tiny_networks("16");
+    args.extend(["--listen".into(), "127.0.0.1:0".into()]);
+    args
 }
 
 fn with(base: &[&str], more: &[&str]) -> Vec<String> {
@@ -325,12 +271,12 @@ fn a_wrong_method_is_405_with_allow_and_an_unknown_path_404() {
     let args = with(DEMO, &["--listen", "localhost:0"]);
     let mut s = Server::start(&strs(&args));
     let url = s.base_url();
-    let (st, allow, v) = call(agent().get(&format!("{url}/predict")).call());
+    let (st, allow, v) = call("GET", &format!("{url}/predict"), None);
     assert_eq!((st, allow.as_deref()), (405, Some("POST")), "{v}");
     assert_eq!(v["error"]["kind"], "method_not_allowed");
-    let (st, allow, _) = call(agent().post(&format!("{url}/health")).send_string("{}"));
+    let (st, allow, _) = call("POST", &format!("{url}/health"), Some("{}"));
     assert_eq!((st, allow.as_deref()), (405, Some("GET")));
-    let (st, allow, v) = call(agent().get(&format!("{url}/nope")).call());
+    let (st, allow, v) = call("GET", &format!("{url}/nope"), None);
     assert_eq!((st, allow), (404, None));
     assert_eq!(v["error"]["kind"], "not_found");
     // `--listen localhost:0` served all of this.

@@ -8,7 +8,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{fails_with, fixture_path, mask_png, ok_json, p, tog, Rect};
+use common::{fails_with, fixture_path, mask_png, ok_json, p, strs, tog, Rect};
 
 struct Fixture {
     _tmp: tempfile::TempDir,
@@ -111,10 +111,6 @@ fn aff_flags(classes: &Path) -> Vec<String> {
         "--maskrcnn-min-score".into(),
         "0.0".into(),
     ]
-}
-
-fn strs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
 }
 
 #[test]

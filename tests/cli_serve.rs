@@ -10,10 +10,10 @@ mod common;
 
 use std::io::{BufRead, BufReader, Write};
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use common::server::{root, Server, DEMO};
-use common::{fixture_path, ok_json, p};
+use common::server::{http, root, tiny_networks, Server, DEMO};
+use common::{ok_json, strs};
 use serde_json::{json, Value};
 
 fn tog(args: &[&str]) -> std::process::Output {
@@ -178,32 +178,11 @@ fn serve_over_stdin_answers_like_predict_and_caches_scenes() {
 }
 
 fn http_post(url: &str, body: &str) -> (u16, Value) {
-    let agent = ureq::AgentBuilder::new()
-        .timeout(Duration::from_secs(300))
-        .build();
-    let r = agent
-        .post(&format!("{url}/predict"))
-        .set("Content-Type", "application/json")
-        .send_string(body);
-    let resp = match r {
-        Ok(resp) => resp,
-        Err(ureq::Error::Status(_, resp)) => resp,
-        Err(e) => panic!("POST {url}/predict: {e}"),
-    };
-    let status = resp.status();
-    let text = resp.into_string().unwrap();
-    (
-        status,
-        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}")),
-    )
+    http("POST", &format!("{url}/predict"), Some(body))
 }
 
 fn http_get(url: &str, path: &str) -> (u16, Value) {
-    let resp = ureq::get(&format!("{url}{path}")).call().unwrap();
-    (
-        resp.status(),
-        serde_json::from_str(&resp.into_string().unwrap()).unwrap(),
-    )
+    http("GET", &format!("{url}{path}"), None)
 }
 
 fn scene_base64() -> String {
@@ -292,41 +271,9 @@ fn serve_over_http_answers_like_predict_through_500_requests_with_steady_memory(
     assert!(s.wait_exit().success());
 }
 
-/// Flags of a server with real networks: the tiny SAM and CLIP test checkpoints.
-fn tiny_networks() -> Vec<String> {
-    let sam = fixture_path("sam/tiny_sam.safetensors");
-    let cfg = fixture_path("sam/tiny_sam_config.json");
-    let clip = fixture_path("clip/tiny");
-    [
-        "--kb",
-        "examples/demo/kb",
-        "--segmenter",
-        "sam",
-        "--sam-checkpoint",
-        p(&sam),
-        "--sam-config",
-        p(&cfg),
-        "--sam-points-per-side",
-        "8",
-        "--recognizer",
-        "clip",
-        "--weights-dir",
-        p(&clip),
-        "--affordance",
-        "aligned-transfer",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
-}
-
-fn strs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
-}
-
 #[test]
 fn a_second_http_client_waits_for_the_running_request() {
-    let mut args = tiny_networks();
+    let mut args = tiny_networks("8");
     args.extend(["--listen".into(), "127.0.0.1:0".into()]);
     let mut s = Server::start(&strs(&args));
     let url = s.base_url();
@@ -359,7 +306,7 @@ fn a_second_http_client_waits_for_the_running_request() {
 
 #[test]
 fn sigterm_mid_request_answers_it_and_exits_0() {
-    let args = tiny_networks();
+    let args = tiny_networks("8");
     let mut s = Server::start(&strs(&args));
     writeln!(s.stdin(), "{}", demo_request(7, None)).unwrap();
     s.wait_for("request 1 started");

@@ -14,27 +14,8 @@ use common::server::{Server, DEMO};
 use serde_json::{json, Value};
 
 fn http(method: &str, url: &str, path: &str, body: Option<&Value>) -> (u16, Value) {
-    let agent = ureq::AgentBuilder::new()
-        .timeout(Duration::from_secs(120))
-        .build();
-    let r = match body {
-        Some(b) => agent
-            .request(method, &format!("{url}{path}"))
-            .set("Content-Type", "application/json")
-            .send_string(&b.to_string()),
-        None => agent.request(method, &format!("{url}{path}")).call(),
-    };
-    let resp = match r {
-        Ok(resp) => resp,
-        Err(ureq::Error::Status(_, resp)) => resp,
-        Err(e) => panic!("{method} {url}{path}: {e}"),
-    };
-    let status = resp.status();
-    let text = resp.into_string().unwrap();
-    (
-        status,
-        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}")),
-    )
+    let body = body.map(Value::to_string);
+    common::server::http(method, &format!("{url}{path}"), body.as_deref())
 }
 
 /// The records of a response without their wall times.

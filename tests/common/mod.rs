@@ -29,6 +29,11 @@ pub fn fixture_path(rel: &str) -> PathBuf {
         .join(rel)
 }
 
+/// The `&str`s of `v` (for argument lists built as `String`s).
+pub fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 /// A path as `&str` (test paths are UTF-8).
 pub fn p(path: &Path) -> &str {
     path.to_str().unwrap()

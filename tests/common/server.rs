@@ -7,6 +7,8 @@ use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use serde_json::Value;
+
 /// The repository root (the serve tests' working directory).
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -21,6 +23,66 @@ pub const DEMO: &[&str] = &[
     "--recognizer",
     "mean-colour",
 ];
+
+/// `method url` (with a JSON `body`): the status, the `Allow` header and the
+/// JSON body of the answer (an error status is an answer too).
+pub fn call(method: &str, url: &str, body: Option<&str>) -> (u16, Option<String>, Value) {
+    let agent = ureq::AgentBuilder::new()
+        .timeout(Duration::from_secs(300))
+        .build();
+    let r = match body {
+        Some(b) => agent
+            .request(method, url)
+            .set("Content-Type", "application/json")
+            .send_string(b),
+        None => agent.request(method, url).call(),
+    };
+    let resp = match r {
+        Ok(resp) => resp,
+        Err(ureq::Error::Status(_, resp)) => resp,
+        Err(e) => panic!("{method} {url}: {e}"),
+    };
+    let status = resp.status();
+    let allow = resp.header("Allow").map(str::to_string);
+    let text = resp.into_string().unwrap();
+    let v = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    (status, allow, v)
+}
+
+/// `method url` with `body`: the status and the JSON body.
+pub fn http(method: &str, url: &str, body: Option<&str>) -> (u16, Value) {
+    let (s, _, v) = call(method, url, body);
+    (s, v)
+}
+
+/// Flags of a server with real networks: the tiny SAM (`points` per side)
+/// and CLIP test checkpoints, the aligned-transfer affordance stage.
+pub fn tiny_networks(points: &str) -> Vec<String> {
+    let sam = super::fixture_path("sam/tiny_sam.safetensors");
+    let cfg = super::fixture_path("sam/tiny_sam_config.json");
+    let clip = super::fixture_path("clip/tiny");
+    [
+        "--kb",
+        "examples/demo/kb",
+        "--segmenter",
+        "sam",
+        "--sam-checkpoint",
+        super::p(&sam),
+        "--sam-config",
+        super::p(&cfg),
+        "--sam-points-per-side",
+        points,
+        "--recognizer",
+        "clip",
+        "--weights-dir",
+        super::p(&clip),
+        "--affordance",
+        "aligned-transfer",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
 
 /// A running `tog serve`, its stderr lines collected by a thread.
 pub struct Server {
