@@ -8,7 +8,7 @@ use serde_json::Value;
 use tog_engine::types::Grasp;
 
 use tog_engine::service::{
-    self, DepthSource, ImageSource, PathPolicy, DEFAULT_DEPTH_SCALE, DEFAULT_DEPTH_WINDOW,
+    self, DepthSource, PathPolicy, DEFAULT_DEPTH_SCALE, DEFAULT_DEPTH_WINDOW,
 };
 
 use super::common::{print_json, read_json};
@@ -61,17 +61,14 @@ fn read_grasp(path: &Path) -> anyhow::Result<Grasp> {
 pub fn run(args: PoseArgs, _global: &GlobalArgs) -> anyhow::Result<ExitCode> {
     let grasp = read_grasp(&args.grasp)?;
     let files = PathPolicy::default();
-    let source = DepthSource {
-        image: ImageSource::Path(args.depth.clone()),
-        intrinsics: service::read_intrinsics(&files, &args.intrinsics)?,
-        scale: args.depth_scale,
-        base_from_camera: args
-            .base_from_camera
-            .as_deref()
-            .map(|p| service::read_matrix(&files, p))
-            .transpose()?,
-        window: args.window,
-    };
+    let mut source = DepthSource::from_files(
+        &files,
+        &args.depth,
+        &args.intrinsics,
+        args.base_from_camera.as_deref(),
+    )?;
+    source.scale = args.depth_scale;
+    source.window = args.window;
     let depth = service::read_depth(&files, source, None)?;
     let pose = depth
         .pose(&grasp)

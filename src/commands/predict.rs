@@ -144,17 +144,10 @@ fn scene_input(args: &PredictArgs, files: &PathPolicy) -> anyhow::Result<SceneIn
         .clone()
         .map(SegmentsSource::Path);
     if let (Some(depth), Some(k)) = (&args.depth, &args.intrinsics) {
-        input.depth = Some(DepthSource {
-            image: ImageSource::Path(depth.clone()),
-            intrinsics: service::read_intrinsics(files, k)?,
-            scale: args.depth_scale,
-            base_from_camera: args
-                .base_from_camera
-                .as_deref()
-                .map(|p| service::read_matrix(files, p))
-                .transpose()?,
-            window: args.depth_window,
-        });
+        let mut d = DepthSource::from_files(files, depth, k, args.base_from_camera.as_deref())?;
+        d.scale = args.depth_scale;
+        d.window = args.depth_window;
+        input.depth = Some(d);
     }
     Ok(input)
 }

@@ -76,6 +76,25 @@ impl DepthSource {
             window: DEFAULT_DEPTH_WINDOW,
         }
     }
+
+    /// The depth PNG at `depth` with the intrinsics JSON at `intrinsics`
+    /// and, if given, the base ← camera JSON at `base_from_camera`
+    /// ([`read_intrinsics`], [`read_matrix`]); the default scale and window.
+    pub fn from_files(
+        files: &PathPolicy,
+        depth: &Path,
+        intrinsics: &Path,
+        base_from_camera: Option<&Path>,
+    ) -> Result<Self, ServiceError> {
+        let mut d = DepthSource::new(
+            ImageSource::Path(depth.to_path_buf()),
+            read_intrinsics(files, intrinsics)?,
+        );
+        d.base_from_camera = base_from_camera
+            .map(|p| read_matrix(files, p))
+            .transpose()?;
+        Ok(d)
+    }
 }
 
 /// Depth decoded and checked against the scene.
