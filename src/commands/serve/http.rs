@@ -135,9 +135,9 @@ fn route(sh: &Shared, req: wire::HttpRequest, jobs: &mpsc::Sender<Job>) -> Answe
     match path {
         "/health" => ok(sh.state.health(&sh.preparer)),
         "/version" => ok(sh.version.get()),
-        // Scenes are queued for the preparing thread and answered here, at once.
+        // Scenes are queued for the preparing thread and answered here, at
+        // once (logged by the connection, as every request but /predict).
         "/scene" | SCENE_STATE => {
-            let started = sh.log.start(&what);
             let r = if path == SCENE_STATE {
                 sh.preparer
                     .handle(Request::scene_state(&req.path[SCENE_STATE.len()..]))
@@ -150,7 +150,6 @@ fn route(sh: &Shared, req: wire::HttpRequest, jobs: &mpsc::Sender<Job>) -> Answe
                     Err(r) => r,
                 }
             };
-            sh.log.done(started, r.error_kind());
             Answer {
                 status: r.http_status(),
                 body: r.to_json(),
