@@ -34,37 +34,14 @@ if ldd "$BIN" 2>&1 | grep -q "=>"; then
 fi
 echo "ok   ldd: $(ldd "$BIN" 2>&1 | head -1 | sed 's/^[[:space:]]*//')"
 
-FIX=tests/fixtures
-DEMO=(predict --image examples/demo/scene.png --kb examples/demo/kb --segments examples/demo/segments
-      --recognizer mean-colour --query hammer_01:handover --query hammer_01:hitting --query mug_01:handover)
-NETS=(predict --image examples/demo/scene.png --kb examples/demo/kb --segmenter sam
-      --sam-checkpoint "$FIX/sam/tiny_sam.safetensors" --sam-config "$FIX/sam/tiny_sam_config.json"
-      --sam-points-per-side 8 --recognizer clip --weights-dir "$FIX/clip/tiny"
-      --affordance aligned-transfer --query hammer_01:handover --query mug_01:handover)
-untimed() { sed -E 's/"timings":\{[^}]*\},?//'; }
-# Prints the largest score difference when the records of $1 and $2 are equal
-# except for recognition scores within tolerance; fails otherwise.
-within_tier() {
-    jq -e -n --slurpfile a "$1" --slurpfile b "$2" '
-        def scores: [(.summary.recognition.scores // [])[], (.summary.recognition.score // empty),
-                     (.summary.recognition.margin // empty)];
-        def rest: del(.summary.recognition.scores, .summary.recognition.score, .summary.recognition.margin);
-        ($a | length) == ($b | length) and ($a | length) > 0
-        and ([range(0; $a | length)] | all(. as $i | ($a[$i] | rest) == ($b[$i] | rest)
-            and ($a[$i] | scores | length) == ($b[$i] | scores | length)
-            and ([$a[$i] | scores, ($b[$i] | scores)] | transpose
-                 | all(((.[0] - .[1]) | fabs) <= 1e-4 + 1e-3 * (.[0] | fabs)))))' >/dev/null || return 1
-    jq -n --slurpfile a "$1" --slurpfile b "$2" \
-        'def scores: [(.summary.recognition.scores // [])[], (.summary.recognition.score // empty),
-                     (.summary.recognition.margin // empty)];
-         [range(0; $a | length) as $i | [$a[$i] | scores, ($b[$i] | scores)]
-          | transpose[] | ((.[0] - .[1]) | fabs)] | max // 0'
-}
+# The cases, `untimed` and `within_tier`.
+. tools/static_cases.sh
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 status=0
 for case in demo nets; do
-    if [ "$case" = demo ]; then args=("${DEMO[@]}"); else args=("${NETS[@]}"); fi
+    case_args "$case" "$tmp"
+    args=("${ARGS[@]}")
     "$BIN" --threads 2 "${args[@]}" | untimed > "$tmp/$case.native"
     [ -s "$tmp/$case.native" ] || { echo "FAIL $case: no output natively" >&2; exit 1; }
     for cpu in Haswell Nehalem; do

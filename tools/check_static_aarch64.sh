@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Checks the static aarch64 `tog` (tools/build_static.sh --target aarch64)
+# against the native x86-64 one, under qemu-aarch64 user-mode emulation (not
+# on Arm hardware):
+#  1. `file` says it is a statically linked ARM aarch64 executable;
+#  2. each case of tools/static_cases.sh (the demo, tiny SAM + CLIP, and the
+#     three frameworks on tiny checkpoints of all seven networks) prints the
+#     same records as the native binary, wall times removed: byte for byte, or,
+#     where f32 rounding order differs between the two instruction sets (the
+#     GEMM kernels of the `gemm` crate block and accumulate differently on
+#     NEON), equal in every field except recognition scores within the encoder
+#     parity tier (1e-4 abs + 1e-3 rel). Which of the two held is printed per case.
+# Part of CI (.ci/run). Needs qemu-aarch64 (qemu-user) and jq; fails, never skips.
+# Usage: tools/check_static_aarch64.sh AARCH64_BINARY NATIVE_BINARY
+set -euo pipefail
+cd "$(dirname "$0")/.."
+A64="${1:-dist/aarch64/tog}"
+NATIVE="${2:-dist/tog}"
+for b in "$A64" "$NATIVE"; do
+    [ -x "$b" ] || { echo "error: no executable $b; build it with tools/build_static.sh [--target aarch64]" >&2; exit 1; }
+done
+command -v qemu-aarch64 >/dev/null || {
+    echo "error: the aarch64 check needs qemu-aarch64: apt-get install qemu-user (or run CI with TOG_CI_SKIP_STATIC=1 to skip it explicitly)" >&2
+    exit 1
+}
+command -v jq >/dev/null || { echo "error: the comparison needs jq: apt-get install jq" >&2; exit 1; }
+desc=$(file -L "$A64")
+case "$desc" in
+    *"ARM aarch64"*"statically linked"*|*"ARM aarch64"*"static-pie linked"*) echo "ok   static aarch64: $desc" ;;
+    *) echo "FAIL $A64 is not a statically linked aarch64 executable: $desc" >&2; exit 1 ;;
+esac
+. tools/static_cases.sh
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+status=0
+for case in demo nets binary-tog os-tog standard-tog; do
+    case_args "$case" "$tmp"
+    "$NATIVE" --threads 2 "${ARGS[@]}" 2>/dev/null | untimed > "$tmp/$case.native"
+    [ -s "$tmp/$case.native" ] || { echo "FAIL $case: no output natively" >&2; exit 1; }
+    start=$(date +%s)
+    if ! qemu-aarch64 "$A64" --threads 2 "${ARGS[@]}" 2>"$tmp/$case.err" | untimed > "$tmp/$case.a64"; then
+        echo "FAIL $case under qemu-aarch64: exit status" >&2; cat "$tmp/$case.err" >&2; status=1; continue
+    fi
+    took=$(( $(date +%s) - start ))
+    n=$(wc -l < "$tmp/$case.a64")
+    if cmp -s "$tmp/$case.native" "$tmp/$case.a64"; then
+        echo "ok   $case under qemu-aarch64: $n records byte-identical to the native x86-64 run (${took} s)"
+    elif d=$(within_tier "$tmp/$case.native" "$tmp/$case.a64"); then
+        echo "ok   $case under qemu-aarch64: $n records equal to the native x86-64 run except recognition scores, largest difference $d (parity tier; ${took} s)"
+    else
+        echo "FAIL $case under qemu-aarch64 differs from the native x86-64 run:" >&2
+        diff <(tr ',' '\n' < "$tmp/$case.native") <(tr ',' '\n' < "$tmp/$case.a64") | head -20 >&2
+        status=1
+    fi
+done
+exit $status
