@@ -55,7 +55,7 @@ for case in demo nets; do
         if cmp -s "$tmp/$case.native" "$tmp/$case.$cpu"; then
             echo "ok   $case under -cpu $cpu: $(wc -l < "$tmp/$case.$cpu") records bit-identical to the native run (${took} s)"
         elif [ "$case" = nets ] && d=$(within_tier "$tmp/$case.native" "$tmp/$case.$cpu"); then
-            echo "ok   $case under -cpu $cpu: $(wc -l < "$tmp/$case.$cpu") records equal to the native run except recognition scores, largest difference $d (parity tier; ${took} s)"
+            echo "ok   $case under -cpu $cpu: $(wc -l < "$tmp/$case.$cpu") records equal to the native run except recognition scores, $d (parity tier; ${took} s)"
         else
             echo "FAIL $case under -cpu $cpu differs from the native run:" >&2
             diff <(tr ',' '\n' < "$tmp/$case.native") <(tr ',' '\n' < "$tmp/$case.$cpu") | head -20 >&2

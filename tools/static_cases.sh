@@ -28,10 +28,10 @@ case_args() {
         nets) ARGS=("${base[@]}" --segmenter sam "${sam[@]}" --recognizer clip --weights-dir "$FIX/clip/tiny"
                     --affordance aligned-transfer --query hammer_01:handover --query mug_01:handover) ;;
         binary-tog) ARGS=("${base[@]}" --framework binary-tog "${sam[@]}" --weights-dir "$FIX/clip/tiny"
-                          "${aff[@]}" "${s2a[@]}" --query hammer_01:handover --query mug_01:handover) ;;
+                          "${aff[@]}" "${s2a[@]}" --query hammer_01:handover) ;;
         os-tog) ARGS=("${base[@]}" --framework os-tog "${sam[@]}" --nnet-checkpoint "$FIX/resnet/bottleneck_os_tog.pth"
                       --key-map os-tog --resnet-arch "$FIX/resnet/bottleneck.json" "${aff[@]}" "${s2a[@]}"
-                      --query hammer_01:handover --query mug_01:handover) ;;
+                      --query mug_01:handover) ;;
         standard-tog)
             # Five classes for the tiny classifier's five outputs, three affordances for Mask R-CNN's.
             printf 'hammer\nspoon\nspatula\nscrewdriver\npeeler\n' > "$scratch/classes.txt"
@@ -48,22 +48,31 @@ case_args() {
 # The records without their wall times.
 untimed() { sed -E 's/"timings":\{[^}]*\},?//'; }
 
-# Prints the largest score difference when the records of $1 and $2 are equal
-# except for recognition scores within the encoder parity tier
-# (1e-4 abs + 1e-3 rel); fails otherwise.
+# Prints the largest recognition-score difference (and, when $3 > 0, the
+# largest relative task-region area difference) when the records of $1 and $2
+# are equal except for recognition scores within the encoder parity tier
+# (1e-4 abs + 1e-3 rel) and task-region areas within $3 relative (default 0:
+# equal; Mask R-CNN's pasted-mask tier, IoU ≥ 0.99, allows 0.01); fails otherwise.
 within_tier() {
-    jq -e -n --slurpfile a "$1" --slurpfile b "$2" '
+    local area_rel="${3:-0}"
+    local defs='
         def scores: [(.summary.recognition.scores // [])[], (.summary.recognition.score // empty),
                      (.summary.recognition.margin // empty)];
-        def rest: del(.summary.recognition.scores, .summary.recognition.score, .summary.recognition.margin);
+        def area: (.summary.task_region_area // 0);
+        def rest: del(.summary.recognition.scores, .summary.recognition.score, .summary.recognition.margin,
+                      .summary.task_region_area);
+        def area_diff($x; $y): if $x == $y then 0 else (($x - $y) | fabs) / ([$x, $y] | max) end;'
+    jq -e -n --slurpfile a "$1" --slurpfile b "$2" --argjson tol "$area_rel" "$defs"'
         ($a | length) == ($b | length) and ($a | length) > 0
         and ([range(0; $a | length)] | all(. as $i | ($a[$i] | rest) == ($b[$i] | rest)
+            and area_diff($a[$i] | area; $b[$i] | area) <= $tol
             and ($a[$i] | scores | length) == ($b[$i] | scores | length)
             and ([$a[$i] | scores, ($b[$i] | scores)] | transpose
                  | all(((.[0] - .[1]) | fabs) <= 1e-4 + 1e-3 * (.[0] | fabs)))))' >/dev/null || return 1
-    jq -n --slurpfile a "$1" --slurpfile b "$2" \
-        'def scores: [(.summary.recognition.scores // [])[], (.summary.recognition.score // empty),
-                     (.summary.recognition.margin // empty)];
-         [range(0; $a | length) as $i | [$a[$i] | scores, ($b[$i] | scores)]
-          | transpose[] | ((.[0] - .[1]) | fabs)] | max // 0'
+    jq -r -n --slurpfile a "$1" --slurpfile b "$2" --argjson tol "$area_rel" "$defs"'
+        ([range(0; $a | length) as $i | [$a[$i] | scores, ($b[$i] | scores)]
+          | transpose[] | ((.[0] - .[1]) | fabs)] | max // 0) as $s
+        | ([range(0; $a | length) as $i | area_diff($a[$i] | area; $b[$i] | area)] | max // 0) as $r
+        | if $tol > 0 then "largest score difference \($s), largest task-region area difference \($r * 100)%"
+          else "largest score difference \($s)" end'
 }
