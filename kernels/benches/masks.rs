@@ -1,8 +1,14 @@
-//! Criterion benches of the mask kernels: each popcount path next to the
-//! scalar reference, pairwise IoU and SSF on SAM-like mask sets, small-region
+//! Criterion benches of the mask kernels: each popcount path this CPU has
+//! (`popcount::available()`: scalar, POPCNT, AVX2, AVX-512 on x86-64;
+//! scalar, NEON on aarch64) next to the scalar reference, for every kernel
+//! of a `Kernels` set (popcount, and/and-not popcounts, the window sum, the
+//! pair scan), pairwise IoU and SSF on SAM-like mask sets, small-region
 //! removal and rotation.
 //!
-//! `cargo bench -p tog-kernels --bench masks` (short runs: few samples).
+//! `cargo bench -p tog-kernels --bench masks` (short runs: few samples);
+//! `tools/cross_aarch64.sh bench -p tog-kernels --bench masks -- --quick
+//! popcount_480x640` runs the per-path lines under qemu-aarch64 (emulated
+//! timings only indicate).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use std::hint::black_box;
@@ -97,6 +103,49 @@ fn popcounts(c: &mut Criterion) {
             BenchmarkId::new("and_popcount", format!("{:?}", k.path)),
             |bch| bch.iter(|| (k.and_popcount)(black_box(a), black_box(b))),
         );
+        g.bench_function(
+            BenchmarkId::new("and_not_popcount", format!("{:?}", k.path)),
+            |bch| bch.iter(|| (k.and_not_popcount)(black_box(a), black_box(b))),
+        );
+        // Half of each 10-word row, 400 rows: a box overlap's window.
+        let w = popcount::Window {
+            start: 40 * W / 64 + 2,
+            stride: W / 64,
+            len: 5,
+            rows: 400,
+        };
+        g.bench_function(
+            BenchmarkId::new("and_popcount_window", format!("{:?}", k.path)),
+            |bch| bch.iter(|| (k.and_popcount_window)(black_box(a), black_box(b), w)),
+        );
+    }
+    g.finish();
+    // The pair scan: a whole intersection matrix on one path (intervals
+    // for the SAM-like masks; bits only where a mask has more runs a row).
+    let sets = [
+        ("intervals", sam_like(100, 3)),
+        (
+            "bits",
+            sam_like(100, 3)
+                .into_iter()
+                .map(|m| m.and(&full).unwrap_or(m))
+                .collect(),
+        ),
+    ];
+    let mut g = c.benchmark_group("pair_scan_480x640");
+    g.sample_size(10)
+        .measurement_time(Duration::from_millis(800))
+        .warm_up_time(Duration::from_millis(200));
+    for (what, ms) in &sets {
+        for k in popcount::available() {
+            g.bench_function(
+                BenchmarkId::new(
+                    format!("intersection_matrix_100_{what}"),
+                    format!("{:?}", k.path),
+                ),
+                |bch| bch.iter(|| pairwise::intersection_matrix_with(&k, black_box(ms))),
+            );
+        }
     }
     g.finish();
 }

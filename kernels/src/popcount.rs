@@ -1,9 +1,11 @@
 //! Population counts over word slices, with run-time SIMD dispatch.
 //!
-//! Every kernel exists as a scalar reference ([`scalar`]) and, on x86-64, as
-//! a hardware-`POPCNT` loop ([`popcnt`]), an AVX2 nibble-table version
-//! ([`avx2`]) and an AVX-512 VPOPCNTDQ version ([`avx512`]). The constructors
-//! of the SIMD sets return `None` when the CPU lacks the features, so a
+//! Every kernel exists as a scalar reference ([`scalar`]), on x86-64 as a
+//! hardware-`POPCNT` loop ([`popcnt`]), an AVX2 nibble-table version
+//! ([`avx2`]) and an AVX-512 VPOPCNTDQ version ([`avx512`]), and on aarch64
+//! as a NEON version ([`neon()`]: `vcntq_u8` byte counts widened pairwise into
+//! `u64` lanes). The constructors of the SIMD sets return `None` when the
+//! CPU lacks the features (or is of the other architecture), so a
 //! [`Kernels`] value only exists for paths this CPU can run. [`best`] picks
 //! the fastest available set once and caches it; [`kernels`] hands out the
 //! set of any one [`Path`] (and [`available`] all of them), so tests compare
@@ -26,19 +28,31 @@ pub enum Path {
     Avx2,
     /// AVX-512F + VPOPCNTDQ: `vpopcntq` on 8 words at a time, masked tails.
     Avx512,
+    /// aarch64 NEON: `vcntq_u8` byte counts, 8 words a step, widened with
+    /// `vpadalq_u8`/`vpaddlq_u16`/`vpadalq_u32` into `u64` lanes.
+    Neon,
 }
 
 impl Path {
-    /// Every path, scalar first (the order of [`available`]).
-    pub const ALL: [Path; 4] = [Path::Scalar, Path::Popcnt, Path::Avx2, Path::Avx512];
+    /// Every path, scalar first (the order of [`available`]; the fastest
+    /// path of each architecture last).
+    pub const ALL: [Path; 5] = [
+        Path::Scalar,
+        Path::Popcnt,
+        Path::Avx2,
+        Path::Avx512,
+        Path::Neon,
+    ];
 
-    /// `"scalar"`, `"popcnt"`, `"avx2"` or `"avx512"` (reports, test output).
+    /// `"scalar"`, `"popcnt"`, `"avx2"`, `"avx512"` or `"neon"` (reports,
+    /// test output).
     pub fn name(self) -> &'static str {
         match self {
             Path::Scalar => "scalar",
             Path::Popcnt => "popcnt",
             Path::Avx2 => "avx2",
             Path::Avx512 => "avx512",
+            Path::Neon => "neon",
         }
     }
 }
@@ -190,6 +204,18 @@ pub fn avx512() -> Option<Kernels> {
     None
 }
 
+/// The NEON set, if this is an aarch64 CPU with NEON (every aarch64 CPU
+/// Rust targets has it; the check is kept like the x86-64 paths' checks).
+pub fn neon() -> Option<Kernels> {
+    #[cfg(target_arch = "aarch64")]
+    {
+        if std::arch::is_aarch64_feature_detected!("neon") {
+            return Some(neon::neon_kernels());
+        }
+    }
+    None
+}
+
 /// The set of `path`, if this CPU can run it.
 pub fn kernels(path: Path) -> Option<Kernels> {
     match path {
@@ -197,6 +223,7 @@ pub fn kernels(path: Path) -> Option<Kernels> {
         Path::Popcnt => popcnt(),
         Path::Avx2 => avx2(),
         Path::Avx512 => avx512(),
+        Path::Neon => neon(),
     }
 }
 
@@ -205,12 +232,13 @@ pub fn available() -> Vec<Kernels> {
     Path::ALL.into_iter().filter_map(kernels).collect()
 }
 
-/// The fastest available set, chosen once (AVX-512, then AVX2, then POPCNT,
-/// then scalar).
+/// The fastest available set, chosen once (NEON on aarch64; AVX-512, then
+/// AVX2, then POPCNT on x86-64; then scalar).
 pub fn best() -> &'static Kernels {
     static BEST: OnceLock<Kernels> = OnceLock::new();
     BEST.get_or_init(|| {
-        avx512()
+        neon()
+            .or_else(avx512)
             .or_else(avx2)
             .or_else(popcnt)
             .unwrap_or_else(scalar)
@@ -239,3 +267,6 @@ pub fn and_popcount_window(a: &[u64], b: &[u64], w: Window) -> u64 {
 
 #[cfg(target_arch = "x86_64")]
 mod x86;
+
+#[cfg(target_arch = "aarch64")]
+mod neon;

@@ -121,6 +121,26 @@ fn this_cpu_offers_the_expected_paths() {
             assert!(paths.contains(&Path::Avx2));
         }
     }
+    // NEON is baseline on aarch64: its set must be there and be the best,
+    // or the comparisons of every path with scalar would silently skip it.
+    #[cfg(target_arch = "aarch64")]
+    {
+        assert_eq!(paths, [Path::Scalar, Path::Neon]);
+        assert_eq!(popcount::best().path, Path::Neon);
+        assert!(popcount::neon().is_some());
+    }
+    #[cfg(not(target_arch = "aarch64"))]
+    {
+        assert!(popcount::neon().is_none());
+        assert!(!paths.contains(&Path::Neon));
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        assert!(popcount::popcnt().is_none() && popcount::avx2().is_none());
+        assert!(popcount::avx512().is_none());
+    }
+    let names: Vec<&str> = Path::ALL.iter().map(|p| p.name()).collect();
+    assert_eq!(names, ["scalar", "popcnt", "avx2", "avx512", "neon"]);
     for p in Path::ALL {
         let k = popcount::kernels(p);
         assert_eq!(k.is_some(), paths.contains(&p), "{p}");

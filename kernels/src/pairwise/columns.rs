@@ -7,8 +7,8 @@
 //!   two): per row of its box and per slot, the run's start and end as
 //!   `u16`, in planes. A pair of such masks is counted as
 //!   `Σ_rows Σ_slots max(0, min(end) − max(start))`, 32 rows per AVX-512
-//!   step (16 with AVX2), with no popcount and a few bytes per row instead
-//!   of a word per row and word column;
+//!   step (16 with AVX2 or NEON), with no popcount and a few bytes per row
+//!   instead of a word per row and word column;
 //! - as the **bits** of its box, copied column-major keeping per word column
 //!   only its non-zero row extent, so that a pair's overlap is a few long
 //!   contiguous runs and the empty corners of a box are neither stored nor
@@ -28,8 +28,8 @@
 //!
 //! [`scan`] is generic over the popcount and interval accumulators and
 //! written to be inlined into one `#[target_feature]` function per SIMD
-//! path (see `popcount::x86`), so the per-run counting is inline code and a
-//! pair's runs are reduced once, not once per run.
+//! path (see `popcount::x86` and `popcount::neon`), so the per-run counting
+//! is inline code and a pair's runs are reduced once, not once per run.
 
 use crate::bitmask::{BitMask, PixelBox};
 use std::ops::Range;

@@ -163,7 +163,8 @@ const STREAM_MIN_ENTRIES: usize = 1 << 19;
 
 /// An 8-byte matrix entry (the matrices hold `u64` or `f64`).
 trait Word: Copy + Send + Sync {
-    /// The entry's bits.
+    /// The entry's bits (only the x86-64 streaming stores need them).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     fn bits(self) -> u64;
 }
 
