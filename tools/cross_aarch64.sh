@@ -51,8 +51,12 @@ if [ -n "$need" ]; then
 fi
 
 export RUSTC="$RUSTC_BIN"
+export RUSTDOC=/usr/bin/rustdoc
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
-export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu"
+# Dynamically linked test binaries load the arm64 glibc of libc6:arm64 (a
+# dependency of libstd-rust-web-dev:arm64) from /; the cross glibc under
+# /usr/aarch64-linux-gnu hangs at the first thread spawn under qemu 7.2.
+export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /"
 export CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc
 export AR_aarch64_unknown_linux_gnu=aarch64-linux-gnu-ar
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/tog-target-aarch64}"
