@@ -16,9 +16,10 @@
 //! - [`peak_rss_mib`] and [`bench_server`]: the benchmark servers' memory
 //!   report and stdin loop (`tools/bench/*`).
 //! - [`simd`]: every build of a `tog_nn::simd_dispatch!` loop (`name::on(path)`)
-//!   compared with the baseline's bits ([`simd::compare_paths`]), a path the
+//!   compared with the baseline's bits ([`simd::compare_builds`]), a path the
 //!   CPU lacks skipped with a printed line or, where `TOG_SIMD_REQUIRE` names
-//!   it, failed ([`simd::each_path`]).
+//!   it, failed, and a path the loop has no build for (NEON, for loops
+//!   without a hand-written one) reported ([`simd::each_build`]).
 
 #![warn(missing_docs)]
 
@@ -330,30 +331,98 @@ impl candle_nn::var_builder::SimpleBackend for ShapeRecorder {
 /// and must give the same bits (`docs/conventions.md`, SIMD dispatch).
 ///
 /// ```ignore
-/// use tog_testkit::simd::{compare_paths, test_values};
+/// use tog_testkit::simd::{compare_builds, test_values};
 /// let x = test_values(67, 1, 4.0);
-/// compare_paths("relu", |p| {
+/// compare_builds("relu", relu::on, |f| {
 ///     let mut y = x.clone();
-///     relu::on(p).expect("available")(&mut y);
+///     f(&mut y);
 ///     y
 /// });
 /// ```
+///
+/// [`compare_builds`](crate::simd::compare_builds) /
+/// [`each_build`](crate::simd::each_build) are given the loop's `on`, so they
+/// tell a path this CPU lacks (skipped, or failed under `TOG_SIMD_REQUIRE`)
+/// from a path the loop has no build for (`Path::Neon` for a loop without a
+/// hand-written NEON build: reported, and dispatch runs the baseline build
+/// there). The older [`compare_paths`](crate::simd::compare_paths) /
+/// [`each_path`](crate::simd::each_path) hand their closure a path and cannot
+/// ask the loop, so they leave `Path::Neon` out, with a line saying so.
 pub mod simd {
     pub use tog_nn::simd::Path;
+
+    /// Runs `check` once for every build of one loop this CPU has: `on` is
+    /// the loop's `name::on` (or a hand-dispatched loop's equivalent), and
+    /// `check` gets the path and its build. Prints, for each path, whether
+    /// it ran, was skipped because the CPU lacks it (a failure where
+    /// `TOG_SIMD_REQUIRE` names it, see [`each_path`]) or is a path the loop
+    /// has no build for (dispatch runs the baseline build there); the
+    /// baseline must have a build.
+    #[allow(clippy::panic)]
+    pub fn each_build<F>(
+        what: &str,
+        on: impl Fn(Path) -> Option<F>,
+        mut check: impl FnMut(Path, F),
+    ) {
+        for p in Path::ALL {
+            if !p.is_available() {
+                skipped(what, p);
+                continue;
+            }
+            match on(p) {
+                Some(f) => {
+                    check(p, f);
+                    eprintln!("simd {what}: {p} ran");
+                }
+                None if p == Path::Baseline => panic!("simd {what}: the loop has no baseline build"),
+                None => eprintln!(
+                    "simd {what}: {p} NOT RUN, this loop has no {p} build (dispatch runs its baseline build)"
+                ),
+            }
+        }
+    }
+
+    /// Runs `run` on every build of one loop this CPU has ([`each_build`];
+    /// `on` is the loop's `name::on`) and asserts each gives the baseline's
+    /// bits; returns the baseline's output.
+    #[allow(clippy::panic)]
+    pub fn compare_builds<F>(
+        what: &str,
+        on: impl Fn(Path) -> Option<F>,
+        mut run: impl FnMut(F) -> Vec<f32>,
+    ) -> Vec<f32> {
+        let Some(baseline) = on(Path::Baseline) else {
+            panic!("simd {what}: the loop has no baseline build");
+        };
+        let want = run(baseline);
+        each_build(what, on, |p, f| assert_same_bits(what, p, &run(f), &want));
+        want
+    }
 
     /// Runs `check` once for every [`Path`] this CPU has and prints, for each
     /// path, whether it ran or was skipped (so a skip is never silent). A path
     /// named in `TOG_SIMD_REQUIRE` (comma-separated name prefixes, e.g.
-    /// `avx512,avx2`, or `all`) that this CPU lacks fails the test instead: a CI
+    /// `avx512,avx2`, or `all`: every path of the compile target's
+    /// architecture) that this CPU lacks fails the test instead: a CI
     /// runner known to have AVX-512 sets it so that a detection bug cannot turn
     /// the comparison into a skip.
+    ///
+    /// `check` cannot tell this function whether its loop has a build for a
+    /// path, and only hand-written loops have a `Path::Neon` build, so
+    /// `Path::Neon` is left out here with a printed line: compare loops with
+    /// [`each_build`] / [`compare_builds`], which ask the loop.
     pub fn each_path(what: &str, mut check: impl FnMut(Path)) {
         for p in Path::ALL {
-            if p.is_available() {
+            if !p.is_available() {
+                skipped(what, p);
+            } else if p == Path::Neon {
+                eprintln!(
+                    "simd {what}: {p} NOT RUN by this check (it cannot ask the loop for its {p} build; \
+                     tog_testkit::simd::each_build / compare_builds can)"
+                );
+            } else {
                 check(p);
                 eprintln!("simd {what}: {p} ran");
-            } else {
-                skipped(what, p);
             }
         }
     }
@@ -367,17 +436,24 @@ pub mod simd {
             !is_required(path),
             "simd {what}: {path} is required (TOG_SIMD_REQUIRE) but this CPU lacks it"
         );
-        eprintln!("simd {what}: {path} SKIPPED, not available on this CPU");
+        if path.is_of_this_target() {
+            eprintln!("simd {what}: {path} SKIPPED, not available on this CPU");
+        } else {
+            eprintln!("simd {what}: {path} SKIPPED, not a path of this architecture");
+        }
     }
 
-    /// Whether `TOG_SIMD_REQUIRE` (comma-separated name prefixes, or `all`)
-    /// names `path`.
+    /// Whether `TOG_SIMD_REQUIRE` (comma-separated name prefixes, or `all`
+    /// for every path of the compile target's architecture) names `path`.
     pub fn is_required(path: Path) -> bool {
         std::env::var("TOG_SIMD_REQUIRE")
             .unwrap_or_default()
             .split(',')
             .map(str::trim)
-            .any(|r| r == "all" || (!r.is_empty() && path.name().starts_with(r)))
+            .any(|r| {
+                (r == "all" && path.is_of_this_target())
+                    || (!r.is_empty() && r != "all" && path.name().starts_with(r))
+            })
     }
 
     /// Asserts that `got` (the build of `path`) and `want` (the baseline's) are
@@ -393,8 +469,9 @@ pub mod simd {
     }
 
     /// Runs `run` (a loop's build for the given path, on fixed inputs) for
-    /// every available path ([`each_path`]) and asserts each gives the
-    /// baseline's bits; returns the baseline's output.
+    /// every available path ([`each_path`]: not `Path::Neon`) and asserts
+    /// each gives the baseline's bits; returns the baseline's output.
+    /// [`compare_builds`] also covers hand-written NEON builds.
     pub fn compare_paths(what: &str, mut run: impl FnMut(Path) -> Vec<f32>) -> Vec<f32> {
         let want = run(Path::Baseline);
         each_path(what, |p| assert_same_bits(what, p, &run(p), &want));
@@ -463,7 +540,27 @@ mod tests {
             x.clone()
         });
         assert_eq!(want, x);
-        assert_eq!(ran.len(), 1 + tog_nn::simd::available_paths().len());
+        let checked = |p: &Path| *p != Path::Neon;
+        let available = tog_nn::simd::available_paths();
+        assert_eq!(
+            ran.len(),
+            1 + available.iter().filter(|p| checked(p)).count()
+        );
+        // The loop-aware twins run exactly the builds `on` hands out.
+        let mut built = Vec::new();
+        let on = |p: Path| (p != Path::Avx2).then_some(p);
+        let want = compare_builds("copy", on, |p| {
+            built.push(p);
+            x.clone()
+        });
+        assert_eq!(want, x);
+        let mut expected = vec![Path::Baseline];
+        expected.extend(available.iter().filter(|&&p| p != Path::Avx2));
+        assert_eq!(built, expected);
+        let no_baseline = std::panic::catch_unwind(|| {
+            compare_builds("none", |_| None::<()>, |_| Vec::new());
+        });
+        assert!(no_baseline.is_err());
         // -0.0 == 0.0 but the bits differ.
         let same = std::panic::catch_unwind(|| {
             assert_same_bits("zero", Path::Baseline, &[0.0], &[-0.0]);

@@ -20,9 +20,20 @@ fn main() {
             paths()
         );
     }
-    #[cfg(not(target_arch = "x86_64"))]
+    #[cfg(target_arch = "aarch64")]
     println!(
-        "not x86_64: {} builds (builds this CPU runs: {})",
+        "aarch64: {} → tog-nn loops with a hand-written NEON build use the {} build, the others their (compiler-NEON) baseline build (builds this CPU runs: {})",
+        if std::arch::is_aarch64_feature_detected!("neon") {
+            "neon"
+        } else {
+            "no-neon"
+        },
+        tog_nn::simd::path_name(),
+        paths()
+    );
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    println!(
+        "not x86_64 or aarch64: {} builds (builds this CPU runs: {})",
         tog_nn::simd::path_name(),
         paths()
     );

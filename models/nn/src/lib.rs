@@ -6,7 +6,7 @@
 //! - [`alloc`]: malloc settings for programs that run the models (freed
 //!   buffers are reused instead of going back to the kernel);
 //! - [`gemm`]: a bounds-checked, strided f32 matrix product on the `gemm` crate
-//!   (runtime AVX2/AVX-512 dispatch), with optional accumulation so a bias can
+//!   (runtime AVX2/AVX-512 dispatch on x86-64, NEON on aarch64), with optional accumulation so a bias can
 //!   be fused into the product;
 //! - [`dense`]: transformer layers on plain row-major `f32` buffers
 //!   (linear with fused bias, fused QKV, layer norm, QuickGELU, residual add,
@@ -15,7 +15,8 @@
 //!   bias / residual / ReLU) and pooling on channels-last maps;
 //! - [`fastmath`]: a vectorisable `exp` (a few ulp) and lane folds;
 //! - [`simd`]: `simd_dispatch!`, run-time AVX-512F / AVX2 builds of vectorisable
-//!   loops, each build also reachable by its [`simd::Path`] so tests compare them;
+//!   loops and hand-written NEON builds on aarch64, each build also reachable
+//!   by its [`simd::Path`] so tests compare them;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
 //! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps

@@ -2,7 +2,9 @@
 //! so the compiler vectorises them, compiled for AVX-512F and AVX2 and picked
 //! at run time (`tog_nn::simd_dispatch!`); `exp` and the exact GELU are
 //! `tog_nn::fastmath`'s. No fused multiply-adds are formed, so every
-//! instruction set gives the same bits.
+//! instruction set gives the same bits. The mask threshold is dispatched by
+//! hand: an AVX2 build (x86-64) and a NEON build (aarch64) beside its scalar
+//! twin, all giving the same words and counts.
 
 use tog_nn::fastmath::{exp as exp_f32, lane_fold};
 use tog_nn::simd_dispatch;
@@ -136,6 +138,11 @@ pub(crate) fn threshold_row(row: &[f32], cuts: Cuts, words: &mut [u64]) -> (u64,
         // SAFETY: AVX2 was detected at run time.
         return unsafe { threshold_row_avx2(row, cuts, words) };
     }
+    #[cfg(target_arch = "aarch64")]
+    if std::arch::is_aarch64_feature_detected!("neon") {
+        // SAFETY: NEON was detected at run time.
+        return unsafe { threshold_row_neon(row, cuts, words) };
+    }
     threshold_row_scalar(row, cuts, words)
 }
 
@@ -189,11 +196,64 @@ unsafe fn threshold_row_avx2(row: &[f32], cuts: Cuts, words: &mut [u64]) -> (u64
     (above_hi + rh, above_lo + rl)
 }
 
+/// [`threshold_row`] with NEON: per 64-value word, sixteen q-registers
+/// compared with each cut (`vcgtq_f32`, false for NaN as `>` is); the
+/// threshold's lane masks become the word's bits (lane `i` of register `k`
+/// of a 16-value group is bit `4k + i`), and the cuts' masks (−1 where
+/// above) are subtracted from per-lane counters. A tail of fewer than 64
+/// values goes to the scalar twin.
+///
+/// # Safety
+/// The CPU must support NEON.
+#[cfg(target_arch = "aarch64")]
+#[target_feature(enable = "neon")]
+unsafe fn threshold_row_neon(row: &[f32], cuts: Cuts, words: &mut [u64]) -> (u64, u64) {
+    use std::arch::aarch64::*;
+    const LANE_BITS: [u32; 4] = [1, 2, 4, 8];
+    let Cuts { t, hi, lo } = cuts;
+    let (vt, vh, vl) = (vdupq_n_f32(t), vdupq_n_f32(hi), vdupq_n_f32(lo));
+    // SAFETY: `LANE_BITS` holds the four u32 `vld1q_u32` reads.
+    let bit0 = unsafe { vld1q_u32(LANE_BITS.as_ptr()) };
+    let bits = [
+        bit0,
+        vshlq_n_u32::<4>(bit0),
+        vshlq_n_u32::<8>(bit0),
+        vshlq_n_u32::<12>(bit0),
+    ];
+    let (mut above_hi, mut above_lo) = (0u64, 0u64);
+    let (full, _) = row.as_chunks::<64>();
+    let done = full.len().min(words.len());
+    for (px, word) in full.iter().zip(words.iter_mut()) {
+        let mut w = 0u64;
+        let (mut nh, mut nl) = (vdupq_n_u32(0), vdupq_n_u32(0));
+        for (g, group) in px.as_chunks::<16>().0.iter().enumerate() {
+            // SAFETY: `group` holds the 16 floats `vld1q_f32_x4` reads.
+            let v = unsafe { vld1q_f32_x4(group.as_ptr()) };
+            let v = [v.0, v.1, v.2, v.3];
+            let mut m = vdupq_n_u32(0);
+            for (&v, &b) in v.iter().zip(&bits) {
+                m = vorrq_u32(m, vandq_u32(vcgtq_f32(v, vt), b));
+                nh = vsubq_u32(nh, vcgtq_f32(v, vh));
+                nl = vsubq_u32(nl, vcgtq_f32(v, vl));
+            }
+            // The lanes' bits are disjoint, so their sum is their union.
+            w |= u64::from(vaddvq_u32(m)) << (16 * g);
+        }
+        *word = w;
+        above_hi += u64::from(vaddvq_u32(nh));
+        above_lo += u64::from(vaddvq_u32(nl));
+    }
+    let rest = words.get_mut(done..).unwrap_or(&mut []);
+    let (rh, rl) = threshold_row_scalar(&row[done * 64..], cuts, rest);
+    (above_hi + rh, above_lo + rl)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use tog_nn::fastmath::softmax_rows;
+    use tog_testkit::simd::Path;
 
     #[test]
     fn threshold_row_matches_the_plain_comparisons() {
@@ -231,70 +291,158 @@ mod tests {
         }
     }
 
+    type ThresholdRow = fn(&[f32], Cuts, &mut [u64]) -> (u64, u64);
+
+    /// The hand-dispatched builds of [`threshold_row`] this CPU runs, as
+    /// `simd_dispatch!`'s `on` hands them out: the scalar twin as the
+    /// baseline, the AVX2 build (x86-64), the NEON build (aarch64).
+    fn threshold_row_on(path: Path) -> Option<ThresholdRow> {
+        if !path.is_available() {
+            return None;
+        }
+        match path {
+            Path::Baseline => Some(threshold_row_scalar),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `is_available` detected AVX2 on this CPU.
+            Path::Avx2 => Some(|r, c, w| unsafe { threshold_row_avx2(r, c, w) }),
+            #[cfg(target_arch = "aarch64")]
+            // SAFETY: `is_available` detected NEON on this CPU.
+            Path::Neon => Some(|r, c, w| unsafe { threshold_row_neon(r, c, w) }),
+            _ => None,
+        }
+    }
+
     #[test]
-    fn threshold_rows_avx2_build_gives_the_scalar_twins_words_and_counts() {
-        use tog_testkit::simd::{skipped, test_values, Path};
+    fn threshold_rows_hand_written_builds_give_the_scalar_twins_words_and_counts() {
+        use tog_testkit::simd::{each_build, test_values};
         let what = "threshold_row";
-        if !Path::Avx2.is_available() {
-            skipped(what, Path::Avx2);
-            return;
+        // The hand-written builds are there wherever their set is detected,
+        // so the comparison below cannot turn into "no build".
+        for p in [Path::Avx2, Path::Neon] {
+            assert_eq!(threshold_row_on(p).is_some(), p.is_available(), "{p}");
         }
         let cuts = Cuts {
             t: 0.0,
             hi: 1.5,
             lo: -1.5,
         };
-        // Full 64-value words and every remainder kind; NaN, ±∞, huge values,
-        // the signed zeros and values exactly on the cuts (not above them).
-        for len in [1usize, 7, 63, 64, 65, 129, 200, 640, 645] {
-            let mut row = test_values(len, len as u32, 3.0);
-            let specials = [
-                f32::NAN,
-                0.0,
-                -0.0,
-                1.5,
-                -1.5,
-                f32::INFINITY,
-                f32::NEG_INFINITY,
-                1e30,
-                -1e30,
-                f32::MIN_POSITIVE,
-            ];
-            for (k, v) in specials.into_iter().enumerate() {
-                if let Some(x) = row.get_mut(k * 7 % len) {
-                    *x = v;
+        // The empty row, full 64-value words and every remainder kind; NaN,
+        // ±∞, huge values, the signed zeros and values exactly on the cuts
+        // (not above them); words longer and shorter than the row needs.
+        let lens = [
+            0usize, 1, 3, 4, 7, 15, 16, 17, 63, 64, 65, 127, 128, 129, 200, 640, 645,
+        ];
+        each_build(what, threshold_row_on, |p, f| {
+            for len in lens {
+                let mut row = test_values(len, len as u32, 3.0);
+                let specials = [
+                    f32::NAN,
+                    0.0,
+                    -0.0,
+                    1.5,
+                    -1.5,
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                    1e30,
+                    -1e30,
+                    f32::MIN_POSITIVE,
+                    f32::MAX,
+                    -f32::MAX,
+                ];
+                for (k, v) in specials.into_iter().enumerate() {
+                    if let Some(x) = row.get_mut(k * 7 % len.max(1)) {
+                        *x = v;
+                    }
+                }
+                if len > 64 {
+                    row[64] = f32::NAN;
+                    row[len - 1] = 1.5;
+                }
+                // Every value above all cuts, then none: full words and counts.
+                for row in [row.clone(), vec![2.0; len], vec![-2.0; len]] {
+                    for words_len in [len.div_ceil(64), len / 64, len.div_ceil(64) + 1] {
+                        let mut scalar = vec![u64::MAX; words_len];
+                        let want = threshold_row_scalar(&row, cuts, &mut scalar);
+                        let mut words = vec![u64::MAX; words_len];
+                        let got = f(&row, cuts, &mut words);
+                        assert_eq!(got, want, "simd {what}: {p} counts, len {len}/{words_len}");
+                        assert_eq!(
+                            words, scalar,
+                            "simd {what}: {p} words, len {len}/{words_len}"
+                        );
+                    }
                 }
             }
-            if len > 64 {
-                row[64] = f32::NAN;
-                row[len - 1] = 1.5;
-            }
-            let mut scalar = vec![u64::MAX; len.div_ceil(64)];
-            let want = threshold_row_scalar(&row, cuts, &mut scalar);
-            #[cfg(target_arch = "x86_64")]
-            {
-                let mut words = vec![u64::MAX; len.div_ceil(64)];
-                // SAFETY: AVX2 was detected at run time (`Path::Avx2.is_available()`).
-                let got = unsafe { threshold_row_avx2(&row, cuts, &mut words) };
-                assert_eq!(got, want, "simd {what}: avx2 counts, len {len}");
-                assert_eq!(words, scalar, "simd {what}: avx2 words, len {len}");
+        });
+        // The dispatching function takes the best build.
+        let row = test_values(645, 9, 3.0);
+        let mut scalar = vec![0u64; 11];
+        let want = threshold_row_scalar(&row, cuts, &mut scalar);
+        let mut words = vec![0u64; 11];
+        assert_eq!(threshold_row(&row, cuts, &mut words), want);
+        assert_eq!(words, scalar);
+    }
+
+    /// Not a test: times each build of [`threshold_row`] this CPU runs, for
+    /// `cargo test --release -p tog-sam --lib fastmath -- --ignored --nocapture`
+    /// (under QEMU the ratios only indicate).
+    #[test]
+    #[ignore = "a timing, not a check"]
+    fn bench_threshold_row_per_path() {
+        use std::time::Instant;
+        use tog_testkit::simd::test_values;
+        let cuts = Cuts {
+            t: 0.0,
+            hi: 1.0,
+            lo: -1.0,
+        };
+        let row = test_values(1024, 5, 3.0);
+        let mut words = vec![0u64; 16];
+        let reps = 500;
+        // The paths take turns in each round and keep their best round, so a
+        // busy machine slows them alike.
+        let builds: Vec<(Path, ThresholdRow)> = Path::ALL
+            .into_iter()
+            .filter_map(|p| Some((p, threshold_row_on(p)?)))
+            .collect();
+        let mut best = vec![f64::INFINITY; builds.len()];
+        let mut sink = 0u64;
+        for _ in 0..21 {
+            for ((_, f), best) in builds.iter().zip(best.iter_mut()) {
+                let s = Instant::now();
+                for _ in 0..reps {
+                    let (h, l) = f(std::hint::black_box(&row), cuts, &mut words);
+                    sink = sink.wrapping_add(h + l + words[3]);
+                }
+                *best = best.min(s.elapsed().as_secs_f64() * 1e9 / (reps * row.len()) as f64);
             }
         }
-        eprintln!("simd {what}: avx2 ran");
+        let base = builds
+            .iter()
+            .zip(&best)
+            .find(|((p, _), _)| *p == Path::Baseline)
+            .map_or(f64::NAN, |(_, &ns)| ns);
+        for ((p, _), ns) in builds.iter().zip(best) {
+            eprintln!(
+                "bench threshold_row 1024 values: {p}: {ns:.3} ns/value ({:.2}x the baseline's speed)",
+                base / ns
+            );
+        }
+        std::hint::black_box(sink);
     }
 
     #[test]
     fn every_simd_path_of_the_softmaxes_gives_the_baselines_bits() {
-        use tog_testkit::simd::{compare_paths, test_values};
+        use tog_testkit::simd::{compare_builds, test_values};
         // Columns off the 8- and 16-lane widths, a trailing partial block
         // (left alone), values past exp's clamp and the signed zeros.
         let (t, n) = (5usize, 37usize);
         let mut x = test_values(2 * t * n + 11, 11, 40.0);
         x[..6].copy_from_slice(&[0.0, -0.0, 200.0, -200.0, 1e-30, 3e4]);
         for (t, n) in [(t, n), (1, 3), (t * n, 2)] {
-            let want = compare_paths("softmax_cols", |p| {
+            let want = compare_builds("softmax_cols", softmax_cols::on, |f| {
                 let mut y = x.clone();
-                softmax_cols::on(p).expect("available")(&mut y, t, n);
+                f(&mut y, t, n);
                 y
             });
             let mut y = x.clone();
@@ -352,7 +500,7 @@ mod tests {
             } else {
                 "rel_softmax_chunk (no rel)"
             };
-            let want = compare_paths(what, |p| run(rel_softmax_chunk::on(p).expect("available")));
+            let want = compare_builds(what, rel_softmax_chunk::on, run);
             assert_eq!(run(rel_softmax_chunk), want);
             assert!(want.iter().all(|v| v.is_finite()));
         }

@@ -662,12 +662,12 @@ mod tests {
 
     #[test]
     fn every_simd_path_of_relu_gives_the_baselines_bits() {
-        use crate::simd::{compare_paths, test_values};
+        use crate::simd::{compare_builds, test_values};
         let mut x = test_values(131, 9, 2.0);
         x[..3].copy_from_slice(&[0.0, -0.0, -1e-38]);
-        let want = compare_paths("relu", |p| {
+        let want = compare_builds("relu", relu::on, |f| {
             let mut y = x.clone();
-            relu::on(p).expect("available")(&mut y);
+            f(&mut y);
             y
         });
         let mut y = x.clone();

@@ -250,7 +250,7 @@ mod tests {
 
     #[test]
     fn every_simd_path_of_sample_patches_gives_the_baselines_bits() {
-        use crate::simd::compare_paths;
+        use crate::simd::compare_builds;
         let spec = ConvSpec::new(5, 6, 3).padding(1);
         let x = FeatureMap::from_nhwc(values(2 * 9 * 11 * 5, 3), 2, 9, 11, 5).unwrap();
         let (oh, ow) = spec.output_size(9, 11).unwrap();
@@ -262,9 +262,9 @@ mod tests {
         let g = Sampler::new(&spec, &x, ow, oh);
         let k = spec.patch_len();
         for (row0, rows) in [(0, 2 * oh * ow), (13, 29)] {
-            let want = compare_paths("sample_patches", |p| {
+            let want = compare_builds("sample_patches", sample_patches::on, |f| {
                 let mut dst = vec![f32::NAN; rows * k];
-                sample_patches::on(p).expect("available")(&g, &x.data, &offsets, row0, &mut dst);
+                f(&g, &x.data, &offsets, row0, &mut dst);
                 dst
             });
             let mut dst = vec![f32::NAN; rows * k];

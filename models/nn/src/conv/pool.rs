@@ -112,12 +112,12 @@ mod tests {
 
     #[test]
     fn every_simd_path_of_max_into_gives_the_baselines_bits() {
-        use crate::simd::{compare_paths, each_path, test_values, Path};
+        use crate::simd::{compare_builds, each_build, test_values, Path};
         let acc = test_values(67, 7, 4.0);
         let v = test_values(67, 8, 4.0);
-        let want = compare_paths("max_into", |p| {
+        let want = compare_builds("max_into", max_into::on, |f| {
             let mut a = acc.clone();
-            max_into::on(p).expect("available")(&mut a, &v);
+            f(&mut a, &v);
             a
         });
         let mut a = acc.clone();
@@ -127,9 +127,9 @@ mod tests {
         let mut nan = v.clone();
         nan[3] = f32::NAN;
         nan[66] = f32::NAN;
-        each_path("max_into NaN", |p| {
+        each_build("max_into NaN", max_into::on, |p, f| {
             let mut a = acc.clone();
-            max_into::on(p).expect("available")(&mut a, &nan);
+            f(&mut a, &nan);
             assert!(a[3].is_nan() && a[66].is_nan(), "{p}");
             assert_eq!(a.iter().filter(|x| x.is_nan()).count(), 2, "{p}");
         });

@@ -227,13 +227,13 @@ mod tests {
 
     #[test]
     fn every_simd_path_of_bias_quick_gelu_gives_the_baselines_bits() {
-        use crate::simd::{compare_paths, test_values};
+        use crate::simd::{compare_builds, test_values};
         let x = test_values(7 * 45, 2, 9.0);
         let bias = test_values(45, 3, 1.0);
         for b in [&bias[..], &[]] {
-            let want = compare_paths("bias_quick_gelu_rows", |p| {
+            let want = compare_builds("bias_quick_gelu_rows", bias_quick_gelu_rows::on, |f| {
                 let mut y = x.clone();
-                bias_quick_gelu_rows::on(p).expect("available")(&mut y, b);
+                f(&mut y, b);
                 y
             });
             let mut y = x.clone();

@@ -164,15 +164,15 @@ mod tests {
 
     #[test]
     fn every_simd_path_of_normalize_rows_gives_the_baselines_bits() {
-        use crate::simd::{compare_paths, test_values};
+        use crate::simd::{compare_builds, test_values};
         for (dim, rows) in [(768, 3), (45, 7), (5, 2)] {
             let mut x = test_values(dim * rows, 4, 3.0);
             // A constant row: variance 0, the result is the bias.
             x[..dim].fill(0.25);
             let (w, b) = (test_values(dim, 5, 2.0), test_values(dim, 6, 0.5));
-            let want = compare_paths("normalize_rows", |p| {
+            let want = compare_builds("normalize_rows", normalize_rows::on, |f| {
                 let mut y = x.clone();
-                normalize_rows::on(p).expect("available")(&mut y, &w, &b, 1e-6);
+                f(&mut y, &w, &b, 1e-6);
                 y
             });
             let mut y = x.clone();
