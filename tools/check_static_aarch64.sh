@@ -22,17 +22,9 @@ NATIVE="${2:-dist/tog}"
 for b in "$A64" "$NATIVE"; do
     [ -x "$b" ] || { echo "error: no executable $b; build it with tools/build_static.sh [--target aarch64]" >&2; exit 1; }
 done
-command -v qemu-aarch64 >/dev/null || {
-    echo "error: the aarch64 check needs qemu-aarch64: apt-get install qemu-user (or run CI with TOG_CI_SKIP_STATIC=1 to skip it explicitly)" >&2
-    exit 1
-}
-command -v jq >/dev/null || { echo "error: the comparison needs jq: apt-get install jq" >&2; exit 1; }
-desc=$(file -L "$A64")
-case "$desc" in
-    *"ARM aarch64"*"statically linked"*|*"ARM aarch64"*"static-pie linked"*) echo "ok   static aarch64: $desc" ;;
-    *) echo "FAIL $A64 is not a statically linked aarch64 executable: $desc" >&2; exit 1 ;;
-esac
 . tools/static_cases.sh
+need_tools qemu-aarch64 "the aarch64 check"
+need_static "$A64" "*ARM aarch64" "static aarch64"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 status=0

@@ -19,23 +19,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${1:-dist/tog}"
 [ -x "$BIN" ] || { echo "error: no executable $BIN; build it with tools/build_static.sh" >&2; exit 1; }
-command -v qemu-x86_64 >/dev/null || {
-    echo "error: the CPU-model check needs qemu-x86_64: apt-get install qemu-user (or run CI with TOG_CI_SKIP_STATIC=1 to skip it explicitly)" >&2
-    exit 1
-}
-command -v jq >/dev/null || { echo "error: the comparison needs jq: apt-get install jq" >&2; exit 1; }
-desc=$(file -L "$BIN")
-case "$desc" in
-    *"statically linked"*|*"static-pie linked"*) echo "ok   static: $desc" ;;
-    *) echo "FAIL $BIN is not statically linked: $desc" >&2; exit 1 ;;
-esac
+# The cases, `untimed`, `within_tier` and the tool checks.
+. tools/static_cases.sh
+need_tools qemu-x86_64 "the CPU-model check"
+need_static "$BIN" "" "static"
 if ldd "$BIN" 2>&1 | grep -q "=>"; then
     echo "FAIL ldd lists shared libraries:" >&2; ldd "$BIN" >&2; exit 1
 fi
 echo "ok   ldd: $(ldd "$BIN" 2>&1 | head -1 | sed 's/^[[:space:]]*//')"
 
-# The cases, `untimed` and `within_tier`.
-. tools/static_cases.sh
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 status=0

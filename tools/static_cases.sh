@@ -12,6 +12,27 @@
 # `case_args NAME SCRATCH` sets the array ARGS (SCRATCH holds settings files).
 
 FIX=tests/fixtures
+
+# `need_tools QEMU WHAT`: fails, naming the package, without the emulator QEMU or jq.
+need_tools() {
+    command -v "$1" >/dev/null || {
+        echo "error: $2 needs $1: apt-get install qemu-user (or run CI with TOG_CI_SKIP_STATIC=1 to skip it explicitly)" >&2
+        exit 1
+    }
+    command -v jq >/dev/null || { echo "error: the comparison needs jq: apt-get install jq" >&2; exit 1; }
+}
+
+# `need_static BIN PATTERN LABEL`: fails unless `file` says BIN matches PATTERN
+# (a glob) and is statically linked.
+need_static() {
+    local desc
+    desc=$(file -L "$1")
+    case "$desc" in
+        $2*"statically linked"*|$2*"static-pie linked"*) echo "ok   $3: $desc" ;;
+        *) echo "FAIL $1 is not a statically linked ${3#static } executable: $desc" >&2; exit 1 ;;
+    esac
+}
+
 case_args() {
     local name="$1" scratch="$2"
     local sam=(--sam-checkpoint "$FIX/sam/tiny_sam.safetensors" --sam-config "$FIX/sam/tiny_sam_config.json"
