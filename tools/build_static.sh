@@ -12,7 +12,7 @@
 #   installs them when it can, or names the packages); OUT_DIR defaults to
 #   dist/aarch64/.
 #   CARGO_TARGET_DIR defaults to target/static (x86_64) or
-#   /var/tmp/tog-target-aarch64-static (aarch64): other RUSTFLAGS would
+#   target/static-aarch64 (aarch64) in the clone: other RUSTFLAGS would
 #   invalidate a normal build's cache.
 # `--target` is explicit so that the static flag reaches only the binary,
 # not build scripts and proc macros (which must stay dynamic).
@@ -36,7 +36,7 @@ case "$ARCH" in
         OUT="${1:-dist/aarch64}"
         TARGET=aarch64-unknown-linux-gnu
         OBJCOPY=aarch64-linux-gnu-objcopy
-        export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/tog-target-aarch64-static}"
+        export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target/static-aarch64}"
         RUSTFLAGS="-C target-feature=+crt-static ${RUSTFLAGS:-}" \
             tools/cross_aarch64.sh build --release --locked --bin tog
         ;;

@@ -13,7 +13,7 @@
 # packages are installed with apt-get when this runs as root and apt-get
 # works; otherwise it stops and names them.
 #
-# CARGO_TARGET_DIR defaults to /var/tmp/tog-target-aarch64: another compiler
+# CARGO_TARGET_DIR defaults to target/aarch64 in the clone: another compiler
 # and target would only invalidate the native build's cache.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -59,7 +59,7 @@ export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /"
 export CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc
 export AR_aarch64_unknown_linux_gnu=aarch64-linux-gnu-ar
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/tog-target-aarch64}"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target/aarch64}"
 # rustup's cargo would pick the rustup toolchain's rustc for build scripts;
 # Debian's cargo with Debian's rustc builds both the host and the target side.
 sub="$1"
