@@ -65,6 +65,9 @@ pub enum Command {
     /// Write datasets in TD-TOG's format (a synthetic mini dataset for tests and demos).
     #[command(subcommand)]
     Dataset(commands::dataset::DatasetCommand),
+    /// Compare a network's intermediate outputs with its PyTorch reference's (a reference file
+    /// from tools/parity/reference_taps.py): a table per stage, exit 1 at the first divergence.
+    Parity(Box<commands::parity::ParityArgs>),
 }
 
 fn main() -> ExitCode {

@@ -14,6 +14,7 @@ pub mod grasps;
 pub mod kb;
 pub mod maskrcnn;
 pub mod out;
+pub mod parity;
 pub mod pose;
 pub mod predict;
 pub mod recognizer;
@@ -36,5 +37,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Serve(args) => serve::run(*args, &cli.global),
         Command::Weights(cmd) => weights::run(cmd, &cli.global),
         Command::Dataset(cmd) => dataset::run(cmd, &cli.global),
+        Command::Parity(args) => parity::run(*args),
     }
 }

@@ -3,6 +3,7 @@
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod frameworks;
+pub mod parity;
 pub mod server;
 
 use std::path::{Path, PathBuf};

@@ -19,6 +19,8 @@
 //!   by its [`simd::Path`] so tests compare them;
 //! - [`resize`]: PIL-exact bicubic resizing of 8-bit images;
 //! - [`interpolate`]: PyTorch-exact bilinear resizing of `f32` maps;
+//! - [`taps`]: named intermediate outputs and their comparison with a
+//!   reference's (what `tog parity` reports);
 //! - [`roi_align`]: torchvision-exact RoIAlign on channels-last maps
 //!   (torchvision's [`csrc/ops/cpu/roi_align_kernel.cpp`](https://github.com/pytorch/vision/blob/cfa26f222842b270ffda2bc7b03305ffafd85417/torchvision/csrc/ops/cpu/roi_align_kernel.cpp)).
 //!
@@ -37,6 +39,7 @@ pub mod interpolate;
 pub mod resize;
 pub mod roi_align;
 pub mod simd;
+pub mod taps;
 
 pub use candle_core;
 pub use candle_nn;

@@ -1,0 +1,400 @@
+//! Named intermediate outputs ("taps") of a network, and their comparison
+//! with a reference implementation's.
+//!
+//! Each model crate can run its network and return every stage the reference
+//! exposes as a [`Tap`]: a row-major `f32` tensor in the *reference's* layout
+//! (NCHW for PyTorch convolution maps, `[tokens, dim]` for transformers …),
+//! with the [`Tier`] the project documents for that stage. [`compare`] checks
+//! one tap against the reference's values and says by how much it differs;
+//! `tog parity` prints the table and names the first stage that diverges.
+//!
+//! Taps are listed in the order the network computes them, so the first
+//! failing tap is the first diverging stage.
+
+use crate::conv::FeatureMap;
+
+/// How a tap is compared with its reference.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Tier {
+    /// Element-wise: `|ours − ref| ≤ abs + rel·|ref|` for every value.
+    Close {
+        /// The tier's name in `docs/conventions.md` (`EXACT`, `LAYER`, `ENCODER`, …).
+        name: &'static str,
+        /// Absolute bound.
+        abs: f32,
+        /// Relative bound.
+        rel: f32,
+    },
+    /// Binary masks (values 0 or 1): the intersection over union of the
+    /// whole tensor, and of each entry along the first axis, is at least
+    /// `min_iou` (a logit within tolerance of the threshold may flip).
+    MaskIou {
+        /// Smallest IoU accepted.
+        min_iou: f32,
+    },
+}
+
+impl Tier {
+    /// Integers, labels, orders: equal.
+    pub const EXACT: Tier = Tier::Close {
+        name: "EXACT",
+        abs: 0.0,
+        rel: 0.0,
+    };
+    /// A single layer or operation: 1e-5 absolute.
+    pub const LAYER: Tier = Tier::Close {
+        name: "LAYER",
+        abs: 1e-5,
+        rel: 0.0,
+    };
+    /// A whole f32 encoder or network: 1e-4 absolute + 1e-3 relative.
+    pub const ENCODER: Tier = Tier::Close {
+        name: "ENCODER",
+        abs: 1e-4,
+        rel: 1e-3,
+    };
+    /// A mask thresholded after a network: IoU ≥ 0.99.
+    pub const MASK: Tier = Tier::MaskIou { min_iou: 0.99 };
+
+    /// A named element-wise tier with its own bounds (say why in the
+    /// producing code).
+    pub const fn close(name: &'static str, abs: f32, rel: f32) -> Tier {
+        Tier::Close { name, abs, rel }
+    }
+
+    /// A short description for tables: `ENCODER (1e-4 + 1e-3·|ref|)`.
+    pub fn describe(&self) -> String {
+        match *self {
+            Tier::Close { name, abs, rel } if rel == 0.0 => {
+                if abs == 0.0 {
+                    name.to_string()
+                } else {
+                    format!("{name} ({abs:e})")
+                }
+            }
+            Tier::Close { name, abs, rel } => format!("{name} ({abs:e} + {rel:e}·|ref|)"),
+            Tier::MaskIou { min_iou } => format!("MASK (IoU ≥ {min_iou})"),
+        }
+    }
+}
+
+/// One named intermediate output.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tap {
+    /// Stage name, e.g. `stem.maxpool` or `layer3`; the reference file uses
+    /// the same name.
+    pub name: String,
+    /// Shape in the reference's layout.
+    pub shape: Vec<usize>,
+    /// Row-major values (`shape.iter().product()` of them).
+    pub data: Vec<f32>,
+    /// How it is compared.
+    pub tier: Tier,
+}
+
+/// A network's taps in the order it computes them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Taps {
+    taps: Vec<Tap>,
+}
+
+impl Taps {
+    /// No taps.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Appends a tap. `data.len()` must equal the product of `shape`.
+    pub fn push(&mut self, name: impl Into<String>, shape: Vec<usize>, data: Vec<f32>, tier: Tier) {
+        let name = name.into();
+        debug_assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "tap {name}: shape and data disagree"
+        );
+        self.taps.push(Tap {
+            name,
+            shape,
+            data,
+            tier,
+        });
+    }
+
+    /// Appends a channels-last feature map as an NCHW tap (PyTorch's layout).
+    pub fn push_nchw(&mut self, name: impl Into<String>, map: &FeatureMap, tier: Tier) {
+        let (b, h, w, c) = (map.batch, map.height, map.width, map.channels);
+        let mut data = vec![0f32; b * h * w * c];
+        for n in 0..b {
+            for y in 0..h {
+                for x in 0..w {
+                    let src = &map.data[((n * h + y) * w + x) * c..][..c];
+                    for (ch, &v) in src.iter().enumerate() {
+                        data[((n * c + ch) * h + y) * w + x] = v;
+                    }
+                }
+            }
+        }
+        self.push(name, vec![b, c, h, w], data, tier);
+    }
+
+    /// Appends every tap of `other`, each name prefixed with `prefix` (e.g.
+    /// `image0.`); an empty prefix keeps the names.
+    pub fn extend_prefixed(&mut self, prefix: &str, other: Taps) {
+        for mut t in other.taps {
+            t.name = format!("{prefix}{}", t.name);
+            self.taps.push(t);
+        }
+    }
+
+    /// The taps in order.
+    pub fn iter(&self) -> std::slice::Iter<'_, Tap> {
+        self.taps.iter()
+    }
+
+    /// The tap called `name`.
+    pub fn get(&self, name: &str) -> Option<&Tap> {
+        self.taps.iter().find(|t| t.name == name)
+    }
+
+    /// How many taps.
+    pub fn len(&self) -> usize {
+        self.taps.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.taps.is_empty()
+    }
+
+    /// The taps, by value.
+    pub fn into_vec(self) -> Vec<Tap> {
+        self.taps
+    }
+}
+
+impl IntoIterator for Taps {
+    type Item = Tap;
+    type IntoIter = std::vec::IntoIter<Tap>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.taps.into_iter()
+    }
+}
+
+/// What comparing one tap found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TapComparison {
+    /// Tap name.
+    pub name: String,
+    /// Our shape.
+    pub shape: Vec<usize>,
+    /// The reference's shape.
+    pub reference_shape: Vec<usize>,
+    /// Largest |ours − ref| (NaN when the shapes differ).
+    pub max_abs: f64,
+    /// Mean |ours − ref| (NaN when the shapes differ).
+    pub mean_abs: f64,
+    /// `max_abs / max |ref|` (0 when the reference is all zeros and we match).
+    pub rel: f64,
+    /// Smallest IoU (whole tensor or per entry) for [`Tier::MaskIou`] taps.
+    pub min_iou: Option<f64>,
+    /// Values outside the tier (element-wise tiers).
+    pub failures: usize,
+    /// Flat index of the worst value, with ours and the reference's there.
+    pub worst: Option<(usize, f32, f32)>,
+    /// The tier applied.
+    pub tier: Tier,
+    /// Whether the tap is within its tier.
+    pub pass: bool,
+    /// Why it failed, in words (empty when it passed).
+    pub reason: String,
+}
+
+fn iou(a: &[f32], b: &[f32]) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (x > 0.5, y > 0.5);
+        inter += (x && y) as usize;
+        union += (x || y) as usize;
+    }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
+}
+
+/// Compares `ours` with the reference's values of the same tap.
+pub fn compare(ours: &Tap, reference_shape: &[usize], reference: &[f32]) -> TapComparison {
+    let mut out = TapComparison {
+        name: ours.name.clone(),
+        shape: ours.shape.clone(),
+        reference_shape: reference_shape.to_vec(),
+        max_abs: f64::NAN,
+        mean_abs: f64::NAN,
+        rel: f64::NAN,
+        min_iou: None,
+        failures: 0,
+        worst: None,
+        tier: ours.tier,
+        pass: false,
+        reason: String::new(),
+    };
+    if ours.shape != reference_shape || ours.data.len() != reference.len() {
+        out.reason = format!(
+            "shape {:?}, the reference's is {:?}",
+            ours.shape, reference_shape
+        );
+        return out;
+    }
+    let (mut max_abs, mut sum_abs, mut max_ref) = (0f64, 0f64, 0f64);
+    let mut failures = 0usize;
+    let mut worst: Option<(usize, f32, f32)> = None;
+    let mut worst_excess = f64::NEG_INFINITY;
+    let (abs_bound, rel_bound) = match ours.tier {
+        Tier::Close { abs, rel, .. } => (abs as f64, rel as f64),
+        Tier::MaskIou { .. } => (f64::INFINITY, 0.0),
+    };
+    for (i, (&o, &r)) in ours.data.iter().zip(reference).enumerate() {
+        let d = (o as f64 - r as f64).abs();
+        let d = if o.is_nan() != r.is_nan() || (o.is_infinite() && o != r) {
+            f64::INFINITY
+        } else if o.is_nan() || o == r {
+            0.0
+        } else {
+            d
+        };
+        max_abs = max_abs.max(d);
+        sum_abs += d;
+        if r.is_finite() {
+            max_ref = max_ref.max((r as f64).abs());
+        }
+        let bound = abs_bound + rel_bound * (r as f64).abs();
+        if d > bound {
+            failures += 1;
+        }
+        let excess = d - bound;
+        if excess > worst_excess {
+            worst_excess = excess;
+            worst = Some((i, o, r));
+        }
+    }
+    out.max_abs = max_abs;
+    out.mean_abs = if reference.is_empty() {
+        0.0
+    } else {
+        sum_abs / reference.len() as f64
+    };
+    out.rel = if max_ref > 0.0 {
+        max_abs / max_ref
+    } else if max_abs == 0.0 {
+        0.0
+    } else {
+        f64::INFINITY
+    };
+    out.worst = worst;
+    match ours.tier {
+        Tier::Close { .. } => {
+            out.failures = failures;
+            out.pass = failures == 0;
+            if !out.pass {
+                let (i, o, r) = worst.unwrap_or((0, 0.0, 0.0));
+                out.reason = format!(
+                    "{failures} of {} values outside {}; worst at index {i}: ours {o}, reference {r}",
+                    reference.len(),
+                    ours.tier.describe()
+                );
+            }
+        }
+        Tier::MaskIou { min_iou } => {
+            let mut lowest = iou(&ours.data, reference);
+            let rows = ours.shape.first().copied().unwrap_or(1).max(1);
+            if ours.shape.len() > 1 && !reference.is_empty() {
+                let per = reference.len() / rows;
+                for k in 0..rows {
+                    let (a, b) = (&ours.data[k * per..][..per], &reference[k * per..][..per]);
+                    lowest = lowest.min(iou(a, b));
+                }
+            }
+            out.min_iou = Some(lowest);
+            out.pass = lowest as f32 >= min_iou;
+            if !out.pass {
+                out.reason = format!("IoU {lowest:.4} < {min_iou}");
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tap(data: Vec<f32>, tier: Tier) -> Tap {
+        Tap {
+            name: "t".into(),
+            shape: vec![data.len()],
+            data,
+            tier,
+        }
+    }
+
+    #[test]
+    fn close_tiers_count_values_outside() {
+        let r = [1.0f32, 2.0, 100.0];
+        let ok = compare(&tap(vec![1.00005, 2.0, 100.09], Tier::ENCODER), &[3], &r);
+        assert!(ok.pass, "{ok:?}");
+        let bad = compare(&tap(vec![1.0, 2.01, 100.0], Tier::ENCODER), &[3], &r);
+        assert!(!bad.pass);
+        assert_eq!(bad.failures, 1);
+        assert_eq!(bad.worst.map(|w| w.0), Some(1));
+        assert!((bad.max_abs - 0.01).abs() < 1e-6);
+        let exact = compare(&tap(vec![1.0, 2.0, 100.00001], Tier::EXACT), &[3], &r);
+        assert!(!exact.pass);
+    }
+
+    #[test]
+    fn shape_and_nan_differences_fail() {
+        let r = [1.0f32, 2.0];
+        let c = compare(&tap(vec![1.0, 2.0], Tier::LAYER), &[1, 2], &r);
+        assert!(!c.pass && c.reason.contains("shape"));
+        let n = compare(&tap(vec![1.0, f32::NAN], Tier::LAYER), &[2], &r);
+        assert!(!n.pass && n.max_abs.is_infinite());
+    }
+
+    #[test]
+    fn masks_by_iou_per_entry() {
+        let mut a = vec![0f32; 200];
+        let mut b = vec![0f32; 200];
+        for i in 0..100 {
+            a[i] = 1.0;
+            b[i] = 1.0;
+        }
+        a[100] = 1.0; // entry 1 gains one pixel it lacked entirely
+        let mut t = tap(a, Tier::MASK);
+        t.shape = vec![2, 100];
+        let c = compare(&t, &[2, 100], &b);
+        assert!(
+            !c.pass,
+            "an entry empty in the reference but not ours: {c:?}"
+        );
+        t.data[100] = 0.0;
+        t.data[0] = 0.0; // one pixel of 100 lost: IoU 0.99
+        let c = compare(&t, &[2, 100], &b);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.min_iou, Some(0.99));
+    }
+
+    #[test]
+    fn nchw_from_channels_last() {
+        let mut m = FeatureMap::zeros(1, 2, 2, 3);
+        for (i, v) in m.data.iter_mut().enumerate() {
+            *v = i as f32;
+        }
+        let mut taps = Taps::new();
+        taps.push_nchw("m", &m, Tier::EXACT);
+        let t = taps.get("m").expect("pushed");
+        assert_eq!(t.shape, vec![1, 3, 2, 2]);
+        // channel 1 of pixels (0,0), (0,1), (1,0), (1,1)
+        assert_eq!(&t.data[4..8], &[1.0, 4.0, 7.0, 10.0]);
+    }
+}

@@ -1,0 +1,10 @@
+//! `tog parity clip`.
+
+use tog_nn::taps::Taps;
+
+use crate::commands::parity::Context;
+
+/// tog's taps of clip on the reference's inputs.
+pub fn taps(_ctx: &Context) -> anyhow::Result<Taps> {
+    anyhow::bail!("tog parity clip: not built yet")
+}

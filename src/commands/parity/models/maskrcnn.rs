@@ -1,0 +1,10 @@
+//! `tog parity maskrcnn`.
+
+use tog_nn::taps::Taps;
+
+use crate::commands::parity::Context;
+
+/// tog's taps of maskrcnn on the reference's inputs.
+pub fn taps(_ctx: &Context) -> anyhow::Result<Taps> {
+    anyhow::bail!("tog parity maskrcnn: not built yet")
+}

@@ -1,0 +1,67 @@
+"""What every reference-taps module shares: reading images, writing the file.
+
+A reference file is safetensors with metadata `tog_parity`="1", `model`,
+optionally `config` (tog's JSON configuration of the network) and
+`reference` (what produced it, in words); tensors `input.<name>` (what the
+network ran on; `input.image.<i>` u8 [H, W, 3] RGB) and `tap.<name>`
+(the reference's intermediate outputs, in the layout tog's taps use: NCHW
+for PyTorch convolution maps, as the reference computes them).
+"""
+
+import json
+
+import numpy as np
+from PIL import Image
+from safetensors.numpy import save_file
+
+
+def read_images(paths):
+    """RGB uint8 arrays [H, W, 3] of the given image files (PIL, as tog's reader)."""
+    return [np.asarray(Image.open(p).convert("RGB"), dtype=np.uint8).copy() for p in paths]
+
+
+def to_numpy(x):
+    """A torch tensor or array as a contiguous numpy array (float tensors as float32)."""
+    try:
+        import torch
+
+        if isinstance(x, torch.Tensor):
+            x = x.detach().cpu()
+            if x.is_floating_point():
+                x = x.float()
+            x = x.numpy()
+    except ImportError:  # pragma: no cover
+        pass
+    x = np.asarray(x)
+    if x.dtype == np.float64:
+        x = x.astype(np.float32)
+    if x.dtype == np.bool_:
+        x = x.astype(np.uint8)
+    return np.ascontiguousarray(x)
+
+
+def write_reference(out, model, images, taps, inputs=None, config=None, reference=""):
+    """Writes the reference file `out`.
+
+    images: list of uint8 [H, W, 3] arrays (stored as input.image.<i>);
+    taps: list of (name, tensor) in the order the network computes them;
+    inputs: dict name -> tensor of further inputs (points, boxes, token ids …);
+    config: tog's JSON configuration (dict) of the network, or None.
+    """
+    tensors = {}
+    for i, img in enumerate(images):
+        tensors[f"input.image.{i}"] = np.ascontiguousarray(img, dtype=np.uint8)
+    for name, v in (inputs or {}).items():
+        tensors[f"input.{name}"] = to_numpy(v)
+    order = []
+    for name, v in taps:
+        key = f"tap.{name}"
+        if key in tensors:
+            raise ValueError(f"tap {name} written twice")
+        tensors[key] = to_numpy(v)
+        order.append(name)
+    meta = {"tog_parity": "1", "model": model, "taps": ",".join(order), "reference": reference}
+    if config is not None:
+        meta["config"] = json.dumps(config)
+    save_file(tensors, out, metadata=meta)
+    print(f"wrote {out}: {len(order)} taps, {len(images)} images")

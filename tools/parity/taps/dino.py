@@ -1,0 +1,9 @@
+"""dino: not written yet."""
+
+
+def add_arguments(p):
+    pass
+
+
+def run(args):
+    raise SystemExit("reference_taps.py dino: not written yet")

@@ -1,0 +1,9 @@
+"""resnet: not written yet."""
+
+
+def add_arguments(p):
+    pass
+
+
+def run(args):
+    raise SystemExit("reference_taps.py resnet: not written yet")

@@ -1,0 +1,9 @@
+"""s2anet: not written yet."""
+
+
+def add_arguments(p):
+    pass
+
+
+def run(args):
+    raise SystemExit("reference_taps.py s2anet: not written yet")

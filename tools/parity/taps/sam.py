@@ -1,0 +1,9 @@
+"""sam: not written yet."""
+
+
+def add_arguments(p):
+    pass
+
+
+def run(args):
+    raise SystemExit("reference_taps.py sam: not written yet")
