@@ -454,7 +454,7 @@ pub fn run(args: ParityArgs) -> anyhow::Result<ExitCode> {
         }
         if !stored.is_empty() && stored.len() != images.len() {
             bail!(
-                "the reference was made from {} images, {} given with --image",
+                "the reference was made from {} image(s), {} given with --image: give the same images, in the same order, or none",
                 stored.len(),
                 images.len()
             );
