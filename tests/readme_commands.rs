@@ -111,6 +111,9 @@ fn not_runnable_here(args: &[String]) -> Option<&'static str> {
     if has("weights pull") {
         return Some("downloads from the Hugging Face hub");
     }
+    if args[0] == "parity" {
+        return Some("needs your real weights and a reference made with PyTorch (tests/parity_*.rs run it on the fixtures)");
+    }
     if args[0] == "serve" {
         return Some("serves until stopped, with real weights (tests/cli_serve.rs runs it)");
     }
