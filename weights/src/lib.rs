@@ -7,6 +7,8 @@
 //!   only) downloads them;
 //! - [`keymap`]: ordered prefix rewrites of tensor names (`module.`, os_tog's
 //!   `feature_extractor.model.N.`);
+//! - [`pth`]: reads PyTorch zip checkpoints with every storage type (integer
+//!   buffers included, which candle's pickle reader skips);
 //! - [`load`]: builds a model from safetensors or PyTorch `.pth` files through a recording
 //!   `VarBuilder` backend and returns a [`LoadReport`]; missing and mis-shaped
 //!   tensors are errors that name every tensor and the files searched.
@@ -19,6 +21,7 @@ pub mod error;
 pub mod keymap;
 pub mod load;
 pub mod manifest;
+pub mod pth;
 pub mod resolve;
 pub mod sam_rename;
 
@@ -29,4 +32,5 @@ pub use load::{
     safetensors_shapes, tensor_shapes, LoadReport, Mismatch,
 };
 pub use manifest::{entry, ModelEntry, WeightFormat, MANIFEST};
+pub use pth::{pth_tensor_infos, read_pth, PthTensorInfo};
 pub use resolve::{hub_cache_dir, ResolvedFiles, Resolver};

@@ -196,27 +196,11 @@ fn is_pickle(path: &Path) -> bool {
 /// JSON), or a `.pth`'s pickled tensor records (top level, or under
 /// `state_dict` / `model`, as [`read_checkpoint`] looks).
 pub fn tensor_shapes(path: &Path) -> Result<Vec<(String, Vec<usize>)>> {
-    let err = |message: String| WeightsError::Read {
-        path: path.to_path_buf(),
-        message,
-    };
     if is_pickle(path) {
-        for key in [None, Some("state_dict"), Some("model")] {
-            match candle_core::pickle::read_pth_tensor_info(path, false, key) {
-                Ok(t) if !t.is_empty() => {
-                    return Ok(t
-                        .into_iter()
-                        .map(|i| (i.name, i.layout.shape().dims().to_vec()))
-                        .collect())
-                }
-                Ok(_) => {}
-                Err(e) if key.is_none() => {
-                    return Err(err(format!("not a PyTorch zip checkpoint ({e})")))
-                }
-                Err(_) => {}
-            }
-        }
-        return Ok(Vec::new());
+        return Ok(crate::pth::pth_tensor_infos(path)?
+            .into_iter()
+            .map(|i| (i.name, i.shape))
+            .collect());
     }
     safetensors_shapes(path)
 }
@@ -267,8 +251,10 @@ pub fn safetensors_shapes(path: &Path) -> Result<Vec<(String, Vec<usize>)>> {
 ///
 /// safetensors files are read whole; PyTorch `.pth`/`.pt` zip checkpoints
 /// (`torch.save` of a state dict, or of a dict holding one under
-/// `state_dict` or `model`) through candle's pickle reader. Legacy
-/// (pre-1.6, non-zip) pickles are not read: re-save them with a current torch.
+/// `state_dict` or `model`) through [`crate::pth`], which keeps integer
+/// tensors (`IntStorage`, `LongStorage`, …) that candle's pickle reader
+/// skips. Legacy (pre-1.6, non-zip) pickles are not read: re-save them with
+/// a current torch.
 pub fn read_checkpoint(path: &Path) -> Result<Vec<(String, Tensor)>> {
     let err = |message: String| WeightsError::Read {
         path: path.to_path_buf(),
@@ -280,22 +266,13 @@ pub fn read_checkpoint(path: &Path) -> Result<Vec<(String, Tensor)>> {
             .into_iter()
             .collect());
     }
-    for key in [None, Some("state_dict"), Some("model")] {
-        match candle_core::pickle::read_all_with_key(path, key) {
-            Ok(t) if !t.is_empty() => return Ok(t),
-            Ok(_) => {}
-            Err(e) if key.is_none() => {
-                return Err(err(format!(
-                    "not a PyTorch zip checkpoint ({e}); save it with torch.save(model.state_dict(), path) \
-                     or convert it to safetensors"
-                )))
-            }
-            Err(_) => {}
-        }
+    let tensors = crate::pth::read_pth(path)?;
+    if tensors.is_empty() {
+        return Err(err(
+            "no tensors found (looked at the top level and under `state_dict` and `model`)".into(),
+        ));
     }
-    Err(err(
-        "no tensors found (looked at the top level and under `state_dict` and `model`)".into(),
-    ))
+    Ok(tensors)
 }
 
 /// Reads `files` (safetensors or `.pth`, see [`read_checkpoint`]), renames
