@@ -30,7 +30,9 @@ use std::sync::{Arc, Mutex};
 use candle_core::{DType, Device};
 use image::RgbImage;
 use tog_resnet::recognition::euclidean;
-use tog_resnet::{Classifier, NNet, ResNet, ResNetConfig};
+/// The network's configuration and its stage-by-stage taps (`tog parity resnet`).
+pub use tog_resnet::{recognition::taps, ResNetConfig};
+use tog_resnet::{Classifier, NNet, ResNet};
 use tog_weights::{KeyMap, LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};

@@ -10,6 +10,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
 use tog_nn::conv::{global_avg_pool, max_pool2d, Activation, Conv2d, ConvSpec, FeatureMap};
 use tog_nn::dense::Linear;
+use tog_nn::taps::{Taps, Tier};
 
 use crate::config::{Block, ResNetConfig};
 use crate::error::{ResNetError, Result};
@@ -166,13 +167,25 @@ impl ResNet {
 
     /// Stem (`conv1`, `bn1`, ReLU, 3×3/2 max pool) then the four stages; the
     /// outputs of the stages from `keep_from` (0-based) on are returned, in
-    /// order (each map is moved out, never copied).
-    fn run(&self, x: &FeatureMap, keep_from: usize) -> Result<Vec<FeatureMap>> {
+    /// order (each map is moved out, never copied). With `taps`, the stem's
+    /// two outputs and every stage's are also copied into it (NCHW), in
+    /// computing order.
+    fn run(
+        &self,
+        x: &FeatureMap,
+        keep_from: usize,
+        mut taps: Option<&mut Taps>,
+    ) -> Result<Vec<FeatureMap>> {
         self.check_input(x)?;
         let stem = self.stem.forward(x, Activation::Relu, None)?;
         // The running map; `None` right after a stage output was moved into `kept`,
         // which the next block then reads in place.
-        let mut running = Some(max_pool2d(&stem, 3, 2, 1)?);
+        let pooled = max_pool2d(&stem, 3, 2, 1)?;
+        if let Some(t) = taps.as_deref_mut() {
+            t.push_nchw("stem.conv_bn_relu", &stem, Tier::ENCODER);
+            t.push_nchw("stem.maxpool", &pooled, Tier::ENCODER);
+        }
+        let mut running = Some(pooled);
         drop(stem);
         let mut kept = Vec::with_capacity(4);
         for (s, blocks) in self.stages.iter().enumerate() {
@@ -185,6 +198,9 @@ impl ResNet {
                 };
                 running = Some(b.forward(input)?);
             }
+            if let (Some(t), Some(m)) = (taps.as_deref_mut(), running.as_ref()) {
+                t.push_nchw(format!("layer{}", s + 1), m, Tier::ENCODER);
+            }
             if s >= keep_from && s < 3 {
                 kept.extend(running.take());
             }
@@ -195,7 +211,7 @@ impl ResNet {
 
     /// C2..C5 of a normalized batch `(N, H, W, 3)` (channels-last).
     pub fn pyramid(&self, x: &FeatureMap) -> Result<Pyramid> {
-        let mut it = self.run(x, 0)?.into_iter();
+        let mut it = self.run(x, 0, None)?.into_iter();
         match (it.next(), it.next(), it.next(), it.next()) {
             (Some(c2), Some(c3), Some(c4), Some(c5)) => Ok(Pyramid { c2, c3, c4, c5 }),
             _ => Err(ResNetError::Input {
@@ -207,11 +223,51 @@ impl ResNet {
     /// The global-average-pooled C5 of each image (torchvision's `avgpool` +
     /// `flatten`, before `fc`): `N` vectors of `embedding_dim` values.
     pub fn pooled(&self, x: &FeatureMap) -> Result<Vec<Vec<f32>>> {
-        let maps = self.run(x, 3)?;
+        let maps = self.run(x, 3, None)?;
         let c5 = maps.last().ok_or_else(|| ResNetError::Input {
             message: "internal: no C5".into(),
         })?;
         Ok(global_avg_pool(c5))
+    }
+
+    /// Every stage of a normalized batch as torchvision computes it, NCHW:
+    /// `stem.conv_bn_relu` (`relu(bn1(conv1(x)))`), `stem.maxpool`,
+    /// `layer1` … `layer4`, `pooled` (`[N, C5]`, `flatten(avgpool(layer4))`)
+    /// and, with a head, `logits` (`[N, classes]`, `fc(pooled)`). Runs the
+    /// same code as [`Self::pyramid`] / [`Self::pooled`] / [`Self::head`],
+    /// copying each stage's output as it is computed. Tiers: the whole-network
+    /// `ENCODER` tier for every tap (batch norm is folded into each
+    /// convolution at load, so even the stem's first output is rounded
+    /// differently from torch's conv-then-bn).
+    pub fn taps(&self, x: &FeatureMap) -> Result<Taps> {
+        let mut taps = Taps::new();
+        let maps = self.run(x, 3, Some(&mut taps))?;
+        let c5 = maps.last().ok_or_else(|| ResNetError::Input {
+            message: "internal: no C5".into(),
+        })?;
+        let pooled = global_avg_pool(c5);
+        let dim = pooled.first().map_or(0, Vec::len);
+        taps.push(
+            "pooled",
+            vec![pooled.len(), dim],
+            pooled.iter().flatten().copied().collect(),
+            Tier::ENCODER,
+        );
+        if let Some(fc) = &self.fc {
+            let logits = self.head(&pooled)?;
+            taps.push(
+                "logits",
+                vec![logits.len(), fc.out_dim()],
+                logits.into_iter().flatten().collect(),
+                Tier::ENCODER,
+            );
+        }
+        Ok(taps)
+    }
+
+    /// Whether the network has its `fc` classifier head.
+    pub fn has_head(&self) -> bool {
+        self.fc.is_some()
     }
 
     /// The `fc` head applied to pooled features: `N` vectors of `num_classes` logits.

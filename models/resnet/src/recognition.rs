@@ -5,6 +5,7 @@
 //! [`BATCH`] images so memory stays bounded however many segments a scene has.
 
 use image::RgbImage;
+use tog_nn::taps::{Taps, Tier};
 
 use crate::error::{ResNetError, Result};
 use crate::model::ResNet;
@@ -122,4 +123,46 @@ pub fn softmax(logits: &[f32]) -> Vec<f32> {
         .collect();
     let s: f64 = e.iter().sum();
     e.iter().map(|v| (v / s) as f32).collect()
+}
+
+/// Every stage of what [`NNet::embed`] and [`Classifier::probabilities`]
+/// compute for a batch of equally sized images (the network's inputs as they
+/// are, e.g. the pipeline's 256² crops), in computing order:
+///
+/// | tap | shape | tier |
+/// | --- | --- | --- |
+/// | `input` (ImageNet-normalized, torchvision's `Normalize(ToTensor(img))`) | `[N, 3, H, W]` | `EXACT` |
+/// | `stem.conv_bn_relu`, `stem.maxpool`, `layer1` … `layer4` | NCHW | `ENCODER` |
+/// | `pooled` | `[N, C5]` | `ENCODER` |
+/// | `embedding` (N-net: L2-normalized `pooled`) | `[N, C5]` | `ENCODER` |
+/// | `logits`, `probabilities` (softmax), with a head | `[N, classes]` | `ENCODER` |
+///
+/// The network stages come from [`ResNet::taps`]; the normalization,
+/// L2 normalization and softmax are the functions the embedder and the
+/// classifier use.
+pub fn taps(net: &ResNet, images: &[&RgbImage]) -> Result<Taps> {
+    let x = normalize_imagenet(images)?;
+    let mut out = Taps::new();
+    out.push_nchw("input", &x, Tier::EXACT);
+    for tap in net.taps(&x)? {
+        let (name, shape, tier) = (tap.name.clone(), tap.shape.clone(), tap.tier);
+        let dim = shape.last().copied().unwrap_or(0).max(1);
+        match name.as_str() {
+            "pooled" => {
+                let mut e = tap.data.clone();
+                for v in e.chunks_exact_mut(dim) {
+                    l2_normalize(v);
+                }
+                out.push(name, shape.clone(), tap.data, tier);
+                out.push("embedding", shape, e, Tier::ENCODER);
+            }
+            "logits" => {
+                let p: Vec<f32> = tap.data.chunks_exact(dim).flat_map(softmax).collect();
+                out.push(name, shape.clone(), tap.data, tier);
+                out.push("probabilities", shape, p, Tier::ENCODER);
+            }
+            _ => out.push(name, shape, tap.data, tier),
+        }
+    }
+    Ok(out)
 }
