@@ -6,7 +6,10 @@
 //! [`tog_weights`] (`clip-vit-b32`).
 
 use image::RgbImage;
-use tog_clip::{ClipConfig, ClipModel, ClipTokenizer, ZeroShotRecognizer};
+use tog_clip::ZeroShotRecognizer;
+/// The model, its configuration, preprocessing and tokenizer, and its parity
+/// taps (`tog parity clip`), for callers outside the engine.
+pub use tog_clip::{parity_taps, ClipConfig, ClipImageProcessor, ClipModel, ClipTokenizer};
 use tog_weights::{LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};

@@ -8,6 +8,7 @@
 //!   resize, centre crop, mean/std) on `image` buffers;
 //! - [`tokenizer`]: the CLIP byte-level BPE tokenizer (hub `tokenizer.json`),
 //!   truncated to 77 tokens;
+//! - [`taps`]: [`parity_taps`], every stage transformers exposes, for `tog parity clip`;
 //! - [`recognizer`]: [`ZeroShotRecognizer`], scoring masked, cropped and padded
 //!   segments against an object description.
 //!
@@ -34,6 +35,7 @@ pub mod error;
 pub mod model;
 pub mod processor;
 pub mod recognizer;
+pub mod taps;
 pub mod tokenizer;
 
 pub use config::{ClipConfig, ClipTextConfig, ClipVisionConfig};
@@ -41,4 +43,5 @@ pub use error::{ClipError, Result};
 pub use model::ClipModel;
 pub use processor::ClipImageProcessor;
 pub use recognizer::{mask_crop_pad, Scores, ZeroShotRecognizer};
+pub use taps::parity_taps;
 pub use tokenizer::ClipTokenizer;

@@ -10,6 +10,17 @@ use tog_nn::dense::{
     add_bias_assign, bias_quick_gelu, multi_head_attention_into, to_vec, AttentionShape, LayerNorm,
     Linear,
 };
+use tog_nn::taps::{Taps, Tier};
+
+/// Where a forward pass records its stages for a parity check: the taps and
+/// the name prefix (`text.` or `image.`). `None` in the normal forward.
+type Record<'a> = Option<(&'a mut Taps, &'static str)>;
+
+fn record(rec: &mut Record, name: &str, shape: Vec<usize>, data: &[f32], tier: Tier) {
+    if let Some((taps, prefix)) = rec {
+        taps.push(format!("{prefix}{name}"), shape, data.to_vec(), tier);
+    }
+}
 
 /// One pre-norm transformer block (`encoder.layers.N`).
 #[derive(Clone, Debug)]
@@ -91,16 +102,30 @@ struct Scratch {
     mlp: Vec<f32>,
 }
 
+/// Runs the encoder layers on `x` (`batch·seq` rows); with `rec`, records
+/// each layer's output as `layers.<i>` (`[batch, seq, width]`, transformers'
+/// `hidden_states[i + 1]`).
 fn run_layers(
     layers: &[EncoderLayer],
     x: &mut [f32],
     batch: usize,
     seq: usize,
     causal: bool,
+    rec: &mut Record,
 ) -> Result<()> {
     let mut t = Scratch::default();
-    for layer in layers {
+    for (i, layer) in layers.iter().enumerate() {
         layer.forward(x, &mut t, batch, seq, causal)?;
+        if rec.is_some() {
+            let width = x.len() / (batch * seq).max(1);
+            record(
+                rec,
+                &format!("layers.{i}"),
+                vec![batch, seq, width],
+                x,
+                Tier::ENCODER,
+            );
+        }
     }
     Ok(())
 }
@@ -161,6 +186,24 @@ impl VisionTransformer {
 
     /// `(B, C, S, S)` normalized pixels → `(B·width)` pooled (post-normed class token) values.
     pub fn forward_pooled(&self, pixel_values: &Tensor) -> Result<(usize, Vec<f32>)> {
+        self.run(pixel_values, &mut None)
+    }
+
+    /// [`Self::forward_pooled`], recording every stage in `taps` (in the order
+    /// computed, names prefixed `image.`): `embeddings` (patch embedding +
+    /// class token + positions, `[B, 1+N, width]`), `pre_layrnorm` (the
+    /// encoder's input), `layers.<i>` (each encoder layer's output) and
+    /// `pooled` (post-normed class token, `[B, width]`), as transformers'
+    /// `CLIPVisionTransformer` computes them.
+    pub fn forward_taps(
+        &self,
+        pixel_values: &Tensor,
+        taps: &mut Taps,
+    ) -> Result<(usize, Vec<f32>)> {
+        self.run(pixel_values, &mut Some((taps, "image.")))
+    }
+
+    fn run(&self, pixel_values: &Tensor, rec: &mut Record) -> Result<(usize, Vec<f32>)> {
         let c = &self.cfg;
         let (b, ch, hgt, wid) = pixel_values.dims4()?;
         if ch != c.num_channels || hgt != c.image_size || wid != c.image_size {
@@ -196,12 +239,18 @@ impl VisionTransformer {
                     .map(|(a, b)| a + b),
             );
         }
+        // A GEMM over 3·P² terms per value (3072 for ViT-B/32): summation
+        // order alone moves it by ~1e-5 on real weights, hence ENCODER.
+        record(rec, "embeddings", vec![b, seq, d], &x, Tier::ENCODER);
         let mut x = self.pre_layrnorm.forward(&x)?;
-        run_layers(&self.layers, &mut x, b, seq, false)?;
+        record(rec, "pre_layrnorm", vec![b, seq, d], &x, Tier::ENCODER);
+        run_layers(&self.layers, &mut x, b, seq, false, rec)?;
         let cls: Vec<f32> = (0..b)
             .flat_map(|i| x[i * seq * d..i * seq * d + d].iter().copied())
             .collect();
-        Ok((b, self.post_layernorm.forward(&cls)?))
+        let pooled = self.post_layernorm.forward(&cls)?;
+        record(rec, "pooled", vec![b, d], &pooled, Tier::ENCODER);
+        Ok((b, pooled))
     }
 }
 
@@ -253,6 +302,25 @@ impl TextTransformer {
     /// Tokens after the latest pooled position cannot influence any pooled
     /// output (causal attention), so they are not computed.
     pub fn forward_pooled(&self, ids: &[u32], batch: usize, seq: usize) -> Result<Vec<f32>> {
+        self.run(ids, batch, seq, &mut None)
+    }
+
+    /// [`Self::forward_pooled`] on every token (none skipped), recording each
+    /// stage in `taps` (names prefixed `text.`): `embeddings` (token +
+    /// position, `[batch, seq, width]`), `layers.<i>` (each encoder layer's
+    /// output), `last_hidden_state` (after the final norm) and `pooled`
+    /// (`[batch, width]`), as transformers' `CLIPTextTransformer` computes them.
+    pub fn forward_taps(
+        &self,
+        ids: &[u32],
+        batch: usize,
+        seq: usize,
+        taps: &mut Taps,
+    ) -> Result<Vec<f32>> {
+        self.run(ids, batch, seq, &mut Some((taps, "text.")))
+    }
+
+    fn run(&self, ids: &[u32], batch: usize, seq: usize, rec: &mut Record) -> Result<Vec<f32>> {
         let c = &self.cfg;
         let d = c.hidden_size;
         if ids.len() != batch * seq || seq == 0 || seq > c.max_position_embeddings {
@@ -272,7 +340,11 @@ impl TextTransformer {
             .chunks(seq)
             .map(|s| self.pooled_position(s))
             .collect::<Result<_>>()?;
-        let used = pooled.iter().max().map_or(seq, |&m| m + 1);
+        // Parity runs keep every token: the reference's hidden states have them all.
+        let used = match rec {
+            Some(_) => seq,
+            None => pooled.iter().max().map_or(seq, |&m| m + 1),
+        };
         let mut x = Vec::with_capacity(batch * used * d);
         for row in ids.chunks(seq) {
             for (t, &id) in row[..used].iter().enumerate() {
@@ -284,7 +356,18 @@ impl TextTransformer {
                 );
             }
         }
-        run_layers(&self.layers, &mut x, batch, used, true)?;
+        record(rec, "embeddings", vec![batch, used, d], &x, Tier::LAYER);
+        run_layers(&self.layers, &mut x, batch, used, true, rec)?;
+        if rec.is_some() {
+            let last = self.final_layer_norm.forward(&x)?;
+            record(
+                rec,
+                "last_hidden_state",
+                vec![batch, used, d],
+                &last,
+                Tier::ENCODER,
+            );
+        }
         let sel: Vec<f32> = pooled
             .iter()
             .enumerate()
@@ -294,7 +377,9 @@ impl TextTransformer {
                     .copied()
             })
             .collect();
-        self.final_layer_norm.forward(&sel)
+        let out = self.final_layer_norm.forward(&sel)?;
+        record(rec, "pooled", vec![batch, d], &out, Tier::ENCODER);
+        Ok(out)
     }
 }
 
@@ -387,6 +472,34 @@ impl ClipModel {
         let v = self.text_model.forward_pooled(ids, batch, seq)?;
         let f = self.text_projection.forward(&v, batch)?;
         Tensor::from_vec(f, (batch, self.cfg.projection_dim), &Device::Cpu)
+    }
+
+    /// [`Self::get_image_features`], recording the vision tower's stages (see
+    /// [`VisionTransformer::forward_taps`]) and the projection as `image.embeds`
+    /// (`[B, projection_dim]`, not normalized) in `taps`.
+    pub fn image_features_taps(&self, pixel_values: &Tensor, taps: &mut Taps) -> Result<Tensor> {
+        let (b, v) = self.vision_model.forward_taps(pixel_values, taps)?;
+        let f = self.visual_projection.forward(&v, b)?;
+        let p = self.cfg.projection_dim;
+        taps.push("image.embeds", vec![b, p], f.clone(), Tier::ENCODER);
+        Tensor::from_vec(f, (b, p), &Device::Cpu)
+    }
+
+    /// [`Self::text_features_from_ids`], recording the text tower's stages (see
+    /// [`TextTransformer::forward_taps`]) and the projection as `text.embeds`
+    /// (`[batch, projection_dim]`, not normalized) in `taps`.
+    pub fn text_features_taps(
+        &self,
+        ids: &[u32],
+        batch: usize,
+        seq: usize,
+        taps: &mut Taps,
+    ) -> Result<Tensor> {
+        let v = self.text_model.forward_taps(ids, batch, seq, taps)?;
+        let f = self.text_projection.forward(&v, batch)?;
+        let p = self.cfg.projection_dim;
+        taps.push("text.embeds", vec![batch, p], f.clone(), Tier::ENCODER);
+        Tensor::from_vec(f, (batch, p), &Device::Cpu)
     }
 
     /// `(Bi, P)` image and `(Bt, P)` text features → `(Bi, Bt)` `logit_scale · cos`.

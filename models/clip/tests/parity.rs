@@ -261,3 +261,98 @@ fn mask_crop_pad_puts_the_odd_pixel_left_and_top() {
     assert!(mask_crop_pad(&img, &mask, [3, 3, 3, 4], 6).is_err());
     assert!(mask_crop_pad(&img, &mask[..19], [0, 0, 1, 1], 6).is_err());
 }
+
+/// The parity taps come from the normal forward's code: their pooled outputs,
+/// projections and logits are the normal forward's, and transformers'.
+#[test]
+fn parity_taps_agree_with_the_forward_and_transformers() {
+    let model = tiny_model();
+    let io = load_fixture(fixture("tiny/io.safetensors"));
+    let px = &io["pixel_values"];
+    let ids_t = &io["input_ids"];
+    let (b, l) = ids_t.dims2().unwrap();
+    let ids: Vec<u32> = ids_t
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<i64>()
+        .unwrap()
+        .into_iter()
+        .map(|v| v as u32)
+        .collect();
+    let mut taps = tog_nn::taps::Taps::new();
+    let txt = model.text_features_taps(&ids, b, l, &mut taps).unwrap();
+    let img = model.image_features_taps(px, &mut taps).unwrap();
+    let names: Vec<&str> = taps.iter().map(|t| t.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "text.embeddings",
+            "text.layers.0",
+            "text.layers.1",
+            "text.last_hidden_state",
+            "text.pooled",
+            "text.embeds",
+            "image.embeddings",
+            "image.pre_layrnorm",
+            "image.layers.0",
+            "image.layers.1",
+            "image.pooled",
+            "image.embeds",
+        ]
+    );
+    // every token is kept: [batch, 77, width]
+    assert_eq!(taps.get("text.layers.1").unwrap().shape, vec![b, l, 32]);
+    let pooled = taps.get("text.pooled").unwrap();
+    assert_eq!(
+        pooled.data,
+        model
+            .text_pooled(ids_t)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+    );
+    let as_tensor = |name: &str| {
+        let t = taps.get(name).unwrap();
+        Tensor::from_vec(t.data.clone(), t.shape.clone(), &Device::Cpu).unwrap()
+    };
+    assert_close(
+        "text pooled tap",
+        &as_tensor("text.pooled"),
+        &io["text_pooled"],
+        Tolerance::ENCODER,
+    );
+    assert_close(
+        "vision pooled tap",
+        &as_tensor("image.pooled"),
+        &io["vision_pooled"],
+        Tolerance::ENCODER,
+    );
+    assert_close(
+        "text embeds",
+        &txt,
+        &io["text_embeds"],
+        Tolerance::abs(1e-4),
+    );
+    assert_close(
+        "image embeds",
+        &img,
+        &io["image_embeds"],
+        Tolerance::abs(1e-4),
+    );
+    assert_eq!(
+        img.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        model
+            .get_image_features(px)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+    );
+    // the pooled row is the last hidden state at the end-of-text token
+    let last = taps.get("text.last_hidden_state").unwrap();
+    let p0 = model.text_model().pooled_position(&ids[..l]).unwrap();
+    assert_eq!(&last.data[p0 * 32..(p0 + 1) * 32], &pooled.data[..32]);
+}
