@@ -46,7 +46,14 @@ impl Default for TestConfig {
 
 /// An S²A-Net: a torchvision-layout ResNet under `backbone.`, mmdet's FPN
 /// (P3–P7, P6 from C5), the FAM head, one AlignConv per level and the ODM head.
+///
+/// JSON (serde) keys are the field names. The head depths are
+/// `fam_stacked_convs` and `odm_stacked_convs`; a config written before they
+/// were separate has one `stacked_convs`, which still sets both (each
+/// overridden by its own key when that is present too), and a config with
+/// none of the three gets mmrotate's 2 and 2.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ConfigJson")]
 pub struct S2ANetConfig {
     /// The backbone (headless: `num_classes` must be `None`).
     pub backbone: ResNetConfig,
@@ -54,8 +61,14 @@ pub struct S2ANetConfig {
     pub fpn_channels: usize,
     /// Head channels (`feat_channels`, 256; also AlignConv's). Must be a multiple of 8 (the ODM's orientations).
     pub feat_channels: usize,
-    /// 3×3 conv + ReLU layers per head branch (`stacked_convs`, 2).
-    pub stacked_convs: usize,
+    /// 3×3 conv + ReLU layers in each FAM branch (`fam_head.stacked_convs`,
+    /// 2 in mmrotate's configs): `fam_head.{reg,cls}_convs.{0..n}`.
+    pub fam_stacked_convs: usize,
+    /// 3×3 conv + ReLU layers in each ODM branch: `odm_head.{reg,cls}_convs.{0..n}`.
+    /// mmrotate's `ODMRefineHead` passes `stacked_convs=2` to its parent
+    /// whatever `odm_head.stacked_convs` says, so every mmrotate checkpoint
+    /// has 2 here, even with a deeper FAM.
+    pub odm_stacked_convs: usize,
     /// Object classes (15 for DOTA, 1 for grasps); read it from `odm_head.odm_cls.weight`.
     pub num_classes: usize,
     /// Strides of P3..P7.
@@ -79,7 +92,8 @@ impl S2ANetConfig {
             backbone: ResNetConfig::resnet50().with_classes(None),
             fpn_channels: 256,
             feat_channels: 256,
-            stacked_convs: 2,
+            fam_stacked_convs: 2,
+            odm_stacked_convs: 2,
             num_classes: 15,
             strides: [8, 16, 32, 64, 128],
             anchor_scale: 4.0,
@@ -96,14 +110,28 @@ impl S2ANetConfig {
         self
     }
 
-    /// Reads a JSON config (every field; the parity fixtures use one).
+    /// With a FAM of `n` stacked convolutions per branch (the ODM keeps its depth).
+    pub fn with_fam_stacked_convs(mut self, n: usize) -> Self {
+        self.fam_stacked_convs = n;
+        self
+    }
+
+    /// Reads a JSON config (every field but the head depths, see
+    /// [`S2ANetConfig`]; the parity fixtures use one).
     pub fn from_json_file(path: impl AsRef<std::path::Path>) -> Result<Self> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| S2ANetError::Config {
             message: format!("{}: {e}", path.display()),
         })?;
-        let cfg: Self = serde_json::from_str(&text).map_err(|e| S2ANetError::Config {
+        Self::from_json_str(&text).map_err(|e| S2ANetError::Config {
             message: format!("{}: {e}", path.display()),
+        })
+    }
+
+    /// Parses and validates a JSON config.
+    pub fn from_json_str(text: &str) -> Result<Self> {
+        let cfg: Self = serde_json::from_str(text).map_err(|e| S2ANetError::Config {
+            message: e.to_string(),
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -118,8 +146,14 @@ impl S2ANetConfig {
         if self.backbone.num_classes.is_some() {
             return bad("the backbone must be headless (backbone.num_classes = null)".into());
         }
-        if self.fpn_channels == 0 || self.feat_channels == 0 || self.stacked_convs == 0 {
-            return bad("channels and stacked_convs must be positive".into());
+        if self.fpn_channels == 0
+            || self.feat_channels == 0
+            || self.fam_stacked_convs == 0
+            || self.odm_stacked_convs == 0
+        {
+            return bad(
+                "channels, fam_stacked_convs and odm_stacked_convs must be positive".into(),
+            );
         }
         if !self.feat_channels.is_multiple_of(8) {
             return bad(format!(
@@ -149,5 +183,85 @@ impl S2ANetConfig {
             return bad("nms_pre and max_per_img must be positive".into());
         }
         Ok(())
+    }
+}
+
+/// The JSON form [`S2ANetConfig`] is read from: its fields, with the head
+/// depths optional and the older single `stacked_convs`.
+#[derive(Deserialize)]
+struct ConfigJson {
+    backbone: ResNetConfig,
+    fpn_channels: usize,
+    feat_channels: usize,
+    #[serde(default)]
+    stacked_convs: Option<usize>,
+    #[serde(default)]
+    fam_stacked_convs: Option<usize>,
+    #[serde(default)]
+    odm_stacked_convs: Option<usize>,
+    num_classes: usize,
+    strides: [usize; 5],
+    anchor_scale: f32,
+    angle_version: AngleVersion,
+    test_scale: usize,
+    pad_divisor: usize,
+    test: TestConfig,
+}
+
+impl TryFrom<ConfigJson> for S2ANetConfig {
+    type Error = std::convert::Infallible;
+
+    fn try_from(j: ConfigJson) -> std::result::Result<Self, Self::Error> {
+        /// mmrotate's depth of both heads.
+        const MMROTATE_DEPTH: usize = 2;
+        let both = j.stacked_convs.unwrap_or(MMROTATE_DEPTH);
+        Ok(Self {
+            backbone: j.backbone,
+            fpn_channels: j.fpn_channels,
+            feat_channels: j.feat_channels,
+            fam_stacked_convs: j.fam_stacked_convs.unwrap_or(both),
+            odm_stacked_convs: j.odm_stacked_convs.unwrap_or(both),
+            num_classes: j.num_classes,
+            strides: j.strides,
+            anchor_scale: j.anchor_scale,
+            angle_version: j.angle_version,
+            test_scale: j.test_scale,
+            pad_divisor: j.pad_divisor,
+            test: j.test,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stacked_convs_still_sets_both_heads_and_the_new_keys_override_it() {
+        let mut v = serde_json::to_value(S2ANetConfig::r50_fpn_le135()).unwrap();
+        let o = v.as_object_mut().map(std::mem::take).unwrap_or_default();
+        let with = |pairs: &[(&str, usize)]| {
+            let mut o = o.clone();
+            o.remove("fam_stacked_convs");
+            o.remove("odm_stacked_convs");
+            for (k, n) in pairs {
+                o.insert((*k).into(), (*n).into());
+            }
+            serde_json::from_value::<S2ANetConfig>(serde_json::Value::Object(o))
+                .map(|c| (c.fam_stacked_convs, c.odm_stacked_convs))
+                .map_err(|e| e.to_string())
+        };
+        assert_eq!(with(&[]), Ok((2, 2)));
+        assert_eq!(with(&[("stacked_convs", 3)]), Ok((3, 3)));
+        assert_eq!(
+            with(&[("stacked_convs", 4), ("odm_stacked_convs", 2)]),
+            Ok((4, 2))
+        );
+        assert_eq!(with(&[("fam_stacked_convs", 4)]), Ok((4, 2)));
+        // What is written reads back the same.
+        let c = S2ANetConfig::r50_fpn_le135().with_fam_stacked_convs(4);
+        let text = serde_json::to_string(&c).unwrap();
+        assert!(text.contains("\"fam_stacked_convs\":4") && !text.contains("\"stacked_convs\""));
+        assert_eq!(S2ANetConfig::from_json_str(&text).ok(), Some(c));
     }
 }

@@ -17,14 +17,15 @@ fn conv3(cin: usize, cout: usize, vb: VarBuilder) -> candle_core::Result<Conv2d>
     Conv2d::load(ConvSpec::new(cin, cout, 3).padding(1), true, vb)
 }
 
-/// `stacked_convs` ConvModules (3×3 conv + bias + ReLU) under `prefix.{i}.conv`.
+/// `depth` ConvModules (3×3 conv + bias + ReLU) under `prefix.{i}.conv`.
 fn stack(
     cfg: &S2ANetConfig,
+    depth: usize,
     first_in: usize,
     vb: VarBuilder,
     prefix: &str,
 ) -> candle_core::Result<Vec<Conv2d>> {
-    (0..cfg.stacked_convs)
+    (0..depth)
         .map(|i| {
             let cin = if i == 0 { first_in } else { cfg.feat_channels };
             conv3(cin, cfg.feat_channels, vb.pp(format!("{prefix}.{i}.conv")))
@@ -42,22 +43,37 @@ fn run_stack(convs: &[Conv2d], x: &FeatureMap) -> Result<FeatureMap> {
     })
 }
 
-/// The FAM head's regression branch. Its classification branch
-/// (`cls_convs`, `retina_cls`) only feeds training losses — at test time
-/// S²A-Net decodes the FAM's boxes without looking at its scores — so it is
-/// not loaded and not run.
+/// The FAM head (`RotatedRetinaHead`, one anchor per location,
+/// `cfg.fam_stacked_convs` convolutions per branch). At test time S²A-Net
+/// decodes the FAM's boxes without looking at its scores, so
+/// [`forward`](Self::forward) runs the regression branch only; the
+/// classification branch (`cls_convs`, `retina_cls`), which mmrotate computes
+/// and discards, is loaded when the checkpoint has it and runs only through
+/// [`classify`](Self::classify), for comparisons.
 #[derive(Clone, Debug)]
 pub struct FamHead {
     reg_convs: Vec<Conv2d>,
     reg: Conv2d,
+    cls: Option<(Vec<Conv2d>, Conv2d)>,
 }
 
 impl FamHead {
-    /// Loads `reg_convs.*` and `retina_reg` from `vb` (the `fam_head.` prefix).
+    /// Loads `reg_convs.*` and `retina_reg` from `vb` (the `fam_head.`
+    /// prefix), and `cls_convs.*` with `retina_cls` when `retina_cls.weight` is there.
     pub fn new(cfg: &S2ANetConfig, vb: VarBuilder) -> candle_core::Result<Self> {
+        let depth = cfg.fam_stacked_convs;
+        let cls = if vb.contains_tensor("retina_cls.weight") {
+            Some((
+                stack(cfg, depth, cfg.fpn_channels, vb.clone(), "cls_convs")?,
+                conv3(cfg.feat_channels, cfg.num_classes, vb.pp("retina_cls"))?,
+            ))
+        } else {
+            None
+        };
         Ok(Self {
-            reg_convs: stack(cfg, cfg.fpn_channels, vb.clone(), "reg_convs")?,
+            reg_convs: stack(cfg, depth, cfg.fpn_channels, vb.clone(), "reg_convs")?,
             reg: conv3(cfg.feat_channels, 5, vb.pp("retina_reg"))?,
+            cls,
         })
     }
 
@@ -65,6 +81,23 @@ impl FamHead {
     pub fn forward(&self, x: &FeatureMap) -> Result<FeatureMap> {
         let h = run_stack(&self.reg_convs, x)?;
         Ok(self.reg.forward(&h, Activation::Identity, None)?)
+    }
+
+    /// Whether the classification branch was loaded.
+    pub fn has_classifier(&self) -> bool {
+        self.cls.is_some()
+    }
+
+    /// Class logits of one level (before the sigmoid): `(1, H, W, C)` →
+    /// `(1, H, W, classes)`; an error when the checkpoint had no `retina_cls`.
+    pub fn classify(&self, x: &FeatureMap) -> Result<FeatureMap> {
+        let (convs, cls) = self.cls.as_ref().ok_or_else(|| S2ANetError::Config {
+            message: "the checkpoint has no fam_head.retina_cls: the FAM's classification \
+                      branch cannot run"
+                .into(),
+        })?;
+        let h = run_stack(convs, x)?;
+        Ok(cls.forward(&h, Activation::Identity, None)?)
     }
 }
 
@@ -137,7 +170,8 @@ pub fn align_offsets(
 
 /// The ODM head: ORConv2d (the active rotating filter expanded at load),
 /// rotation-invariant pooling for the classification branch, the full
-/// oriented response for the regression branch.
+/// oriented response for the regression branch; `cfg.odm_stacked_convs`
+/// convolutions per branch.
 #[derive(Clone, Debug)]
 pub struct OdmHead {
     or_conv: Conv2d,
@@ -181,8 +215,8 @@ impl OdmHead {
         )?;
         Ok(Self {
             or_conv,
-            cls_convs: stack(cfg, filters, vb.clone(), "cls_convs")?,
-            reg_convs: stack(cfg, feat, vb.clone(), "reg_convs")?,
+            cls_convs: stack(cfg, cfg.odm_stacked_convs, filters, vb.clone(), "cls_convs")?,
+            reg_convs: stack(cfg, cfg.odm_stacked_convs, feat, vb.clone(), "reg_convs")?,
             cls: conv3(feat, cfg.num_classes, vb.pp("odm_cls"))?,
             reg: conv3(feat, 5, vb.pp("odm_reg"))?,
         })
@@ -190,16 +224,46 @@ impl OdmHead {
 
     /// Class logits `(1, H, W, classes)` and box deltas `(1, H, W, 5)` of one aligned level.
     pub fn forward(&self, x: &FeatureMap) -> Result<(FeatureMap, FeatureMap)> {
+        let o = self.run(x, false)?;
+        Ok((o.logits, o.deltas))
+    }
+
+    /// [`forward`](Self::forward) keeping the intermediate features.
+    pub fn forward_inspect(&self, x: &FeatureMap) -> Result<OdmOutput> {
+        self.run(x, true)
+    }
+
+    fn run(&self, x: &FeatureMap, keep: bool) -> Result<OdmOutput> {
         let or_feat = self.or_conv.forward(x, Activation::Identity, None)?;
         let pooled = rotation_invariant_pool(&or_feat, arf::ROTATIONS)?;
         let cls_feat = run_stack(&self.cls_convs, &pooled)?;
-        drop(pooled);
+        let pooled = keep.then_some(pooled);
         let reg_feat = run_stack(&self.reg_convs, &or_feat)?;
-        drop(or_feat);
+        let or_feat = keep.then_some(or_feat);
         let logits = self.cls.forward(&cls_feat, Activation::Identity, None)?;
         let deltas = self.reg.forward(&reg_feat, Activation::Identity, None)?;
-        Ok((logits, deltas))
+        Ok(OdmOutput {
+            or_feat,
+            pooled,
+            logits,
+            deltas,
+        })
     }
+}
+
+/// What the ODM computes on one level.
+#[derive(Clone, Debug)]
+pub struct OdmOutput {
+    /// ORConv2d's oriented response `(1, H, W, C)` (8 orientations per
+    /// filter, contiguous), kept by [`OdmHead::forward_inspect`] only.
+    pub or_feat: Option<FeatureMap>,
+    /// Its rotation-invariant pooling `(1, H, W, C/8)`, the classification
+    /// branch's input, kept by [`OdmHead::forward_inspect`] only.
+    pub pooled: Option<FeatureMap>,
+    /// Class logits `(1, H, W, classes)`.
+    pub logits: FeatureMap,
+    /// Box deltas `(1, H, W, 5)`.
+    pub deltas: FeatureMap,
 }
 
 /// mmrotate's `RotationInvariantPooling`: the maximum over each filter's

@@ -43,10 +43,11 @@ pub mod processor;
 
 pub use config::{AngleVersion, S2ANetConfig, TestConfig};
 pub use error::{Result, S2ANetError};
-pub use model::{LevelOutput, S2ANet};
-pub use postprocess::{Detection, Detections, ImageGeometry};
+pub use model::{Inspection, LevelInspection, LevelOutput, S2ANet};
+pub use postprocess::{Detection, Detections, ImageGeometry, ReferenceDetections};
 
 use image::RgbImage;
+use tog_nn::taps::{Taps, Tier};
 
 /// The network plus its pre- and post-processing.
 #[derive(Clone, Debug)]
@@ -71,5 +72,50 @@ impl Detector {
         let p = processor::prepare(image, cfg.test_scale, cfg.pad_divisor)?;
         let levels = self.net.forward_levels(&p.input, false)?;
         Ok(postprocess::detect(&levels, p.geometry, cfg))
+    }
+
+    /// [`detect`](Self::detect) keeping every intermediate output (see
+    /// [`S2ANet::inspect`]); the detections are the same.
+    pub fn inspect(&self, image: &RgbImage) -> Result<DetectorInspection> {
+        let cfg = self.net.config();
+        let prepared = processor::prepare(image, cfg.test_scale, cfg.pad_divisor)?;
+        let network = self.net.inspect(&prepared.input)?;
+        let levels: Vec<LevelOutput> = network.levels.iter().map(|l| l.output.clone()).collect();
+        let detections = postprocess::detect(&levels, prepared.geometry, cfg);
+        Ok(DetectorInspection {
+            prepared,
+            network,
+            detections,
+        })
+    }
+}
+
+/// Everything [`Detector::inspect`] kept for one image.
+#[derive(Clone, Debug)]
+pub struct DetectorInspection {
+    /// The network input (resized, normalized, padded) and its geometry.
+    pub prepared: processor::Prepared,
+    /// The network's intermediate outputs.
+    pub network: Inspection,
+    /// The detections.
+    pub detections: Detections,
+}
+
+impl DetectorInspection {
+    /// The taps of the image in compute order: `input` `(1, 3, H, W)`
+    /// (EXACT: the resize is OpenCV's bit for bit and the normalization the
+    /// same f32 operations), the network's ([`Inspection::taps`]), then the
+    /// detections ([`postprocess::detection_taps`]), paired with
+    /// `reference`'s and in its order when given (a set comparison), else in ours.
+    pub fn taps(&self, reference: Option<&ReferenceDetections>) -> Taps {
+        let mut t = Taps::new();
+        t.push_nchw("input", &self.prepared.input, Tier::EXACT);
+        t.extend_prefixed("", self.network.taps());
+        let dets = match reference {
+            Some(r) => postprocess::in_reference_order(&self.detections.detections, r),
+            None => self.detections.detections.clone(),
+        };
+        t.extend_prefixed("", postprocess::detection_taps(&dets));
+        t
     }
 }

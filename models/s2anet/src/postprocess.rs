@@ -184,6 +184,97 @@ pub fn detect(levels: &[LevelOutput], geom: ImageGeometry, cfg: &S2ANetConfig) -
     out
 }
 
+/// A reference implementation's detections (mmrotate's `(boxes, scores,
+/// labels)`, in its order), to compare ours with as sets.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ReferenceDetections {
+    /// `[cx, cy, w, h, a]` per detection.
+    pub boxes: Vec<RBox>,
+    /// Scores.
+    pub scores: Vec<f32>,
+    /// 0-based classes.
+    pub labels: Vec<usize>,
+}
+
+/// `ours` reordered to pair with the reference's detections: for each
+/// reference detection in its order, the unpaired one of ours with the same
+/// label and the largest rotated IoU (ties: the closer score). Ours left
+/// unpaired fill the reference's unpaired places in our order, then follow
+/// it, so an element-wise comparison of the result with the reference fails
+/// exactly when the two sets differ (a different count is a different shape).
+pub fn in_reference_order(ours: &[Detection], reference: &ReferenceDetections) -> Vec<Detection> {
+    let rect = |b: &RBox| {
+        RotatedRect::new(
+            f64::from(b[0]),
+            f64::from(b[1]),
+            f64::from(b[2]),
+            f64::from(b[3]),
+            f64::from(b[4]),
+        )
+    };
+    let mut used = vec![false; ours.len()];
+    let mut slots: Vec<Option<usize>> = Vec::with_capacity(reference.boxes.len());
+    for ((rb, &rs), &rl) in reference
+        .boxes
+        .iter()
+        .zip(&reference.scores)
+        .zip(&reference.labels)
+    {
+        let r = rect(rb);
+        let best = ours
+            .iter()
+            .enumerate()
+            .filter(|(k, d)| !used[*k] && d.label == rl)
+            .map(|(k, d)| {
+                let iou = rotated_iou(&rect(&d.rbox), &r).unwrap_or(0.0);
+                (k, iou, (d.score - rs).abs())
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.2.total_cmp(&a.2)));
+        let slot = best.filter(|b| b.1 > 0.0).map(|b| b.0);
+        if let Some(k) = slot {
+            used[k] = true;
+        }
+        slots.push(slot);
+    }
+    let mut rest = (0..ours.len()).filter(|&k| !used[k]);
+    let mut out: Vec<Detection> = slots
+        .into_iter()
+        .filter_map(|s| s.or_else(|| rest.next()))
+        .map(|k| ours[k])
+        .collect();
+    out.extend(rest.map(|k| ours[k]));
+    out
+}
+
+/// Tier of the detections' scores (sigmoids after the whole network).
+pub const SCORE_TIER: tog_nn::taps::Tier = tog_nn::taps::Tier::ENCODER;
+
+/// The detections as taps `dets.boxes` `(n, 5)` ([`crate::model::BOX_TIER`]),
+/// `dets.scores` `(n)` ([`SCORE_TIER`]) and `dets.labels` `(n)` (EXACT), in
+/// the order given.
+pub fn detection_taps(dets: &[Detection]) -> tog_nn::taps::Taps {
+    let mut t = tog_nn::taps::Taps::new();
+    t.push(
+        "dets.boxes",
+        vec![dets.len(), 5],
+        dets.iter().flat_map(|d| d.rbox).collect(),
+        crate::model::BOX_TIER,
+    );
+    t.push(
+        "dets.scores",
+        vec![dets.len()],
+        dets.iter().map(|d| d.score).collect(),
+        SCORE_TIER,
+    );
+    t.push(
+        "dets.labels",
+        vec![dets.len()],
+        dets.iter().map(|d| d.label as f32).collect(),
+        tog_nn::taps::Tier::EXACT,
+    );
+    t
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -224,6 +315,44 @@ mod tests {
         assert_eq!(d.detections[0].rbox[2], 2.0);
         c.test.iou_thr = 0.51;
         assert_eq!(detect(&[l], GEOM, &c).detections.len(), 2);
+    }
+
+    #[test]
+    fn detections_pair_with_the_reference_by_label_and_iou() {
+        let d = |x: f32, label: usize, score: f32| Detection {
+            rbox: [x, 10.0, 8.0, 4.0, 0.1],
+            score,
+            label,
+        };
+        let ours = [d(50.0, 0, 0.9), d(10.0, 1, 0.8), d(10.2, 0, 0.7)];
+        let reference = ReferenceDetections {
+            boxes: vec![
+                [10.0, 10.0, 8.0, 4.0, 0.1],
+                [10.0, 10.0, 8.0, 4.0, 0.1],
+                [50.0, 10.0, 8.0, 4.0, 0.1],
+            ],
+            scores: vec![0.7, 0.8, 0.9],
+            labels: vec![0, 1, 0],
+        };
+        let got = in_reference_order(&ours, &reference);
+        assert_eq!(got, vec![ours[2], ours[1], ours[0]]);
+        // A reference detection without a partner takes one of ours that is
+        // left, whose values then differ; extra ones of ours follow.
+        let reference = ReferenceDetections {
+            boxes: vec![[300.0, 10.0, 8.0, 4.0, 0.1]],
+            scores: vec![0.5],
+            labels: vec![0],
+        };
+        assert_eq!(in_reference_order(&ours, &reference), ours.to_vec());
+        let t = detection_taps(&ours);
+        assert_eq!(
+            t.get("dets.labels").map(|t| t.data.clone()),
+            Some(vec![0.0, 1.0, 0.0])
+        );
+        assert_eq!(
+            t.get("dets.boxes").map(|t| t.shape.clone()),
+            Some(vec![3, 5])
+        );
     }
 
     #[test]

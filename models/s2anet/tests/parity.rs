@@ -224,8 +224,10 @@ fn the_test_resize_is_opencv_exact() {
 #[test]
 fn pth_and_safetensors_with_or_without_the_indices_buffer_give_the_same_network() {
     // mmrotate saves `or_conv.indices` as an IntTensor; candle's pickle reader
-    // has no int32 storage and leaves it out, so a `.pth` loads through the
-    // rebuilt table. A safetensors conversion may keep it (int32): then it is read.
+    // (used here) has no int32 storage and leaves it out, so this `.pth` map
+    // loads through the rebuilt table. tog-weights' reader keeps it (tested in
+    // weights/tests and tests/parity_s2anet.rs); a safetensors conversion may
+    // keep it (int32) too: then it is read.
     let pth = pth_tensors();
     let st = load_fixture(fixture("tiny.safetensors"));
     assert!(!st.contains_key("odm_head.or_conv.indices"));
@@ -291,4 +293,94 @@ fn odd_images_and_a_broken_checkpoint_never_panic() {
         d.candidates > 0 && d.dropped_non_finite == d.candidates,
         "{d:?}"
     );
+}
+
+#[test]
+fn inspection_is_the_forward_with_every_stage_kept() {
+    let net = net_from(load_fixture(fixture("tiny.safetensors")));
+    let io = load_fixture(fixture("io_0.safetensors"));
+    let (resized, w, h) = u8_image(&io["resized"]);
+    let input = normalize_pad(&resized, w, h, 32).unwrap();
+    let levels = net.forward_levels(&input, true).unwrap();
+    let ins = net.inspect(&input).unwrap();
+    assert_eq!(ins.fpn.len(), 5);
+    let nc = net.config().num_classes;
+    for (l, (a, b)) in levels.iter().zip(&ins.levels).enumerate() {
+        assert_eq!(a.rois, b.output.rois, "level {l}");
+        assert_eq!(a.logits, b.output.logits, "level {l}");
+        assert_eq!(a.deltas, b.output.deltas, "level {l}");
+        assert_eq!(
+            a.aligned.as_ref().unwrap().data,
+            b.output.aligned.as_ref().unwrap().data
+        );
+        let cls = b
+            .fam_cls
+            .as_ref()
+            .expect("tiny.safetensors has the FAM classifier");
+        assert_eq!(
+            (cls.height, cls.width, cls.channels),
+            (a.height, a.width, nc)
+        );
+        assert_eq!(b.fam_reg.channels, 5);
+        // The ODM's pooled features are the maxima of the oriented ones.
+        assert_eq!(b.or_feat.channels, 8 * b.pooled.channels);
+        assert_eq!(
+            b.or_feat.data[..8].iter().copied().fold(f32::MIN, f32::max),
+            b.pooled.data[0]
+        );
+    }
+    // Against the fixture: the FAM's deltas decode into the reference's rois.
+    let taps = ins.taps();
+    let names: Vec<&str> = taps.iter().map(|t| t.name.as_str()).collect();
+    assert_eq!(
+        names[..9],
+        [
+            "backbone.c2",
+            "backbone.c3",
+            "backbone.c4",
+            "backbone.c5",
+            "fpn.p3",
+            "fpn.p4",
+            "fpn.p5",
+            "fpn.p6",
+            "fpn.p7"
+        ]
+    );
+    assert_eq!(names[9..11], ["fam.p3.cls", "fam.p3.reg"]);
+    assert_eq!(names.last(), Some(&"odm.p7.reg"));
+    let rois = taps.get("fam.p4.rois").unwrap();
+    assert_close(
+        "fam.p4.rois",
+        &t1(&rois.data, &rois.shape),
+        &io["rois_1"],
+        Tolerance::abs(1e-3),
+    );
+    let cls = taps.get("odm.p3.cls").unwrap();
+    let scores: Vec<f32> = {
+        let (hw, n) = (cls.shape[2] * cls.shape[3], cls.shape[1]);
+        (0..hw * n)
+            .map(|k| 1.0 / (1.0 + (-cls.data[(k % n) * hw + k / n]).exp()))
+            .collect()
+    };
+    assert_close(
+        "odm.p3.cls (NCHW) as scores",
+        &t1(&scores, &[scores.len() / nc, nc]),
+        &io["scores_0"],
+        Tolerance::abs(1e-4),
+    );
+}
+
+#[test]
+fn a_checkpoint_without_the_fam_classifier_loads_and_says_so_when_asked() {
+    let mut st = load_fixture(fixture("tiny.safetensors"));
+    st.retain(|k, _| {
+        !(k.starts_with("fam_head.cls_convs") || k.starts_with("fam_head.retina_cls"))
+    });
+    let net = net_from(st);
+    let io = load_fixture(fixture("io_1.safetensors"));
+    let (resized, w, h) = u8_image(&io["resized"]);
+    let input = normalize_pad(&resized, w, h, 32).unwrap();
+    let ins = net.inspect(&input).unwrap();
+    assert!(ins.levels.iter().all(|l| l.fam_cls.is_none()));
+    assert!(ins.taps().get("fam.p3.cls").is_none());
 }
