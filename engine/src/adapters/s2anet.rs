@@ -28,7 +28,10 @@ use std::path::PathBuf;
 
 use candle_core::{DType, Device};
 use image::RgbImage;
-use tog_s2anet::{Detection, Detections, Detector, S2ANet, S2ANetConfig};
+use tog_s2anet::{Detection, Detections, Detector, S2ANet};
+/// The model crate's types a caller needs to configure the network and
+/// compare its stages (`tog parity s2anet`).
+pub use tog_s2anet::{DetectorInspection, ReferenceDetections, S2ANetConfig};
 use tog_weights::{KeyMap, LoadReport, Resolver};
 
 use crate::error::{EngineError, Result};

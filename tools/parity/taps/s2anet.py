@@ -1,9 +1,171 @@
-"""s2anet: not written yet."""
+"""s2anet: mmrotate S²A-Net (the torch port in tools/parity/s2anet.py): backbone, FPN, FAM, AlignConv, ODM, detections.
+
+The reference is tools/parity/s2anet.py's re-implementation of mmrotate
+0.3.4's S²A-Net inference path (mmcv does not install here; see that file),
+run on the user's checkpoint (mmrotate names; `.pth` as mmrotate saves it, or
+safetensors) with mmrotate's test pipeline (RResize through cv2 INTER_LINEAR,
+Normalize, Pad). The network's sizes are read from the checkpoint (backbone
+depth and widths, FPN / head channels, classes, FAM and ODM depths); the
+test-time settings are mmrotate's `s2anet_r50_fpn_1x_dota_le135` unless
+`--config` gives tog's JSON configuration. `or_conv.indices` is used from the
+checkpoint when it holds it (as mmcv does), else the table ORConv2d registers.
+
+Taps, per image `image<i>.` (in the order mmrotate computes them: each stage
+on all levels before the next; L = p3..p7):
+  input (1,3,H,W)            the normalized, padded network input
+  backbone.c2..c5            ResNet stages (NCHW)
+  fpn.p3..p7                 FPN outputs
+  fam.L.cls, fam.L.reg       FAM head (RotatedRetinaHead) logits and deltas
+  fam.L.rois (HW,5)          FAM boxes decoded against the anchors (refine_bboxes)
+  align.L                    AlignConv output
+  odm.L.or_feat, odm.L.pooled   ORConv2d output, RotationInvariantPooling of it
+  odm.L.cls, odm.L.reg       ODM logits and deltas
+  dets.boxes (n,5), dets.scores (n), dets.labels (n)   after rotated NMS
+"""
+
+import json
+import os
+import re
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import s2anet as ref  # noqa: E402  (tools/parity/s2anet.py)
+from taps.common import read_images, write_reference  # noqa: E402
 
 
 def add_arguments(p):
-    pass
+    p.add_argument("--config", help="tog's S2ANetConfig JSON (default: sizes from the checkpoint, "
+                                    "mmrotate's s2anet_r50_fpn_1x_dota_le135 test settings)")
+
+
+def load_state_dict(paths):
+    sd = {}
+    for path in paths:
+        if path.endswith(".safetensors"):
+            from safetensors.torch import load_file
+
+            part = load_file(path)
+        else:
+            part = torch.load(path, map_location="cpu", weights_only=False)
+            for key in ("state_dict", "model"):
+                if isinstance(part, dict) and key in part and isinstance(part[key], dict):
+                    part = part[key]
+                    break
+        sd.update({k: v for k, v in part.items() if isinstance(v, torch.Tensor)})
+    return sd
+
+
+def depth(sd, prefix):
+    idx = {int(m.group(1)) for k in sd for m in [re.match(re.escape(prefix) + r"\.(\d+)\.", k)] if m}
+    return max(idx) + 1 if idx else 0
+
+
+def config_from_checkpoint(sd):
+    """tog's S2ANetConfig of the network the checkpoint holds, with mmrotate's test settings."""
+    layers = [depth(sd, f"backbone.layer{s}") for s in range(1, 5)]
+    if "backbone.layer1.0.conv3.weight" not in sd:
+        raise SystemExit("reference_taps.py s2anet: the backbone is not a Bottleneck ResNet (no backbone.layer1.0.conv3)")
+    widths = [int(sd[f"backbone.layer{s}.0.conv1.weight"].shape[0]) for s in range(1, 5)]
+    c = ref.full_config()
+    c["backbone"].update({"layers": layers, "widths": widths,
+                          "stem_width": int(sd["backbone.conv1.weight"].shape[0])})
+    c.update({
+        "fpn_channels": int(sd["neck.fpn_convs.0.conv.weight"].shape[0]),
+        "feat_channels": int(sd["fam_head.reg_convs.0.conv.weight"].shape[0]),
+        "num_classes": int(sd["odm_head.odm_cls.weight"].shape[0]),
+    })
+    c.pop("stacked_convs", None)
+    c["fam_stacked_convs"] = depth(sd, "fam_head.reg_convs")
+    c["odm_stacked_convs"] = depth(sd, "odm_head.reg_convs")
+    return c
+
+
+def normalise_depths(c):
+    """tog's reading of the head depths: `stacked_convs` sets both unless the specific keys say otherwise."""
+    c = dict(c)
+    both = c.pop("stacked_convs", 2)
+    c.setdefault("fam_stacked_convs", both)
+    c.setdefault("odm_stacked_convs", both)
+    return c
+
+
+def build(cfg, sd):
+    model = ref.S2ANet(cfg)
+    feat, nc = cfg["feat_channels"], cfg["num_classes"]
+    # tools/parity/s2anet.py builds both heads 2 deep; rebuild them at the configured depths.
+    model.fam_head = ref.FamHead(cfg["fpn_channels"], feat, nc, stacked=cfg["fam_stacked_convs"])
+    model.odm_head = ref.OdmHead(feat, nc, stacked=cfg["odm_stacked_convs"])
+    missing, unexpected = model.load_state_dict(sd, strict=False)
+    missing = [k for k in missing if not (k.endswith("num_batches_tracked") or k == "odm_head.or_conv.indices")]
+    if missing or unexpected:
+        raise SystemExit(f"reference_taps.py s2anet: checkpoint does not fit the network: "
+                         f"missing {missing[:10]}, unexpected {unexpected[:10]}")
+    return model.eval()
+
+
+def image_taps(model, cfg, rgb):
+    """(taps) of one image, in compute order."""
+    rec = {"c": [], "fpn": None, "fam": [], "or": [], "pooled": []}
+    hooks = []
+    for s in range(1, 5):
+        hooks.append(getattr(model.backbone, f"layer{s}").register_forward_hook(
+            lambda _m, _i, o: rec["c"].append(o)))
+    hooks.append(model.neck.register_forward_hook(lambda _m, _i, o: rec.__setitem__("fpn", o)))
+    hooks.append(model.fam_head.register_forward_hook(lambda _m, _i, o: rec["fam"].append(o)))
+    hooks.append(model.odm_head.or_conv.register_forward_hook(lambda _m, _i, o: rec["or"].append(o)))
+    hooks.append(model.odm_head.cls_convs[0].register_forward_pre_hook(
+        lambda _m, i: rec["pooled"].append(i[0])))
+    try:
+        _resized, x, img_shape, sf = ref.prepare(rgb, cfg["test_scale"], cfg["pad_divisor"])
+        with torch.no_grad():
+            levels = model.forward_levels(x)
+            dets, scores, labels = model.get_bboxes(levels, img_shape, sf)
+    finally:
+        for h in hooks:
+            h.remove()
+    n = len(levels)
+    assert len(rec["c"]) == 4 and len(rec["fam"]) == n and len(rec["or"]) == n and len(rec["pooled"]) == n
+    L = [f"p{i + 3}" for i in range(n)]
+    taps = [("input", x)]
+    taps += [(f"backbone.c{s + 2}", c) for s, c in enumerate(rec["c"])]
+    taps += [(f"fpn.{L[i]}", p) for i, p in enumerate(rec["fpn"])]
+    for i, (cls, reg) in enumerate(rec["fam"]):
+        taps += [(f"fam.{L[i]}.cls", cls), (f"fam.{L[i]}.reg", reg)]
+    taps += [(f"fam.{L[i]}.rois", lv[0]) for i, lv in enumerate(levels)]
+    taps += [(f"align.{L[i]}", lv[1]) for i, lv in enumerate(levels)]
+    for i, (_rois, _aligned, cls, reg) in enumerate(levels):
+        taps += [(f"odm.{L[i]}.or_feat", rec["or"][i]), (f"odm.{L[i]}.pooled", rec["pooled"][i]),
+                 (f"odm.{L[i]}.cls", cls), (f"odm.{L[i]}.reg", reg)]
+    taps += [("dets.boxes", dets.reshape(-1, 5)), ("dets.scores", scores.reshape(-1)),
+             ("dets.labels", labels.reshape(-1).to(torch.int64))]
+    return taps
 
 
 def run(args):
-    raise SystemExit("reference_taps.py s2anet: not written yet")
+    if not args.image:
+        raise SystemExit("reference_taps.py s2anet: give at least one --image")
+    sd = load_state_dict(args.weights)
+    if args.config:
+        with open(args.config) as f:
+            cfg = normalise_depths(json.load(f))
+    else:
+        cfg = config_from_checkpoint(sd)
+    model = build(cfg, sd)
+    images = read_images(args.image)
+    taps = []
+    for i, rgb in enumerate(images):
+        t = image_taps(model, cfg, rgb)
+        n_det = int(t[-1][1].numel())
+        print(f"image {i}: {rgb.shape[1]}x{rgb.shape[0]}, input {tuple(t[0][1].shape)}, {n_det} detections")
+        taps += [(f"image{i}.{name}", v) for name, v in t]
+    has_indices = "odm_head.or_conv.indices" in sd
+    write_reference(
+        args.out, "s2anet", images, taps, config=cfg,
+        reference="tools/parity/s2anet.py (torch port of mmrotate 0.3.4 S2ANet + mmcv 1.7 CPU ARF/NMS; "
+                  f"torch {torch.__version__}); or_conv.indices "
+                  + ("from the checkpoint" if has_indices else "as ORConv2d registers it"),
+    )
