@@ -53,7 +53,7 @@ impl Default for TestConfig {
 /// overridden by its own key when that is present too), and a config with
 /// none of the three gets mmrotate's 2 and 2.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "ConfigJson")]
+#[serde(from = "ConfigJson")]
 pub struct S2ANetConfig {
     /// The backbone (headless: `num_classes` must be `None`).
     pub backbone: ResNetConfig,
@@ -208,14 +208,12 @@ struct ConfigJson {
     test: TestConfig,
 }
 
-impl TryFrom<ConfigJson> for S2ANetConfig {
-    type Error = std::convert::Infallible;
-
-    fn try_from(j: ConfigJson) -> std::result::Result<Self, Self::Error> {
+impl From<ConfigJson> for S2ANetConfig {
+    fn from(j: ConfigJson) -> Self {
         /// mmrotate's depth of both heads.
         const MMROTATE_DEPTH: usize = 2;
         let both = j.stacked_convs.unwrap_or(MMROTATE_DEPTH);
-        Ok(Self {
+        Self {
             backbone: j.backbone,
             fpn_channels: j.fpn_channels,
             feat_channels: j.feat_channels,
@@ -228,7 +226,7 @@ impl TryFrom<ConfigJson> for S2ANetConfig {
             test_scale: j.test_scale,
             pad_divisor: j.pad_divisor,
             test: j.test,
-        })
+        }
     }
 }
 

@@ -120,11 +120,7 @@ impl Inspection {
                 }
                 out
             };
-            let nc = if o.height * o.width == 0 {
-                0
-            } else {
-                o.logits.len() / (o.height * o.width)
-            };
+            let nc = o.logits.len().checked_div(o.height * o.width).unwrap_or(0);
             t.push_nchw(format!("odm.{}.or_feat", lvl(i)), &l.or_feat, MAP_TIER);
             t.push_nchw(format!("odm.{}.pooled", lvl(i)), &l.pooled, MAP_TIER);
             t.push(
