@@ -35,8 +35,10 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device};
-use tog_affcorrs::dino::{Dino, DinoConfig};
-use tog_affcorrs::transfer::{AffCorrs, AffCorrsConfig, ImageFeatures, Mask, PreparedTarget};
+/// DINO and AffCorrs' types, for callers outside the engine (`tog parity dino`).
+pub use tog_affcorrs::dino::{Dino, DinoConfig};
+/// AffCorrs' call, its settings and its stages (parity taps included).
+pub use tog_affcorrs::transfer::{AffCorrs, AffCorrsConfig, ImageFeatures, Mask, PreparedTarget};
 use tog_kernels::BitMask;
 use tog_weights::{KeyMap, LoadReport, Resolver};
 

@@ -24,4 +24,4 @@ pub mod pos_embed;
 
 pub use attention::AttentionProbs;
 pub use config::DinoConfig;
-pub use model::{BlockFeatures, BlockTap, Dino, DinoFeatures};
+pub use model::{BlockFeatures, BlockTap, Dino, DinoEmbedding, DinoFeatures};

@@ -26,6 +26,7 @@ use crate::descriptor::{cls_saliency, interleave_heads, log_bin};
 use crate::dino::{AttentionProbs, BlockTap, Dino};
 use crate::error::{AffCorrsError, Result};
 use crate::matching::{part_scores, target_clusters, GridDescriptors, MatchConfig, TargetClusters};
+use tog_nn::taps::{Taps, Tier};
 
 /// ImageNet statistics (the extractor's for DINO models).
 const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -215,8 +216,26 @@ pub fn load_image(image: &RgbImage, size: u32) -> Result<RgbImage> {
         .ok_or_else(|| AffCorrsError::Input("resize returned a wrong-sized buffer".into()))
 }
 
-/// PyTorch `Upsample(size)` (nearest) of a `rows × cols` map to `h × w`.
-fn upsample_nearest(map: &[f32], rows: usize, cols: usize, w: usize, h: usize) -> Vec<f32> {
+/// The extractor's preprocessing of a loaded image: `ToTensor` (`/ 255`),
+/// then `Normalize` with ImageNet's mean and std, as a `(1, 3, H, W)` tensor.
+pub fn imagenet_input(loaded: &RgbImage) -> Result<Tensor> {
+    let (w, h) = (loaded.width() as usize, loaded.height() as usize);
+    let mut chw = vec![0f32; 3 * w * h];
+    for (i, px) in loaded.as_raw().chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            chw[c * w * h + i] = (f32::from(px[c]) / 255.0 - MEAN[c]) / STD[c];
+        }
+    }
+    Ok(Tensor::from_vec(chw, (1, 3, h, w), &Device::Cpu)?)
+}
+
+/// PyTorch `Upsample(size=(h, w))` (nearest: source index `⌊i·in/out⌋`) of a
+/// row-major `rows × cols` map to `h × w`, row-major. An empty map gives an
+/// empty result.
+pub fn upsample_nearest(map: &[f32], rows: usize, cols: usize, w: usize, h: usize) -> Vec<f32> {
+    if rows == 0 || cols == 0 || map.len() < rows * cols {
+        return Vec::new();
+    }
     let mut out = Vec::with_capacity(w * h);
     for y in 0..h {
         let sy = ((y as f64 * rows as f64 / h as f64).floor() as usize).min(rows - 1);
@@ -226,6 +245,22 @@ fn upsample_nearest(map: &[f32], rows: usize, cols: usize, w: usize, h: usize) -
         }
     }
     out
+}
+
+/// The unary map AffCorrs' `CRF` hands to the dense CRF for one part:
+/// the part's score map on the `rows × cols` patch grid (label 0) and the
+/// constant "not part" value (label 1), each upsampled to the `w × h` load
+/// size by [`upsample_nearest`]; label-major, `2 · h · w` values (the
+/// reference's `u.reshape(-1, 2).T`).
+pub fn crf_unary(
+    score: &[f32],
+    not_part: f32,
+    (rows, cols): (usize, usize),
+    (w, h): (usize, usize),
+) -> Vec<f32> {
+    let mut unary = upsample_nearest(score, rows, cols, w, h);
+    unary.extend(std::iter::repeat_n(not_part, w * h));
+    unary
 }
 
 impl AffCorrs {
@@ -254,6 +289,33 @@ impl AffCorrs {
 
     /// Loads `image` and computes its descriptors (and saliency when `saliency`).
     pub fn features(&self, image: &RgbImage, saliency: bool) -> Result<ImageFeatures> {
+        self.features_rec(image, saliency, None)
+    }
+
+    /// [`Self::features`] with saliency, recording every stage in `taps`, in
+    /// the order computed:
+    ///
+    /// | tap | shape | tier |
+    /// | --- | --- | --- |
+    /// | `loaded` (Lanczos to the load size) | `[H, W, 3]` | EXACT |
+    /// | `input` ([`imagenet_input`]) | `[1, 3, H, W]` | LAYER |
+    /// | `patch_embed` (at the stride) | `[1, N, D]` | ENCODER |
+    /// | `tokens` (CLS + patches + positions) | `[1, T, D]` | ENCODER |
+    /// | `blocks.<i>` (`i` = 0 … `layer`) | `[1, T, D]` | ENCODER |
+    /// | `key` (the facet, block `layer`) | `[1, heads, T, head_dim]` | ENCODER |
+    /// | `descriptors` (log-binned, CLS dropped) | `[1, 1, N, 17·D]` | ENCODER |
+    /// | `cls_attention` (block `layer`) | `[1, heads, T]` | ENCODER |
+    /// | `saliency` ([`cls_saliency`]) | `[1, N]` | ENCODER |
+    pub fn features_taps(&self, image: &RgbImage, taps: &mut Taps) -> Result<ImageFeatures> {
+        self.features_rec(image, true, Some(taps))
+    }
+
+    fn features_rec(
+        &self,
+        image: &RgbImage,
+        saliency: bool,
+        mut rec: Option<&mut Taps>,
+    ) -> Result<ImageFeatures> {
         let loaded = load_image(image, self.cfg.load_size)?;
         let (w, h) = (loaded.width() as usize, loaded.height() as usize);
         let p = self.dino.config().patch_size;
@@ -262,18 +324,34 @@ impl AffCorrs {
                 "a {w}x{h} loaded image is smaller than one {p}x{p} patch"
             )));
         }
-        let mut chw = vec![0f32; 3 * w * h];
-        for (i, px) in loaded.as_raw().chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                chw[c * w * h + i] = (f32::from(px[c]) / 255.0 - MEAN[c]) / STD[c];
-            }
-        }
-        let pixels = Tensor::from_vec(chw, (1, 3, h, w), &Device::Cpu)?;
+        let pixels = imagenet_input(&loaded)?;
         let mut tap = BlockTap::new(self.cfg.layer).key();
         if saliency {
             tap = tap.attention(AttentionProbs::ClsRow);
         }
-        let f = self.dino.forward_taps(&pixels, self.cfg.stride, &[tap])?;
+        let f = match rec.as_deref_mut() {
+            None => self.dino.forward_taps(&pixels, self.cfg.stride, &[tap])?,
+            Some(taps) => {
+                let raw: Vec<f32> = loaded.as_raw().iter().map(|&v| f32::from(v)).collect();
+                taps.push("loaded", vec![h, w, 3], raw, Tier::EXACT);
+                push_tensor(taps, "input", &pixels, Tier::LAYER)?;
+                let mut all: Vec<BlockTap> = (0..self.cfg.layer)
+                    .map(|i| BlockTap::new(i).token())
+                    .collect();
+                all.push(tap.token());
+                let (f, emb) = self
+                    .dino
+                    .forward_taps_embedded(&pixels, self.cfg.stride, &all)?;
+                push_tensor(taps, "patch_embed", &emb.patch_embed, Tier::ENCODER)?;
+                push_tensor(taps, "tokens", &emb.tokens, Tier::ENCODER)?;
+                for b in &f.blocks {
+                    if let Some(t) = &b.token {
+                        push_tensor(taps, &format!("blocks.{}", b.block), t, Tier::ENCODER)?;
+                    }
+                }
+                f
+            }
+        };
         let block = f
             .block(self.cfg.layer)
             .ok_or_else(|| AffCorrsError::Input("DINO returned no tapped block".into()))?;
@@ -281,6 +359,9 @@ impl AffCorrs {
             .key
             .as_ref()
             .ok_or_else(|| AffCorrsError::Input("DINO returned no keys".into()))?;
+        if let Some(taps) = rec.as_deref_mut() {
+            push_tensor(taps, "key", key, Tier::ENCODER)?;
+        }
         let (_, heads, tokens, head_dim) = key.dims4()?;
         // Drop CLS: (heads, tokens − 1, head_dim).
         let patches = key.narrow(2, 1, tokens - 1)?.contiguous()?;
@@ -289,9 +370,21 @@ impl AffCorrs {
         let (rows, cols) = f.grid;
         let dim = heads * head_dim;
         let descriptors = log_bin(&desc, rows, cols, dim)?;
+        let out_dim = crate::descriptor::LOG_BINS * dim;
+        if let Some(taps) = rec.as_deref_mut() {
+            taps.push(
+                "descriptors",
+                vec![1, 1, rows * cols, out_dim],
+                descriptors.clone(),
+                Tier::ENCODER,
+            );
+        }
         let mut diagnostics = Vec::new();
         let saliency = match (&block.attention, saliency) {
             (Some(a), true) => {
+                if let Some(taps) = rec.as_deref_mut() {
+                    push_tensor(taps, "cls_attention", a, Tier::ENCODER)?;
+                }
                 let a = a.narrow(2, 1, tokens - 1)?.contiguous()?;
                 let row = a.flatten_all()?.to_vec1::<f32>()?;
                 let (s, degenerate) = cls_saliency(&row, heads, &self.cfg.saliency_heads)?;
@@ -301,6 +394,9 @@ impl AffCorrs {
                             .into(),
                     );
                 }
+                if let Some(taps) = rec.as_mut() {
+                    taps.push("saliency", vec![1, s.len()], s.clone(), Tier::ENCODER);
+                }
                 Some(s)
             }
             _ => None,
@@ -309,7 +405,7 @@ impl AffCorrs {
             loaded,
             grid: f.grid,
             descriptors,
-            dim: crate::descriptor::LOG_BINS * dim,
+            dim: out_dim,
             saliency,
             diagnostics,
         })
@@ -375,6 +471,31 @@ impl AffCorrs {
         target: &ImageFeatures,
         prepared: &PreparedTarget,
     ) -> Result<Transfer> {
+        self.transfer_rec(source, parts, target, prepared, None)
+    }
+
+    /// [`Self::transfer_prepared`], recording each part's unary map as it is
+    /// handed to the dense CRF ([`crf_unary`]) in `taps` as `crf_unary.<k>`
+    /// (`[2, H, W]` at the target's load size, label-major; ENCODER tier).
+    pub fn transfer_taps(
+        &self,
+        source: &ImageFeatures,
+        parts: &[Mask],
+        target: &ImageFeatures,
+        prepared: &PreparedTarget,
+        taps: &mut Taps,
+    ) -> Result<Transfer> {
+        self.transfer_rec(source, parts, target, prepared, Some(taps))
+    }
+
+    fn transfer_rec(
+        &self,
+        source: &ImageFeatures,
+        parts: &[Mask],
+        target: &ImageFeatures,
+        prepared: &PreparedTarget,
+        mut rec: Option<&mut Taps>,
+    ) -> Result<Transfer> {
         let (sl_w, sl_h) = (
             source.loaded.width() as usize,
             source.loaded.height() as usize,
@@ -414,8 +535,15 @@ impl AffCorrs {
         let mut out = Vec::with_capacity(scores.len());
         for (k, s) in scores.into_iter().enumerate() {
             diagnostics.extend(s.diagnostics.iter().map(|d| format!("part {k}: {d}")));
-            let mut unary = upsample_nearest(&s.score, trows, tcols, tl_w, tl_h);
-            unary.extend(std::iter::repeat_n(s.not_part, tl_w * tl_h));
+            let unary = crf_unary(&s.score, s.not_part, (trows, tcols), (tl_w, tl_h));
+            if let Some(taps) = rec.as_deref_mut() {
+                taps.push(
+                    format!("crf_unary.{k}"),
+                    vec![2, tl_h, tl_w],
+                    unary.clone(),
+                    Tier::ENCODER,
+                );
+            }
             let crf = DenseCrf2d::affcorrs(tl_w, tl_h, 2, &unary, rgb)?;
             let q = crf.inference(self.cfg.crf_iterations)?;
             let labels = argmax_labels(&q, 2);
@@ -431,6 +559,12 @@ impl AffCorrs {
             diagnostics,
         })
     }
+}
+
+fn push_tensor(taps: &mut Taps, name: &str, t: &Tensor, tier: Tier) -> Result<()> {
+    let data = t.flatten_all()?.to_vec1::<f32>()?;
+    taps.push(name, t.dims().to_vec(), data, tier);
+    Ok(())
 }
 
 #[cfg(test)]

@@ -153,3 +153,82 @@ fn degenerate_inputs_are_defined() {
     assert!(f.descriptors.iter().all(|v| v.is_finite()));
     assert!(ac.features(&image::RgbImage::new(0, 0), false).is_err());
 }
+
+/// The parity taps come from the normal call's code: the same descriptors,
+/// saliency and part masks, every stage in order, and the CRF's unary map is
+/// the score map upsampled as `upsample_nearest` does.
+#[test]
+fn parity_taps_are_the_calls_own_stages() {
+    use tog_affcorrs::transfer::{crf_unary, upsample_nearest};
+    let ac = tiny();
+    let src = image::open(path("pair_0_src.png")).unwrap().to_rgb8();
+    let tgt = image::open(path("pair_0_tgt.png")).unwrap().to_rgb8();
+    let part = mask_png("pair_0_part.png");
+    let tgt_mask = mask_png("pair_0_tgt_mask.png");
+    let mut taps = tog_nn::taps::Taps::new();
+    let s = ac.features_taps(&src, &mut taps).unwrap();
+    let plain = ac.features(&src, true).unwrap();
+    assert_eq!(s.descriptors, plain.descriptors);
+    assert_eq!(s.saliency, plain.saliency);
+    let names: Vec<&str> = taps.iter().map(|t| t.name.as_str()).collect();
+    let mut want = vec!["loaded", "input", "patch_embed", "tokens"];
+    let blocks: Vec<String> = (0..12).map(|i| format!("blocks.{i}")).collect();
+    want.extend(blocks.iter().map(String::as_str));
+    want.extend(["key", "descriptors", "cls_attention", "saliency"]);
+    assert_eq!(names, want);
+    let (rows, cols) = s.grid;
+    assert_eq!(
+        taps.get("descriptors").unwrap().data.len(),
+        rows * cols * s.dim
+    );
+    assert_eq!(taps.get("saliency").unwrap().data, plain.saliency.unwrap());
+    assert_eq!(
+        taps.get("tokens").unwrap().shape,
+        vec![1, 1 + rows * cols, 48]
+    );
+
+    let t = ac.features(&tgt, false).unwrap();
+    let prepared = ac.prepare_target(&t, Some(&tgt_mask)).unwrap();
+    let mut taps = tog_nn::taps::Taps::new();
+    let out = ac
+        .transfer_taps(&s, std::slice::from_ref(&part), &t, &prepared, &mut taps)
+        .unwrap();
+    let plain = ac.transfer(&s, &[part], &t, Some(&tgt_mask)).unwrap();
+    assert_eq!(out.parts[0].data, plain.parts[0].data);
+    let unary = taps.get("crf_unary.0").unwrap();
+    let (w, h) = (t.loaded.width() as usize, t.loaded.height() as usize);
+    assert_eq!(unary.shape, vec![2, h, w]);
+    // label 1 is constant; label 0 is piecewise constant on the grid's cells
+    let not_part = unary.data[h * w];
+    assert!(unary.data[h * w..].iter().all(|v| *v == not_part));
+    let (trows, tcols) = t.grid;
+    let cells: Vec<f32> = (0..trows * tcols)
+        .map(|i| {
+            let (r, c) = (i / tcols, i % tcols);
+            unary.data[(r * h).div_ceil(trows) * w + (c * w).div_ceil(tcols)]
+        })
+        .collect();
+    assert_eq!(
+        unary.data[..h * w],
+        upsample_nearest(&cells, trows, tcols, w, h)[..]
+    );
+    assert_eq!(
+        unary.data,
+        crf_unary(&cells, not_part, (trows, tcols), (w, h))
+    );
+}
+
+/// `upsample_nearest` picks source cell `⌊i·in/out⌋`, as PyTorch's nearest
+/// `Upsample(size)`: 2 → 5 rows reads rows 0, 0, 0, 1, 1; 3 → 4 columns reads
+/// 0, 0, 1, 2.
+#[test]
+fn nearest_upsampling_floors_the_source_index() {
+    use tog_affcorrs::transfer::upsample_nearest;
+    let map = [0.0, 1.0, 2.0, 10.0, 11.0, 12.0];
+    let up = upsample_nearest(&map, 2, 3, 4, 5);
+    let row_a = [0.0, 0.0, 1.0, 2.0];
+    let row_b = [10.0, 10.0, 11.0, 12.0];
+    let want: Vec<f32> = [row_a, row_a, row_a, row_b, row_b].concat();
+    assert_eq!(up, want);
+    assert!(upsample_nearest(&[], 0, 0, 4, 4).is_empty());
+}

@@ -105,6 +105,17 @@ impl DinoFeatures {
     }
 }
 
+/// The embedding stages of one [`Dino::forward_taps_embedded`] pass.
+#[derive(Clone, Debug)]
+pub struct DinoEmbedding {
+    /// The patch convolution's output at the pass's stride, `(B, N, D)`
+    /// (DINO's `patch_embed(x)`: patches row-major over the grid).
+    pub patch_embed: Tensor,
+    /// The tokens entering block 0, `(B, T, D)`: CLS token, then the patches,
+    /// plus the (interpolated) position embeddings (DINO's `prepare_tokens`).
+    pub tokens: Tensor,
+}
+
 /// One pre-norm transformer block (`blocks.{i}`).
 #[derive(Clone, Debug)]
 struct Block {
@@ -266,8 +277,14 @@ impl Dino {
     }
 
     /// Tokens after the patch embedding, CLS token and position embeddings:
-    /// `(B·T) × D`, with `T = 1 + nh·nw`.
-    fn embed(&self, pixels: &Tensor, stride: usize) -> Result<(usize, (usize, usize), Vec<f32>)> {
+    /// `(B·T) × D`, with `T = 1 + nh·nw`; and the patch embedding alone
+    /// (`(B·nh·nw) × D`).
+    #[allow(clippy::type_complexity)]
+    fn embed(
+        &self,
+        pixels: &Tensor,
+        stride: usize,
+    ) -> Result<(usize, (usize, usize), Vec<f32>, Vec<f32>)> {
         let (b, ch, h, w) = pixels.dims4()?;
         if ch != self.cfg.in_chans {
             bail!(
@@ -314,7 +331,7 @@ impl Dino {
                     .map(|(a, b)| a + b),
             );
         }
-        Ok((b, (nh, nw), x))
+        Ok((b, (nh, nw), x, emb))
     }
 
     fn shape(&self, batch: usize, seq: usize) -> Shape {
@@ -335,6 +352,31 @@ impl Dino {
         stride: usize,
         taps: &[BlockTap],
     ) -> Result<DinoFeatures> {
+        self.run_taps(pixels, stride, taps, false)
+            .map(|(features, _)| features)
+    }
+
+    /// [`Self::forward_taps`], also returning the embedding stages (the patch
+    /// convolution's output and the tokens entering block 0), for parity checks.
+    pub fn forward_taps_embedded(
+        &self,
+        pixels: &Tensor,
+        stride: usize,
+        taps: &[BlockTap],
+    ) -> Result<(DinoFeatures, DinoEmbedding)> {
+        let (features, embedding) = self.run_taps(pixels, stride, taps, true)?;
+        let embedding =
+            embedding.ok_or_else(|| candle_core::Error::Msg("DINO: no embedding kept".into()))?;
+        Ok((features, embedding))
+    }
+
+    fn run_taps(
+        &self,
+        pixels: &Tensor,
+        stride: usize,
+        taps: &[BlockTap],
+        keep_embedding: bool,
+    ) -> Result<(DinoFeatures, Option<DinoEmbedding>)> {
         let mut order: Vec<&BlockTap> = taps.iter().collect();
         order.sort_by_key(|t| t.block);
         if let Some(bad) = order.iter().find(|t| t.block >= self.cfg.depth) {
@@ -347,8 +389,17 @@ impl Dino {
         if order.windows(2).any(|w| w[0].block == w[1].block) {
             bail!("DINO: two taps on the same block; merge them into one BlockTap");
         }
-        let (b, grid, mut x) = self.embed(pixels, stride)?;
+        let (b, grid, mut x, emb) = self.embed(pixels, stride)?;
         let shape = self.shape(b, 1 + grid.0 * grid.1);
+        let d = self.cfg.embed_dim;
+        let embedding = if keep_embedding {
+            Some(DinoEmbedding {
+                patch_embed: Tensor::from_vec(emb, (b, grid.0 * grid.1, d), &Device::Cpu)?,
+                tokens: Tensor::from_vec(x.clone(), (b, shape.seq, d), &Device::Cpu)?,
+            })
+        } else {
+            None
+        };
         let last = order.last().map_or(0, |t| t.block + 1);
         let mut t = Scratch::default();
         let mut blocks = Vec::with_capacity(order.len());
@@ -359,13 +410,13 @@ impl Dino {
                 blocks.push(f);
             }
         }
-        Ok(DinoFeatures { grid, blocks })
+        Ok((DinoFeatures { grid, blocks }, embedding))
     }
 
     /// `(B, C, H, W)` → `(B, T, D)`: every block, then the final `norm` (timm's
     /// `forward_features`; DINO's `get_intermediate_layers(x, 1)`).
     pub fn forward_features(&self, pixels: &Tensor, stride: usize) -> Result<Tensor> {
-        let (b, grid, mut x) = self.embed(pixels, stride)?;
+        let (b, grid, mut x, _) = self.embed(pixels, stride)?;
         let seq = 1 + grid.0 * grid.1;
         let shape = self.shape(b, seq);
         let mut t = Scratch::default();
