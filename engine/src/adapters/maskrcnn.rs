@@ -24,7 +24,9 @@ use std::sync::Arc;
 use candle_core::{DType, Device};
 use image::RgbImage;
 use tog_kernels::BitMask;
-use tog_maskrcnn::{MaskRcnn, MaskRcnnConfig, MaskRcnnOutput};
+/// The detector's configuration (`tog parity maskrcnn` reads it from the reference).
+pub use tog_maskrcnn::MaskRcnnConfig;
+use tog_maskrcnn::{MaskRcnn, MaskRcnnOutput};
 use tog_weights::{KeyMap, LoadReport};
 
 use crate::error::{EngineError, Result};

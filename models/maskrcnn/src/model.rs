@@ -6,12 +6,13 @@ use std::time::{Duration, Instant};
 use candle_nn::VarBuilder;
 use image::RgbImage;
 use tog_kernels::BitMask;
+use tog_nn::taps::{Taps, Tier};
 use tog_resnet::ResNet;
 
 use crate::config::MaskRcnnConfig;
 use crate::error::Result;
 use crate::fpn::Fpn;
-use crate::processor::{boxes_to_original, paste_mask, transform};
+use crate::processor::{boxes_to_original, paste_mask, paste_mask_probs, transform};
 use crate::roi_heads::RoiHeads;
 use crate::rpn::{Proposals, Rpn};
 
@@ -98,27 +99,97 @@ impl MaskRcnn {
     /// Detects objects in one RGB image. An image with nothing above the
     /// score threshold gives an empty `detections` list.
     pub fn detect(&self, image: &RgbImage) -> Result<MaskRcnnOutput> {
+        self.run(image, None)
+    }
+
+    /// [`Self::detect`] with every stage torchvision's `MaskRCNN` computes,
+    /// in computing order (NCHW maps; `P` proposals, `D` detections):
+    ///
+    /// | tap | shape | tier |
+    /// | --- | --- | --- |
+    /// | `transform` (normalized, resized, zero-padded to 32) | `[1, 3, Hp, Wp]` | `LAYER` |
+    /// | `backbone.body.layer1` … `layer4` (C2..C5) | NCHW | `ENCODER` |
+    /// | `backbone.fpn.0` … `3`, `backbone.fpn.pool` (P2..P6) | NCHW | `ENCODER` |
+    /// | `rpn.proposals` (resized frame), `rpn.scores` | `[P, 4]`, `[P]` | `ENCODER` |
+    /// | `roi_heads.box_roi_pool`, `box_head`, `class_logits`, `box_regression` | `[P, C, 7, 7]`, `[P, R]`, `[P, K]`, `[P, 4K]` | `ENCODER` |
+    /// | `roi_heads.boxes`, `roi_heads.scores` (resized frame) | `[D, 4]`, `[D]` | `ENCODER` |
+    /// | `roi_heads.labels` | `[D]` | `EXACT` |
+    /// | `roi_heads.mask_roi_pool`, `mask_head` | `[D, C, 14, 14]` | `ENCODER` |
+    /// | `roi_heads.mask_logits`, `mask_probs` (own class) | `[D, 28, 28]` | `ENCODER` |
+    /// | `boxes` (original frame) | `[D, 4]` | `ENCODER` |
+    /// | `masks.probabilities` (pasted, before thresholding) | `[D, H, W]` | `ENCODER` |
+    /// | `masks` (`probability > mask_threshold`, 0/1) | `[D, H, W]` | `MASK` |
+    ///
+    /// Boxes are pixel coordinates derived from whole-network outputs, hence
+    /// the `ENCODER` tier's relative part. Only the pasting into image-sized
+    /// probability maps is extra work; every other tap is a copy of what
+    /// [`Self::detect`] computes.
+    pub fn detect_with_taps(&self, image: &RgbImage) -> Result<(MaskRcnnOutput, Taps)> {
+        let mut taps = Taps::new();
+        let out = self.run(image, Some(&mut taps))?;
+        Ok((out, taps))
+    }
+
+    /// The taps of [`Self::detect_with_taps`].
+    pub fn taps(&self, image: &RgbImage) -> Result<Taps> {
+        Ok(self.detect_with_taps(image)?.1)
+    }
+
+    fn run(&self, image: &RgbImage, mut taps: Option<&mut Taps>) -> Result<MaskRcnnOutput> {
         let mut times = MaskRcnnTimes::default();
         let t = Instant::now();
         let x = transform(image, &self.cfg)?;
         times.transform = t.elapsed();
+        if let Some(tp) = taps.as_deref_mut() {
+            tp.push_nchw("transform", &x.input, Tier::LAYER);
+        }
         let t = Instant::now();
         let pyramid = self.body.pyramid(&x.input)?;
         let levels = self.fpn.forward(&pyramid)?.levels;
+        if let Some(tp) = taps.as_deref_mut() {
+            let stages = [&pyramid.c2, &pyramid.c3, &pyramid.c4, &pyramid.c5];
+            for (i, m) in stages.into_iter().enumerate() {
+                tp.push_nchw(format!("backbone.body.layer{}", i + 1), m, Tier::ENCODER);
+            }
+            for (i, m) in levels.iter().enumerate() {
+                let name = if i < 4 {
+                    format!("backbone.fpn.{i}")
+                } else {
+                    "backbone.fpn.pool".to_string()
+                };
+                tp.push_nchw(name, m, Tier::ENCODER);
+            }
+        }
         drop(pyramid);
         times.backbone = t.elapsed();
         let t = Instant::now();
         let padded = (x.input.height, x.input.width);
         let proposals = self.rpn.forward(&levels, padded, x.resized)?;
         times.rpn = t.elapsed();
+        if let Some(tp) = taps.as_deref_mut() {
+            let p = proposals.boxes.len();
+            let flat = proposals.boxes.iter().flatten().copied().collect();
+            tp.push("rpn.proposals", vec![p, 4], flat, Tier::ENCODER);
+            tp.push(
+                "rpn.scores",
+                vec![p],
+                proposals.scores.clone(),
+                Tier::ENCODER,
+            );
+        }
         let t = Instant::now();
         let pooled_levels = &levels[..4];
-        let det = self
-            .heads
-            .detect(pooled_levels, &proposals.boxes, x.resized)?;
+        let det = self.heads.detect_tapped(
+            pooled_levels,
+            &proposals.boxes,
+            x.resized,
+            taps.as_deref_mut(),
+        )?;
         times.box_head = t.elapsed();
         let t = Instant::now();
-        let probs = self.heads.masks(pooled_levels, &det, x.resized)?;
+        let probs = self
+            .heads
+            .masks_tapped(pooled_levels, &det, x.resized, taps.as_deref_mut())?;
         times.mask_head = t.elapsed();
         let t = Instant::now();
         let mut boxes = det.boxes.clone();
@@ -135,6 +206,24 @@ impl MaskRcnn {
             });
         }
         times.postprocess = t.elapsed();
+        if let Some(tp) = taps {
+            let (h, w) = x.original;
+            let d = detections.len();
+            let flat = detections.iter().flat_map(|d| d.bbox).collect();
+            tp.push("boxes", vec![d, 4], flat, Tier::ENCODER);
+            let mut pasted = Vec::with_capacity(d * h * w);
+            let mut masks = Vec::with_capacity(d * h * w);
+            for det in &detections {
+                pasted.extend(paste_mask_probs(&det.mask_probs, 28, det.bbox, x.original)?);
+                for y in 0..h {
+                    for xx in 0..w {
+                        masks.push(if det.mask.get(xx, y) { 1.0 } else { 0.0 });
+                    }
+                }
+            }
+            tp.push("masks.probabilities", vec![d, h, w], pasted, Tier::ENCODER);
+            tp.push("masks", vec![d, h, w], masks, Tier::MASK);
+        }
         Ok(MaskRcnnOutput {
             detections,
             proposals,

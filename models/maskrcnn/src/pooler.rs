@@ -65,12 +65,7 @@ impl MultiScaleRoiAlign {
                 .iter()
                 .map(|&i| [0.0, boxes[i][0], boxes[i][1], boxes[i][2], boxes[i][3]])
                 .collect();
-            let spec = RoiAlignSpec {
-                output: p,
-                spatial_scale: scales[l] as f32,
-                sampling_ratio: self.sampling_ratio,
-                aligned: false,
-            };
+            let spec = RoiAlignSpec::square(p, scales[l] as f32, self.sampling_ratio, false);
             let pooled = roi_align(level, &rois, spec)?;
             let per = p * p * c;
             for (j, &i) in members.iter().enumerate() {

@@ -98,22 +98,24 @@ pub fn boxes_to_original(
     }
 }
 
-/// `paste_masks_in_image` of one `m × m` mask probability map for a box in
-/// the original frame, thresholded at `threshold` (`prob > threshold`).
-///
-/// The mask is zero-padded by one pixel, the box widened by `(m+2)/m`
-/// about its centre and truncated to integers, the padded mask resized to
-/// the integer box (`int(x2 − x1 + 1)` wide, at least 1) and the part inside
-/// the image written.
-pub fn paste_mask(
-    probs: &[f32],
-    m: usize,
-    bbox: [f32; 4],
-    image: (usize, usize),
-    threshold: f32,
-) -> Result<BitMask> {
+/// One mask resized onto its integer box, as `paste_mask_in_image` computes it.
+struct Pasted {
+    /// The resized padded mask, `h × w`, row-major.
+    map: Vec<f32>,
+    /// Its width.
+    w: usize,
+    /// The integer box `[x1, y1, x2, y2]` (inclusive ends) in the image.
+    b: [i64; 4],
+    /// The part inside the image: `x0..x1`, `y0..y1`.
+    inside: (i64, i64, i64, i64),
+}
+
+/// The common part of [`paste_mask`] and [`paste_mask_probs`]: the mask is
+/// zero-padded by one pixel, the box widened by `(m+2)/m` about its centre
+/// and truncated to integers, the padded mask resized to the integer box
+/// (`int(x2 − x1 + 1)` wide, at least 1).
+fn paste(probs: &[f32], m: usize, bbox: [f32; 4], image: (usize, usize)) -> Result<Pasted> {
     let (im_h, im_w) = image;
-    let mut out = BitMask::new(im_w, im_h);
     if probs.len() != m * m || m == 0 {
         return Err(MaskRcnnError::Input {
             message: format!("mask of {} values is not {m}x{m}", probs.len()),
@@ -135,17 +137,68 @@ pub fn paste_mask(
     let h = (b[3] - b[1] + 1).max(1) as usize;
     let src = FeatureMap::from_nhwc(padded, 1, pad, pad, 1)?;
     let resized = resize_bilinear(&src, h, w)?;
-    let x0 = b[0].max(0);
-    let x1 = (b[2] + 1).min(im_w as i64);
-    let y0 = b[1].max(0);
-    let y1 = (b[3] + 1).min(im_h as i64);
+    let inside = (
+        b[0].max(0),
+        (b[2] + 1).min(im_w as i64),
+        b[1].max(0),
+        (b[3] + 1).min(im_h as i64),
+    );
+    Ok(Pasted {
+        map: resized.data,
+        w,
+        b,
+        inside,
+    })
+}
+
+/// `paste_masks_in_image` of one `m × m` mask probability map for a box in
+/// the original frame, thresholded at `threshold` (`prob > threshold`).
+///
+/// The mask is zero-padded by one pixel, the box widened by `(m+2)/m`
+/// about its centre and truncated to integers, the padded mask resized to
+/// the integer box (`int(x2 − x1 + 1)` wide, at least 1) and the part inside
+/// the image written.
+pub fn paste_mask(
+    probs: &[f32],
+    m: usize,
+    bbox: [f32; 4],
+    image: (usize, usize),
+    threshold: f32,
+) -> Result<BitMask> {
+    let (im_h, im_w) = image;
+    let mut out = BitMask::new(im_w, im_h);
+    let p = paste(probs, m, bbox, image)?;
+    let (x0, x1, y0, y1) = p.inside;
     for y in y0..y1 {
-        let my = (y - b[1]) as usize;
+        let my = (y - p.b[1]) as usize;
         for x in x0..x1 {
-            let mx = (x - b[0]) as usize;
-            if resized.data[my * w + mx] > threshold {
+            let mx = (x - p.b[0]) as usize;
+            if p.map[my * p.w + mx] > threshold {
                 out.set(x as usize, y as usize, true);
             }
+        }
+    }
+    Ok(out)
+}
+
+/// The pasted mask *probabilities* of [`paste_mask`], before thresholding:
+/// `im_h × im_w` row-major, 0 outside the widened box (torchvision's
+/// `paste_masks_in_image` output for one detection).
+pub fn paste_mask_probs(
+    probs: &[f32],
+    m: usize,
+    bbox: [f32; 4],
+    image: (usize, usize),
+) -> Result<Vec<f32>> {
+    let (im_h, im_w) = image;
+    let mut out = vec![0.0f32; im_h * im_w];
+    let p = paste(probs, m, bbox, image)?;
+    let (x0, x1, y0, y1) = p.inside;
+    for y in y0..y1 {
+        let my = (y - p.b[1]) as usize;
+        for x in x0..x1 {
+            let mx = (x - p.b[0]) as usize;
+            out[y as usize * im_w + x as usize] = p.map[my * p.w + mx];
         }
     }
     Ok(out)

@@ -6,6 +6,7 @@ use candle_nn::VarBuilder;
 use rayon::prelude::*;
 use tog_nn::conv::{Activation, Conv2d, ConvSpec, ConvTranspose2d, FeatureMap};
 use tog_nn::dense::{to_vec, Linear};
+use tog_nn::taps::{Taps, Tier};
 
 use crate::boxes::{big_enough, clip_to_image, decode, torchvision_batched_nms};
 use crate::config::MaskRcnnConfig;
@@ -109,10 +110,53 @@ impl RoiHeads {
         proposals: &[[f32; 4]],
         resized: (usize, usize),
     ) -> Result<BoxDetections> {
+        self.detect_tapped(levels, proposals, resized, None)
+    }
+
+    /// [`Self::detect`], copying its stages into `taps` when given:
+    /// `roi_heads.box_roi_pool` (`[P, C, 7, 7]`), `roi_heads.box_head`
+    /// (`[P, R]`, after `fc7`'s ReLU), `roi_heads.class_logits` (`[P, K]`),
+    /// `roi_heads.box_regression` (`[P, 4K]`), then the detections
+    /// `roi_heads.boxes` (`[D, 4]`, resized frame), `roi_heads.scores` and
+    /// `roi_heads.labels` (`[D]`).
+    pub fn detect_tapped(
+        &self,
+        levels: &[FeatureMap],
+        proposals: &[[f32; 4]],
+        resized: (usize, usize),
+        mut taps: Option<&mut Taps>,
+    ) -> Result<BoxDetections> {
+        let k = self.num_classes;
         if proposals.is_empty() {
+            if let Some(t) = taps {
+                let c = levels.first().map_or(0, |l| l.channels);
+                t.push(
+                    "roi_heads.box_roi_pool",
+                    vec![0, c, 7, 7],
+                    vec![],
+                    Tier::ENCODER,
+                );
+                t.push(
+                    "roi_heads.box_head",
+                    vec![0, self.fc7.out_dim()],
+                    vec![],
+                    Tier::ENCODER,
+                );
+                t.push("roi_heads.class_logits", vec![0, k], vec![], Tier::ENCODER);
+                t.push(
+                    "roi_heads.box_regression",
+                    vec![0, 4 * k],
+                    vec![],
+                    Tier::ENCODER,
+                );
+                push_detections(t, &BoxDetections::default());
+            }
             return Ok(BoxDetections::default());
         }
         let pooled = self.box_pool.pool(levels, proposals, resized.0)?;
+        if let Some(t) = taps.as_deref_mut() {
+            t.push_nchw("roi_heads.box_roi_pool", &pooled, Tier::ENCODER);
+        }
         let n = proposals.len();
         let mut h = self.fc6.forward(&pooled.data, n)?;
         drop(pooled);
@@ -120,7 +164,27 @@ impl RoiHeads {
         let mut h = self.fc7.forward(&h, n)?;
         h.par_iter_mut().for_each(|v| *v = v.max(0.0));
         let out = self.predictor.forward(&h, n)?;
-        let k = self.num_classes;
+        if let Some(t) = taps.as_deref_mut() {
+            t.push(
+                "roi_heads.box_head",
+                vec![n, self.fc7.out_dim()],
+                h.clone(),
+                Tier::ENCODER,
+            );
+            let (mut logits, mut deltas) =
+                (Vec::with_capacity(n * k), Vec::with_capacity(n * 4 * k));
+            for row in out.chunks_exact(5 * k) {
+                logits.extend_from_slice(&row[..k]);
+                deltas.extend_from_slice(&row[k..]);
+            }
+            t.push("roi_heads.class_logits", vec![n, k], logits, Tier::ENCODER);
+            t.push(
+                "roi_heads.box_regression",
+                vec![n, 4 * k],
+                deltas,
+                Tier::ENCODER,
+            );
+        }
         let mut boxes = Vec::new();
         let mut scores = Vec::new();
         let mut labels = Vec::new();
@@ -143,11 +207,15 @@ impl RoiHeads {
         }
         let keep = torchvision_batched_nms(&boxes, &scores, &labels, self.nms_thresh)?;
         let keep = &keep[..keep.len().min(self.detections_per_img)];
-        Ok(BoxDetections {
+        let det = BoxDetections {
             boxes: keep.iter().map(|&i| boxes[i]).collect(),
             labels: keep.iter().map(|&i| labels[i] as usize).collect(),
             scores: keep.iter().map(|&i| scores[i]).collect(),
-        })
+        };
+        if let Some(t) = taps {
+            push_detections(t, &det);
+        }
+        Ok(det)
     }
 
     /// `maskrcnn_inference`: the `28 × 28` probability map of each
@@ -158,34 +226,126 @@ impl RoiHeads {
         det: &BoxDetections,
         resized: (usize, usize),
     ) -> Result<Vec<Vec<f32>>> {
+        self.masks_tapped(levels, det, resized, None)
+    }
+
+    /// [`Self::masks`], copying its stages into `taps` when given:
+    /// `roi_heads.mask_roi_pool` (`[D, C, 14, 14]`), `roi_heads.mask_head`
+    /// (`[D, C', 14, 14]`, after the last 3×3 convolution's ReLU),
+    /// `roi_heads.mask_logits` (`[D, 28, 28]`: the logits of each detection's
+    /// own class) and `roi_heads.mask_probs` (`[D, 28, 28]`, their sigmoid).
+    pub fn masks_tapped(
+        &self,
+        levels: &[FeatureMap],
+        det: &BoxDetections,
+        resized: (usize, usize),
+        mut taps: Option<&mut Taps>,
+    ) -> Result<Vec<Vec<f32>>> {
         if det.boxes.is_empty() {
+            if let Some(t) = taps {
+                let c = levels.first().map_or(0, |l| l.channels);
+                let cm = self.mask_convs.last().map_or(c, |m| m.spec().out_channels);
+                t.push(
+                    "roi_heads.mask_roi_pool",
+                    vec![0, c, 14, 14],
+                    vec![],
+                    Tier::ENCODER,
+                );
+                t.push(
+                    "roi_heads.mask_head",
+                    vec![0, cm, 14, 14],
+                    vec![],
+                    Tier::ENCODER,
+                );
+                t.push(
+                    "roi_heads.mask_logits",
+                    vec![0, 28, 28],
+                    vec![],
+                    Tier::ENCODER,
+                );
+                t.push(
+                    "roi_heads.mask_probs",
+                    vec![0, 28, 28],
+                    vec![],
+                    Tier::ENCODER,
+                );
+            }
             return Ok(Vec::new());
         }
         let mut x = self.mask_pool.pool(levels, &det.boxes, resized.0)?;
+        if let Some(t) = taps.as_deref_mut() {
+            t.push_nchw("roi_heads.mask_roi_pool", &x, Tier::ENCODER);
+        }
         for conv in &self.mask_convs {
             x = conv.forward(&x, Activation::Relu, None)?;
+        }
+        if let Some(t) = taps.as_deref_mut() {
+            t.push_nchw("roi_heads.mask_head", &x, Tier::ENCODER);
         }
         let x = self.deconv.forward(&x, true)?;
         let c = x.channels;
         let per = x.height * x.width;
         // Only the detected class's logit channel is needed per detection.
-        let maps = (0..det.boxes.len())
+        let logit_map = |d: usize| -> Vec<f32> {
+            let label = det.labels[d];
+            let w = &self.mask_logits_w[label * c..][..c];
+            let b = self.mask_logits_b[label];
+            let img = &x.data[d * per * c..][..per * c];
+            img.chunks_exact(c)
+                .map(|px| px.iter().zip(w).fold(0.0f32, |s, (a, b)| s + a * b) + b)
+                .collect()
+        };
+        let sigmoid = |z: f32| 1.0 / (1.0 + (-z).exp());
+        let Some(t) = taps else {
+            let maps = (0..det.boxes.len())
+                .into_par_iter()
+                .map(|d| logit_map(d).into_iter().map(sigmoid).collect())
+                .collect();
+            return Ok(maps);
+        };
+        let logits: Vec<Vec<f32>> = (0..det.boxes.len())
             .into_par_iter()
-            .map(|d| {
-                let label = det.labels[d];
-                let w = &self.mask_logits_w[label * c..][..c];
-                let b = self.mask_logits_b[label];
-                let img = &x.data[d * per * c..][..per * c];
-                img.chunks_exact(c)
-                    .map(|px| {
-                        let z = px.iter().zip(w).fold(0.0f32, |s, (a, b)| s + a * b) + b;
-                        1.0 / (1.0 + (-z).exp())
-                    })
-                    .collect()
-            })
+            .map(logit_map)
             .collect();
+        let maps: Vec<Vec<f32>> = logits
+            .iter()
+            .map(|l| l.iter().copied().map(sigmoid).collect())
+            .collect();
+        let d = det.boxes.len();
+        let shape = vec![d, x.height, x.width];
+        t.push(
+            "roi_heads.mask_logits",
+            shape.clone(),
+            logits.concat(),
+            Tier::ENCODER,
+        );
+        t.push("roi_heads.mask_probs", shape, maps.concat(), Tier::ENCODER);
         Ok(maps)
     }
+}
+
+/// The detections as taps: `roi_heads.boxes` `[D, 4]`, `roi_heads.scores`
+/// `[D]` (`ENCODER`) and `roi_heads.labels` `[D]` (`EXACT`).
+fn push_detections(t: &mut Taps, det: &BoxDetections) {
+    let d = det.boxes.len();
+    t.push(
+        "roi_heads.boxes",
+        vec![d, 4],
+        det.boxes.iter().flatten().copied().collect(),
+        Tier::ENCODER,
+    );
+    t.push(
+        "roi_heads.scores",
+        vec![d],
+        det.scores.clone(),
+        Tier::ENCODER,
+    );
+    t.push(
+        "roi_heads.labels",
+        vec![d],
+        det.labels.iter().map(|&l| l as f32).collect(),
+        Tier::EXACT,
+    );
 }
 
 /// `F.softmax` in `f32`: `exp(x − max) / Σ`.

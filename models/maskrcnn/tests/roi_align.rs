@@ -33,12 +33,7 @@ fn roi_align_matches_torchvision() {
         .collect();
     assert_eq!(cases.len(), 4);
     for c in cases {
-        let spec = RoiAlignSpec {
-            output: c.output,
-            spatial_scale: c.spatial_scale,
-            sampling_ratio: c.sampling_ratio,
-            aligned: c.aligned,
-        };
+        let spec = RoiAlignSpec::square(c.output, c.spatial_scale, c.sampling_ratio, c.aligned);
         let ours = roi_align(&x, &rois, spec)
             .unwrap()
             .to_nchw(&Device::Cpu)
@@ -56,12 +51,7 @@ fn roi_align_matches_torchvision() {
 #[test]
 fn roi_align_rejects_a_bad_batch_index() {
     let x = FeatureMap::zeros(1, 4, 4, 2);
-    let spec = RoiAlignSpec {
-        output: 2,
-        spatial_scale: 1.0,
-        sampling_ratio: 2,
-        aligned: false,
-    };
+    let spec = RoiAlignSpec::square(2, 1.0, 2, false);
     let err = roi_align(&x, &[[1.0, 0.0, 0.0, 2.0, 2.0]], spec).unwrap_err();
     assert!(err.to_string().contains("batch index"), "{err}");
 }

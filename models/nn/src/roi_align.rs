@@ -18,14 +18,27 @@ use crate::conv::FeatureMap;
 /// RoIAlign's parameters (`output_size`, `spatial_scale`, `sampling_ratio`, `aligned`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RoiAlignSpec {
-    /// Output bins per side (7 for Mask R-CNN's box head, 14 for its mask head).
-    pub output: usize,
+    /// Output bins `(height, width)`, torchvision's `output_size` (7×7 for
+    /// Mask R-CNN's box head, 14×14 for its mask head; any rectangle, e.g. `(7, 5)`).
+    pub output: (usize, usize),
     /// Feature-map pixels per image pixel (`1/stride`).
     pub spatial_scale: f32,
     /// Samples per bin side; `0` (or negative in torchvision) = adaptive `ceil(roi_size / output)`.
     pub sampling_ratio: usize,
     /// `aligned=True` shifts by half a pixel and drops the 1-pixel minimum RoI size.
     pub aligned: bool,
+}
+
+impl RoiAlignSpec {
+    /// A square `output × output` RoIAlign (torchvision's `output_size=output`).
+    pub fn square(output: usize, spatial_scale: f32, sampling_ratio: usize, aligned: bool) -> Self {
+        Self {
+            output: (output, output),
+            spatial_scale,
+            sampling_ratio,
+            aligned,
+        }
+    }
 }
 
 /// One bilinear sample: the four neighbour offsets (in pixels of the image) and weights.
@@ -54,15 +67,17 @@ fn axis_sample(v: f32, size: usize) -> (usize, usize, f32) {
 }
 
 /// RoIAlign of `rois` (`[batch_index, x1, y1, x2, y2]` in image pixels) over
-/// `x`: returns `(K, output, output, C)` channels-last, one image per RoI.
+/// `x`: returns `(K, out_h, out_w, C)` channels-last (`spec.output = (out_h,
+/// out_w)`), one image per RoI.
 ///
 /// Errors when a batch index is out of range or the spec is degenerate.
 pub fn roi_align(x: &FeatureMap, rois: &[[f32; 5]], spec: RoiAlignSpec) -> Result<FeatureMap> {
-    let (h, w, c, p) = (x.height, x.width, x.channels, spec.output);
-    if p == 0 {
-        bail!("roi_align: output size must be positive");
+    let (h, w, c) = (x.height, x.width, x.channels);
+    let (ph, pw) = spec.output;
+    if ph == 0 || pw == 0 {
+        bail!("roi_align: output size must be positive, got {ph}x{pw}");
     }
-    let mut out = FeatureMap::zeros(rois.len(), p, p, c);
+    let mut out = FeatureMap::zeros(rois.len(), ph, pw, c);
     if rois.is_empty() || c == 0 {
         return Ok(out);
     }
@@ -79,14 +94,15 @@ pub fn roi_align(x: &FeatureMap, rois: &[[f32; 5]], spec: RoiAlignSpec) -> Resul
         return Ok(out);
     }
     out.data
-        .par_chunks_mut(p * p * c)
+        .par_chunks_mut(ph * pw * c)
         .zip(rois.par_iter())
         .for_each(|(dst, roi)| align_one(x, roi, spec, dst));
     Ok(out)
 }
 
 fn align_one(x: &FeatureMap, roi: &[f32; 5], spec: RoiAlignSpec, dst: &mut [f32]) {
-    let (h, w, c, p) = (x.height, x.width, x.channels, spec.output);
+    let (h, w, c) = (x.height, x.width, x.channels);
+    let (out_h, out_w) = spec.output;
     let image = &x.data[(roi[0] as usize) * h * w * c..][..h * w * c];
     let offset = if spec.aligned { 0.5f32 } else { 0.0 };
     let scale = spec.spatial_scale;
@@ -100,24 +116,23 @@ fn align_one(x: &FeatureMap, roi: &[f32; 5], spec: RoiAlignSpec, dst: &mut [f32]
         roi_w = roi_w.max(1.0);
         roi_h = roi_h.max(1.0);
     }
-    let pf = p as f32;
-    let bin_h = roi_h / pf;
-    let bin_w = roi_w / pf;
+    let bin_h = roi_h / out_h as f32;
+    let bin_w = roi_w / out_w as f32;
     let grid_h = if spec.sampling_ratio > 0 {
         spec.sampling_ratio
     } else {
-        (roi_h / pf).ceil() as usize
+        (roi_h / out_h as f32).ceil() as usize
     };
     let grid_w = if spec.sampling_ratio > 0 {
         spec.sampling_ratio
     } else {
-        (roi_w / pf).ceil() as usize
+        (roi_w / out_w as f32).ceil() as usize
     };
     let count = (grid_h * grid_w).max(1) as f32;
     let mut samples: Vec<Option<Sample>> = Vec::with_capacity(grid_h * grid_w);
     let mut acc = vec![0.0f32; c];
-    for ph in 0..p {
-        for pw in 0..p {
+    for ph in 0..out_h {
+        for pw in 0..out_w {
             samples.clear();
             for iy in 0..grid_h {
                 let y = start_h + ph as f32 * bin_h + (iy as f32 + 0.5) * bin_h / grid_h as f32;
@@ -135,7 +150,7 @@ fn align_one(x: &FeatureMap, roi: &[f32; 5], spec: RoiAlignSpec, dst: &mut [f32]
                     acc[k] += w1 * a[k] + w2 * b[k] + w3 * cc[k] + w4 * d[k];
                 }
             }
-            let o = &mut dst[(ph * p + pw) * c..][..c];
+            let o = &mut dst[(ph * out_w + pw) * c..][..c];
             for k in 0..c {
                 o[k] = acc[k] / count;
             }

@@ -1,10 +1,305 @@
-//! `tog parity maskrcnn`.
+//! `tog parity maskrcnn`: torchvision's Mask R-CNN as tog runs it.
+//!
+//! The detector is loaded as the pipeline loads it
+//! (`tog_engine::adapters::maskrcnn::MaskRcnnModel::load`: safetensors or
+//! `.pth`, torchvision names old or new). The configuration is the
+//! reference's (or `--config`): tog's `MaskRcnnConfig` JSON; without one,
+//! `maskrcnn_resnet50_fpn` with the checkpoint's class count.
+//!
+//! Taps per image `i` (prefix `image<i>.`), in computing order
+//! (`tog_maskrcnn::MaskRcnn::detect_with_taps`):
+//!
+//! | tap | tier |
+//! | --- | --- |
+//! | `transform`: normalized, resized, zero-padded input `[1, 3, Hp, Wp]` | `LAYER` |
+//! | `backbone.body.layer1` … `layer4`; `backbone.fpn.0` … `3`, `backbone.fpn.pool` | `ENCODER` |
+//! | `rpn.proposals` `[P, 4]` (resized frame), `rpn.scores` `[P]` | `ENCODER` |
+//! | `roi_heads.box_roi_pool` `[P, C, 7, 7]`, `box_head`, `class_logits`, `box_regression` | `ENCODER` |
+//! | `roi_heads.boxes` `[D, 4]`, `roi_heads.scores` `[D]` (resized frame) | `ENCODER` |
+//! | `roi_heads.labels` `[D]` | `EXACT` |
+//! | `roi_heads.mask_roi_pool`, `mask_head` `[D, C, 14, 14]` | `ENCODER` |
+//! | `roi_heads.mask_logits`, `mask_probs` `[D, 28, 28]` (each detection's class) | `ENCODER` |
+//! | `boxes` `[D, 4]` (original frame) | `ENCODER` |
+//! | `masks.probabilities` `[D, H, W]`: pasted, before thresholding | `ENCODER` |
+//! | `masks` `[D, H, W]`: thresholded | `MASK` (IoU ≥ 0.99 per mask) |
+//!
+//! Proposals and detections are compared as sets, in the reference's order:
+//! each reference proposal is paired with our nearest unpaired one (each
+//! detection with our nearest of the same label), and the rows of every tap
+//! of that set are put in that order before the comparison (near-tied scores
+//! may sort either way; the values are compared unchanged). A reordering is
+//! reported on stderr.
+//!
+//! Then, once, `roi_align.<j>`: `tog_nn::roi_align` with the reference's
+//! non-square output sizes (e.g. `(7, 5)`) on the map and boxes stored in the
+//! reference (`input.roi_align.features` NCHW, `input.roi_align.rois` `[K, 5]`,
+//! `input.roi_align.params` rows `out_h, out_w, spatial_scale,
+//! sampling_ratio, aligned`), `[K, C, out_h, out_w]`, tier `LAYER`.
 
-use tog_nn::taps::Taps;
+use anyhow::{bail, Context as _};
+use candle_core::DType;
+use tog_engine::adapters::maskrcnn::{MaskRcnnConfig, MaskRcnnModel};
+use tog_nn::conv::FeatureMap;
+use tog_nn::roi_align::{roi_align, RoiAlignSpec};
+use tog_nn::taps::{Tap, Taps, Tier};
 
-use crate::commands::parity::Context;
+use crate::commands::parity::{Context, Reference};
 
-/// tog's taps of maskrcnn on the reference's inputs.
-pub fn taps(_ctx: &Context) -> anyhow::Result<Taps> {
-    anyhow::bail!("tog parity maskrcnn: not built yet")
+/// The taps reordered with the proposals (their first axis is the proposal).
+const PROPOSAL_TAPS: [&str; 6] = [
+    "rpn.proposals",
+    "rpn.scores",
+    "roi_heads.box_roi_pool",
+    "roi_heads.box_head",
+    "roi_heads.class_logits",
+    "roi_heads.box_regression",
+];
+
+/// The taps reordered with the detections.
+const DETECTION_TAPS: [&str; 10] = [
+    "roi_heads.boxes",
+    "roi_heads.scores",
+    "roi_heads.labels",
+    "roi_heads.mask_roi_pool",
+    "roi_heads.mask_head",
+    "roi_heads.mask_logits",
+    "roi_heads.mask_probs",
+    "boxes",
+    "masks.probabilities",
+    "masks",
+];
+
+/// tog's taps of Mask R-CNN on the reference's images, then the RoIAlign cases.
+pub fn taps(ctx: &Context) -> anyhow::Result<Taps> {
+    let cfg = match &ctx.config {
+        Some(text) => {
+            let cfg: MaskRcnnConfig = serde_json::from_str(text).context(
+                "the Mask R-CNN configuration (the reference's `config` metadata or --config) is \
+                 not tog's MaskRcnnConfig JSON",
+            )?;
+            cfg.validate()
+                .context("the Mask R-CNN configuration does not make a network")?;
+            Some(cfg)
+        }
+        None => None,
+    };
+    let (model, _) = MaskRcnnModel::load(ctx.weights, cfg, None).with_context(|| {
+        format!(
+            "loading Mask R-CNN from {}; give the checkpoint the reference was made from, or its \
+             configuration with --config",
+            ctx.weights
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })?;
+    let mut out = Taps::new();
+    for (i, image) in ctx.images()?.iter().enumerate() {
+        let taps = model
+            .network()
+            .taps(image)
+            .with_context(|| format!("running Mask R-CNN on image {i}"))?;
+        let prefix = format!("image{i}.");
+        let taps = in_reference_order(taps, ctx.reference, &prefix)?;
+        out.extend_prefixed(&prefix, taps);
+    }
+    out.extend_prefixed("", roi_align_taps(ctx.reference)?);
+    Ok(out)
+}
+
+/// The rows of `name` in the reference (`prefix` + name), as f32.
+fn reference_rows(
+    reference: &Reference,
+    name: &str,
+    width: usize,
+) -> anyhow::Result<Option<Vec<Vec<f32>>>> {
+    let Some(t) = reference.taps.get(name) else {
+        return Ok(None);
+    };
+    let data = t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+    if width == 0 || data.len() % width != 0 {
+        return Ok(None);
+    }
+    Ok(Some(
+        data.chunks_exact(width).map(<[f32]>::to_vec).collect(),
+    ))
+}
+
+fn rows(tap: &Tap) -> Vec<&[f32]> {
+    let n = tap.shape.first().copied().unwrap_or(0);
+    if n == 0 {
+        return Vec::new();
+    }
+    tap.data.chunks_exact(tap.data.len() / n).collect()
+}
+
+/// For each reference row in order, the nearest unpaired row of ours (by
+/// the largest coordinate difference; with `labels`, only rows of the same
+/// label; ties to the closest index), then our unpaired rows in order.
+/// Our rows and the reference's of a set's labels.
+type LabelRows<'a> = (&'a [&'a [f32]], &'a [Vec<f32>]);
+
+fn pairing(ours: &[&[f32]], theirs: &[Vec<f32>], labels: Option<LabelRows<'_>>) -> Vec<usize> {
+    let mut used = vec![false; ours.len()];
+    let mut order = Vec::with_capacity(ours.len());
+    for (j, r) in theirs.iter().enumerate() {
+        let best = (0..ours.len())
+            .filter(|&i| !used[i])
+            .filter(|&i| labels.is_none_or(|(ol, tl)| ol[i] == tl[j].as_slice()))
+            .map(|i| {
+                let d = ours[i]
+                    .iter()
+                    .zip(r)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                (i, d)
+            })
+            .min_by(|a, b| {
+                a.1.total_cmp(&b.1)
+                    .then(a.0.abs_diff(j).cmp(&b.0.abs_diff(j)))
+            });
+        if let Some((i, _)) = best {
+            used[i] = true;
+            order.push(i);
+        }
+    }
+    order.extend((0..ours.len()).filter(|&i| !used[i]));
+    order
+}
+
+fn reorder(tap: &mut Tap, order: &[usize]) {
+    let n = tap.shape.first().copied().unwrap_or(0);
+    if n == 0 || order.len() != n {
+        return;
+    }
+    let per = tap.data.len() / n;
+    let data: Vec<f32> = order
+        .iter()
+        .flat_map(|&i| tap.data[i * per..][..per].iter().copied())
+        .collect();
+    tap.data = data;
+}
+
+/// Puts the proposal and detection sets of one image's taps in the
+/// reference's order (see the module docs).
+fn in_reference_order(taps: Taps, reference: &Reference, prefix: &str) -> anyhow::Result<Taps> {
+    let mut taps = taps.into_vec();
+    let find = |taps: &[Tap], name: &str| taps.iter().position(|t| t.name == name);
+    for (key, label, group, what) in [
+        ("rpn.proposals", None, &PROPOSAL_TAPS[..], "proposals"),
+        (
+            "roi_heads.boxes",
+            Some("roi_heads.labels"),
+            &DETECTION_TAPS[..],
+            "detections",
+        ),
+    ] {
+        let Some(k) = find(&taps, key) else {
+            continue;
+        };
+        let Some(theirs) = reference_rows(reference, &format!("{prefix}{key}"), 4)? else {
+            continue;
+        };
+        let ours = rows(&taps[k]);
+        let label_rows = match label.and_then(|l| find(&taps, l)) {
+            Some(li) => reference_rows(reference, &format!("{prefix}{}", taps[li].name), 1)?
+                .map(|tl| (rows(&taps[li]), tl)),
+            None => None,
+        };
+        let order = pairing(
+            &ours,
+            &theirs,
+            label_rows
+                .as_ref()
+                .map(|(o, t)| (o.as_slice(), t.as_slice())),
+        );
+        let moved = order.iter().enumerate().filter(|(j, &i)| *j != i).count();
+        if moved == 0 {
+            continue;
+        }
+        eprintln!(
+            "{prefix}{what}: {moved} of {} put in the reference's order (near-tied scores sort \
+             either way); compared as sets",
+            order.len()
+        );
+        for t in taps.iter_mut().filter(|t| group.contains(&t.name.as_str())) {
+            reorder(t, &order);
+        }
+    }
+    let mut out = Taps::new();
+    for t in taps {
+        out.push(t.name, t.shape, t.data, t.tier);
+    }
+    Ok(out)
+}
+
+/// `roi_align.<j>` for the reference's stored RoIAlign cases (none when it
+/// stores no `roi_align.*` inputs).
+fn roi_align_taps(reference: &Reference) -> anyhow::Result<Taps> {
+    let mut out = Taps::new();
+    let Some(features) = reference.inputs.get("roi_align.features") else {
+        return Ok(out);
+    };
+    let x = FeatureMap::from_nchw(&features.to_dtype(DType::F32)?)
+        .context("input.roi_align.features is not an NCHW map")?;
+    let (rshape, rois) = reference.input_f32("roi_align.rois")?;
+    let (pshape, params) = reference.input_f32("roi_align.params")?;
+    if rshape.len() != 2 || rshape[1] != 5 || pshape.len() != 2 || pshape[1] != 5 {
+        bail!(
+            "input.roi_align.rois must be [K, 5] and input.roi_align.params [cases, 5], found \
+             {rshape:?} and {pshape:?}"
+        );
+    }
+    let rois: Vec<[f32; 5]> = rois
+        .chunks_exact(5)
+        .map(|r| [r[0], r[1], r[2], r[3], r[4]])
+        .collect();
+    for (j, p) in params.chunks_exact(5).enumerate() {
+        let spec = RoiAlignSpec {
+            output: (p[0] as usize, p[1] as usize),
+            spatial_scale: p[2],
+            sampling_ratio: p[3].max(0.0) as usize,
+            aligned: p[4] != 0.0,
+        };
+        let pooled = roi_align(&x, &rois, spec).with_context(|| format!("roi_align case {j}"))?;
+        out.push_nchw(format!("roi_align.{j}"), &pooled, Tier::LAYER);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pairing_follows_the_reference_and_keeps_labels_apart() {
+        let ours: Vec<Vec<f32>> = vec![
+            vec![0.0, 0.0, 10.0, 10.0],
+            vec![5.0, 5.0, 20.0, 20.0],
+            vec![5.0, 5.0, 20.0, 20.0],
+        ];
+        let ours_r: Vec<&[f32]> = ours.iter().map(Vec::as_slice).collect();
+        let theirs = vec![
+            vec![5.0, 5.0, 20.0, 20.0],
+            vec![0.0, 0.0, 10.0, 10.0],
+            vec![5.0, 5.0, 20.0, 20.01],
+        ];
+        assert_eq!(pairing(&ours_r, &theirs, None), vec![1, 0, 2]);
+        // the same boxes under other labels: label 2 must pair with our row 2
+        let ol: Vec<Vec<f32>> = vec![vec![1.0], vec![1.0], vec![2.0]];
+        let ol_r: Vec<&[f32]> = ol.iter().map(Vec::as_slice).collect();
+        let tl = vec![vec![2.0], vec![1.0], vec![1.0]];
+        assert_eq!(pairing(&ours_r, &theirs, Some((&ol_r, &tl))), vec![2, 0, 1]);
+        // fewer reference rows: ours left over come last, in order
+        assert_eq!(pairing(&ours_r, &theirs[1..2], None), vec![0, 1, 2]);
+        let mut t = Tap {
+            name: "t".into(),
+            shape: vec![3, 2],
+            data: vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0],
+            tier: Tier::EXACT,
+        };
+        reorder(&mut t, &[2, 0, 1]);
+        assert_eq!(t.data, vec![4.0, 5.0, 0.0, 1.0, 2.0, 3.0]);
+    }
 }
