@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device};
 use image::RgbImage;
 use serde::Deserialize;
-pub use tog_sam::{AmgConfig, Sam, SamConfig};
+pub use tog_sam::taps::{amg_taps, predictor_taps};
+pub use tog_sam::{AmgConfig, PointLabel, Sam, SamConfig};
 use tog_sam::{OutputMode, SamAutomaticMaskGenerator, Segmentation};
 use tog_weights::{LoadReport, Resolver};
 
@@ -213,12 +214,13 @@ pub enum SamNaming {
 }
 
 impl SamNaming {
-    /// Reads the safetensors headers of `files`: transformers naming when a
+    /// Reads the tensor names of `files` (safetensors headers, or a `.pth`'s
+    /// pickled records, as Meta ships SAM): transformers naming when a
     /// tensor name starts with `vision_encoder.`, Meta's otherwise (a file
     /// with neither then fails to load with the missing tensor named).
     pub fn detect(files: &[PathBuf]) -> Result<Self> {
         for f in files {
-            if safetensors_names(f)?
+            if checkpoint_names(f)?
                 .iter()
                 .any(|n| n.starts_with("vision_encoder."))
             {
@@ -229,13 +231,22 @@ impl SamNaming {
     }
 }
 
-/// Tensor names in a safetensors file's header ([`tog_weights::safetensors_shapes`]).
-pub(crate) fn safetensors_names(path: &Path) -> Result<Vec<String>> {
-    Ok(tog_weights::safetensors_shapes(path)
-        .map_err(|e| EngineError::format(path, e.to_string()))?
-        .into_iter()
-        .map(|(n, _)| n)
-        .collect())
+/// Tensor names of a checkpoint: its safetensors header, else (a `.pth`, as
+/// Meta ships SAM) its pickled tensor records ([`tog_weights::tensor_shapes`]).
+/// When neither reads, the error says why for both.
+fn checkpoint_names(path: &Path) -> Result<Vec<String>> {
+    let names = |v: Vec<(String, Vec<usize>)>| v.into_iter().map(|(n, _)| n).collect();
+    match tog_weights::safetensors_shapes(path) {
+        Ok(v) => Ok(names(v)),
+        Err(st) => match tog_weights::tensor_shapes(path) {
+            Ok(v) => Ok(names(v)),
+            Err(pth) if pth.to_string() != st.to_string() => Err(EngineError::format(
+                path,
+                format!("{st}; read as a PyTorch checkpoint: {pth}"),
+            )),
+            Err(_) => Err(EngineError::format(path, st.to_string())),
+        },
+    }
 }
 
 /// Manifest ids of SAM weights and their presets (`sam-vit-b`, `sam-vit-l`, `sam-vit-h`).

@@ -531,6 +531,27 @@ impl Block {
     }
 }
 
+/// Intermediate outputs of the image encoder ([`ImageEncoderViT::forward_with_taps`]).
+#[derive(Debug, Clone)]
+pub struct EncoderOutputs {
+    /// `patch_embed`'s output `(B, g, g, C)` (channels-last, before the
+    /// absolute position embedding), as segment-anything's `PatchEmbed`.
+    pub patch_embed: Tensor,
+    /// `(i, output of block i)`, `(B, g, g, C)` each, ascending `i`.
+    pub blocks: Vec<(usize, Tensor)>,
+    /// The encoder's output `(B, out_chans, g, g)`, as [`ImageEncoderViT::forward`].
+    pub embedding: Tensor,
+}
+
+/// What [`ImageEncoderViT::forward_with_taps`] collects during the pass.
+struct Recorder {
+    /// Block indices to record, ascending.
+    keep: Vec<usize>,
+    /// `keep[k]`'s outputs, every image of the batch in turn.
+    blocks: Vec<Vec<f32>>,
+    patch_embed: Option<Tensor>,
+}
+
 /// The ViT-B/L/H image encoder of SAM. Tensor names follow Meta's checkpoint
 /// below `image_encoder.` (`patch_embed.proj`, `pos_embed`, `blocks.{i}`, `neck.{0..3}`).
 #[derive(Debug)]
@@ -600,6 +621,47 @@ impl ImageEncoderViT {
 
     /// `(B, 3, S, S) → (B, out_chans, S/16, S/16)`: normalized, padded images to embeddings.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.run(x, None)
+    }
+
+    /// [`Self::forward`] with its intermediate outputs (for `tog parity`):
+    /// the patch embedding and the outputs of the blocks listed in `blocks`
+    /// (indices into `0..depth`; others are ignored), as segment-anything's
+    /// `patch_embed` and `blocks[i]` return them. The same computation as
+    /// `forward`, the requested block outputs copied out on the way.
+    pub fn forward_with_taps(&self, x: &Tensor, blocks: &[usize]) -> Result<EncoderOutputs> {
+        let mut keep: Vec<usize> = blocks
+            .iter()
+            .copied()
+            .filter(|&i| i < self.blocks.len())
+            .collect();
+        keep.sort_unstable();
+        keep.dedup();
+        let mut rec = Recorder {
+            blocks: vec![Vec::new(); keep.len()],
+            keep,
+            patch_embed: None,
+        };
+        let embedding = self.run(x, Some(&mut rec))?;
+        let patch_embed = rec
+            .patch_embed
+            .ok_or_else(|| candle_core::Error::Msg("image encoder: no patch embedding".into()))?;
+        let (b, g, _, c) = patch_embed.dims4()?;
+        let blocks = rec
+            .keep
+            .into_iter()
+            .zip(rec.blocks)
+            .map(|(i, data)| Ok((i, Tensor::from_vec(data, (b, g, g, c), x.device())?)))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(EncoderOutputs {
+            patch_embed,
+            blocks,
+            embedding,
+        })
+    }
+
+    /// The forward pass; with `rec`, also recording intermediate outputs.
+    fn run(&self, x: &Tensor, mut rec: Option<&mut Recorder>) -> Result<Tensor> {
         let s = self.cfg.img_size;
         let (_, c, h, w) = x.dims4()?;
         if (c, h, w) != (self.cfg.in_chans, s, s) || x.dtype() != DType::F32 {
@@ -611,6 +673,9 @@ impl ImageEncoderViT {
             );
         }
         let mut x = self.patch_embed.forward(x)?;
+        if let Some(r) = rec.as_mut() {
+            r.patch_embed = Some(x.clone());
+        }
         if let Some(p) = &self.pos_embed {
             x = x.broadcast_add(p)?;
         }
@@ -618,8 +683,13 @@ impl ImageEncoderViT {
         let mut tokens = x.flatten_all()?.to_vec1::<f32>()?;
         let mut bufs = Buffers::default();
         for img in tokens.chunks_exact_mut(g * g * ch) {
-            for blk in &self.blocks {
+            for (i, blk) in self.blocks.iter().enumerate() {
                 blk.forward(img, g, ch, &mut bufs)?;
+                if let Some(r) = rec.as_mut() {
+                    if let Some(k) = r.keep.iter().position(|&j| j == i) {
+                        r.blocks[k].extend_from_slice(img);
+                    }
+                }
             }
         }
         drop(bufs);

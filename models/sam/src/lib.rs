@@ -8,6 +8,7 @@
 //! - [`predictor::SamPredictor`]: caches the image embedding, decodes point, box and
 //!   low-res mask prompts;
 //! - [`amg`]: `SamAutomaticMaskGenerator` with all its parameters;
+//! - [`taps`]: the intermediate outputs `tog parity` compares with segment-anything's;
 //!
 //! All tensors are f32 on the CPU. What the reference computes, and where
 //! tog departs from candle's SAM, is in `docs/reference.md` ("SAM").
@@ -37,6 +38,7 @@ pub mod predictor;
 pub mod processor;
 pub mod prompt_encoder;
 pub mod sam;
+pub mod taps;
 mod transformer;
 mod upscale;
 

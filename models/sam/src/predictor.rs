@@ -164,6 +164,47 @@ impl Sam {
         Ok(Tensor::cat(&rows, 0)?.contiguous()?)
     }
 
+    /// Prompts in original-image pixel coordinates (an image of
+    /// `original_size` `(h, w)`) moved to the resized-input frame, as
+    /// upstream's `SamPredictor.predict`: `apply_coords` / `apply_boxes`, then
+    /// rounded to f32. Non-finite coordinates are an error.
+    pub fn to_input_frame(
+        &self,
+        prompts: &[Prompt],
+        original_size: (usize, usize),
+    ) -> Result<Vec<Prompt>> {
+        let s = self.config.encoder.img_size;
+        let (h, w) = original_size;
+        let f32r = |v: f64| f64::from(v as f32);
+        prompts
+            .iter()
+            .map(|p| {
+                for (q, _) in &p.points {
+                    if !q.iter().all(|v| v.is_finite()) {
+                        return Err(input(format!("point {q:?} is not finite")));
+                    }
+                }
+                if let Some(b) = p.bbox {
+                    if !b.iter().all(|v| v.is_finite()) {
+                        return Err(input(format!("box {b:?} is not finite")));
+                    }
+                }
+                Ok(Prompt {
+                    points: p
+                        .points
+                        .iter()
+                        .map(|(q, l)| {
+                            let t = apply_coords(*q, (h, w), s);
+                            ([f32r(t[0]), f32r(t[1])], *l)
+                        })
+                        .collect(),
+                    bbox: p.bbox.map(|b| apply_box(b, (h, w), s).map(f32r)),
+                    mask_input: p.mask_input.clone(),
+                })
+            })
+            .collect()
+    }
+
     /// Decodes prompts given in the resized-input frame. `multimask` selects
     /// the 3 multimask outputs, otherwise the single-mask output. Prompts
     /// with and without mask inputs may be mixed in one batch.
@@ -235,36 +276,7 @@ impl<'a> SamPredictor<'a> {
     /// coordinates go through `apply_coords` and are rounded to f32 as upstream.
     pub fn predict(&self, prompts: &[Prompt], multimask: bool) -> Result<Vec<Prediction>> {
         let emb = self.image.as_ref().ok_or(SamError::NoImage)?;
-        let s = self.model.config.encoder.img_size;
-        let (h, w) = emb.original_size;
-        let f32r = |v: f64| f64::from(v as f32);
-        let transformed: Vec<Prompt> = prompts
-            .iter()
-            .map(|p| {
-                for (q, _) in &p.points {
-                    if !q.iter().all(|v| v.is_finite()) {
-                        return Err(input(format!("point {q:?} is not finite")));
-                    }
-                }
-                if let Some(b) = p.bbox {
-                    if !b.iter().all(|v| v.is_finite()) {
-                        return Err(input(format!("box {b:?} is not finite")));
-                    }
-                }
-                Ok(Prompt {
-                    points: p
-                        .points
-                        .iter()
-                        .map(|(q, l)| {
-                            let t = apply_coords(*q, (h, w), s);
-                            ([f32r(t[0]), f32r(t[1])], *l)
-                        })
-                        .collect(),
-                    bbox: p.bbox.map(|b| apply_box(b, (h, w), s).map(f32r)),
-                    mask_input: p.mask_input.clone(),
-                })
-            })
-            .collect::<Result<_>>()?;
+        let transformed = self.model.to_input_frame(prompts, emb.original_size)?;
         self.model.predict_transformed(emb, &transformed, multimask)
     }
 }
