@@ -16,7 +16,9 @@ use crate::conv::FeatureMap;
 /// How a tap is compared with its reference.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Tier {
-    /// Element-wise: `|ours − ref| ≤ abs + rel·|ref|` for every value.
+    /// Element-wise: `|ours − ref| ≤ abs·s + rel·|ref|` for every value,
+    /// where `s` is 1, or with `scaled` the tap's largest |ref| when that is
+    /// above 1 (f32 rounding grows with the magnitude a network computes at).
     Close {
         /// The tier's name in `docs/conventions.md` (`EXACT`, `LAYER`, `ENCODER`, …).
         name: &'static str,
@@ -24,6 +26,8 @@ pub enum Tier {
         abs: f32,
         /// Relative bound.
         rel: f32,
+        /// Whether the absolute bound scales with the tap's largest |ref|.
+        scaled: bool,
     },
     /// Binary masks (values 0 or 1): the intersection over union of the
     /// whole tensor, and of each entry along the first axis, is at least
@@ -36,43 +40,70 @@ pub enum Tier {
 
 impl Tier {
     /// Integers, labels, orders: equal.
-    pub const EXACT: Tier = Tier::Close {
-        name: "EXACT",
-        abs: 0.0,
-        rel: 0.0,
-    };
+    pub const EXACT: Tier = Tier::close("EXACT", 0.0, 0.0);
     /// A single layer or operation: 1e-5 absolute.
-    pub const LAYER: Tier = Tier::Close {
-        name: "LAYER",
-        abs: 1e-5,
-        rel: 0.0,
-    };
-    /// A whole f32 encoder or network: 1e-4 absolute + 1e-3 relative.
-    pub const ENCODER: Tier = Tier::Close {
-        name: "ENCODER",
-        abs: 1e-4,
-        rel: 1e-3,
-    };
+    pub const LAYER: Tier = Tier::close("LAYER", 1e-5, 0.0);
+    /// A whole f32 encoder or network: 1e-4 absolute + 1e-3 relative, the
+    /// absolute part scaled by the tap's largest |ref| when that is above 1.
+    ///
+    /// The parity tests' `ENCODER` (tog-testkit) is unscaled: tiny random
+    /// networks compute at magnitudes near 1. Full-size networks reach
+    /// 10–1000 (a ResNet-50's `layer4`, S²A-Net's backbone), where f32
+    /// rounding alone breaks an unscaled 1e-4: PyTorch's own f32 forward of a
+    /// calibrated random ResNet-50 differs from its f64 forward by up to 5e-4
+    /// at 229 `layer4` values. Scaled, the bound is 1e-4 of the tap's range.
+    pub const ENCODER: Tier = Tier::scaled("ENCODER", 1e-4, 1e-3);
     /// A mask thresholded after a network: IoU ≥ 0.99.
     pub const MASK: Tier = Tier::MaskIou { min_iou: 0.99 };
 
     /// A named element-wise tier with its own bounds (say why in the
     /// producing code).
     pub const fn close(name: &'static str, abs: f32, rel: f32) -> Tier {
-        Tier::Close { name, abs, rel }
+        Tier::Close {
+            name,
+            abs,
+            rel,
+            scaled: false,
+        }
+    }
+
+    /// As [`Tier::close`], the absolute bound scaled by the tap's largest
+    /// |ref| when that is above 1.
+    pub const fn scaled(name: &'static str, abs: f32, rel: f32) -> Tier {
+        Tier::Close {
+            name,
+            abs,
+            rel,
+            scaled: true,
+        }
     }
 
     /// A short description for tables: `ENCODER (1e-4 + 1e-3·|ref|)`.
     pub fn describe(&self) -> String {
         match *self {
-            Tier::Close { name, abs, rel } if rel == 0.0 => {
-                if abs == 0.0 {
-                    name.to_string()
+            Tier::Close {
+                name,
+                abs: 0.0,
+                rel: 0.0,
+                ..
+            } => name.to_string(),
+            Tier::Close {
+                name,
+                abs,
+                rel,
+                scaled,
+            } => {
+                let a = if scaled {
+                    format!("{abs:e}·max(1, max|ref|)")
                 } else {
-                    format!("{name} ({abs:e})")
+                    format!("{abs:e}")
+                };
+                if rel == 0.0 {
+                    format!("{name} ({a})")
+                } else {
+                    format!("{name} ({a} + {rel:e}·|ref|)")
                 }
             }
-            Tier::Close { name, abs, rel } => format!("{name} ({abs:e} + {rel:e}·|ref|)"),
             Tier::MaskIou { min_iou } => format!("MASK (IoU ≥ {min_iou})"),
         }
     }
@@ -251,7 +282,19 @@ pub fn compare(ours: &Tap, reference_shape: &[usize], reference: &[f32]) -> TapC
     let mut worst: Option<(usize, f32, f32)> = None;
     let mut worst_excess = f64::NEG_INFINITY;
     let (abs_bound, rel_bound) = match ours.tier {
-        Tier::Close { abs, rel, .. } => (abs as f64, rel as f64),
+        Tier::Close {
+            abs, rel, scaled, ..
+        } => {
+            let scale = if scaled {
+                reference
+                    .iter()
+                    .filter(|r| r.is_finite())
+                    .fold(1f64, |m, &r| m.max((r as f64).abs()))
+            } else {
+                1.0
+            };
+            (abs as f64 * scale, rel as f64)
+        }
         Tier::MaskIou { .. } => (f64::INFINITY, 0.0),
     };
     for (i, (&o, &r)) in ours.data.iter().zip(reference).enumerate() {
@@ -343,13 +386,24 @@ mod tests {
         let r = [1.0f32, 2.0, 100.0];
         let ok = compare(&tap(vec![1.00005, 2.0, 100.09], Tier::ENCODER), &[3], &r);
         assert!(ok.pass, "{ok:?}");
-        let bad = compare(&tap(vec![1.0, 2.01, 100.0], Tier::ENCODER), &[3], &r);
+        let bad = compare(&tap(vec![1.0, 2.02, 100.0], Tier::ENCODER), &[3], &r);
         assert!(!bad.pass);
         assert_eq!(bad.failures, 1);
         assert_eq!(bad.worst.map(|w| w.0), Some(1));
-        assert!((bad.max_abs - 0.01).abs() < 1e-6);
+        assert!((bad.max_abs - 0.02).abs() < 1e-6);
         let exact = compare(&tap(vec![1.0, 2.0, 100.00001], Tier::EXACT), &[3], &r);
         assert!(!exact.pass);
+        // scaled: the absolute 1e-4 becomes 1e-2 next to a value of 100 …
+        let near_zero = [0.0f32, 100.0];
+        let c = compare(&tap(vec![0.009, 100.0], Tier::ENCODER), &[2], &near_zero);
+        assert!(c.pass, "{c:?}");
+        let c = compare(&tap(vec![0.011, 100.0], Tier::ENCODER), &[2], &near_zero);
+        assert!(!c.pass, "{c:?}");
+        // … but not in an unscaled tier, nor below a range of 1
+        let unscaled = Tier::close("U", 1e-4, 1e-3);
+        assert!(!compare(&tap(vec![0.009, 100.0], unscaled), &[2], &near_zero).pass);
+        let small = [0.0f32, 0.5];
+        assert!(!compare(&tap(vec![2e-4, 0.5], Tier::ENCODER), &[2], &small).pass);
     }
 
     #[test]

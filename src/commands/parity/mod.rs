@@ -322,7 +322,7 @@ pub fn compare_taps(ours: &Taps, reference: &Reference) -> anyhow::Result<Vec<Ro
 
 fn fmt_opt(v: Option<f64>) -> String {
     match v {
-        Some(x) if x == 0.0 => "0".into(),
+        Some(0.0) => "0".into(),
         Some(x) => format!("{x:.2e}"),
         None => "-".into(),
     }
