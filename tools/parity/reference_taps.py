@@ -31,9 +31,19 @@ def main(argv=None):
         sp.add_argument("--weights", nargs="+", required=True, help="checkpoint file(s)")
         sp.add_argument("--image", nargs="+", default=[], help="images to run on")
         sp.add_argument("--out", required=True, help="reference file to write (safetensors)")
+        sp.add_argument(
+            "--taps",
+            nargs="+",
+            metavar="GLOB",
+            help="keep only the taps matching these patterns (e.g. 'image0.layer*'): real-size "
+            "references are large; tog parity lists the others as 'no reference'",
+        )
         mod.add_arguments(sp)
         sp.set_defaults(run=mod.run)
     args = p.parse_args(argv)
+    from taps import common
+
+    common.KEEP = args.taps
     import torch
 
     torch.manual_seed(0)

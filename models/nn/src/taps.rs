@@ -78,7 +78,8 @@ impl Tier {
         }
     }
 
-    /// A short description for tables: `ENCODER (1e-4 + 1e-3·|ref|)`.
+    /// A short description for tables: `ENCODER (1e-4·range + 1e-3·|ref|)`,
+    /// where `range` is max(1, the tap's largest |ref|) in a scaled tier.
     pub fn describe(&self) -> String {
         match *self {
             Tier::Close {
@@ -94,7 +95,7 @@ impl Tier {
                 scaled,
             } => {
                 let a = if scaled {
-                    format!("{abs:e}·max(1, max|ref|)")
+                    format!("{abs:e}·range")
                 } else {
                     format!("{abs:e}")
                 };

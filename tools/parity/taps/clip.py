@@ -183,17 +183,5 @@ def run(args):
     config = json.loads(cfg.to_json_string())
     write_reference(args.out, "clip", images, taps, inputs=inputs, config=config,
                     reference=f"transformers CLIPModel + CLIPTokenizer, OpenAI transform (torchvision), "
-                              f"transformers {__import__('transformers').__version__}")
-    _add_metadata(args.out, {"texts": json.dumps(texts, ensure_ascii=False)})
-
-
-def _add_metadata(path, extra):
-    """Adds metadata entries to a safetensors file written by write_reference."""
-    from safetensors import safe_open
-    from safetensors.numpy import save_file
-
-    with safe_open(path, framework="numpy") as f:
-        meta = dict(f.metadata() or {})
-        tensors = {k: f.get_tensor(k) for k in f.keys()}
-    meta.update(extra)
-    save_file(tensors, path, metadata=meta)
+                              f"transformers {__import__('transformers').__version__}",
+                    metadata={"texts": json.dumps(texts, ensure_ascii=False)})

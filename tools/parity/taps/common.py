@@ -8,11 +8,24 @@ network ran on; `input.image.<i>` u8 [H, W, 3] RGB) and `tap.<name>`
 for PyTorch convolution maps, as the reference computes them).
 """
 
+import fnmatch
 import json
 
 import numpy as np
 from PIL import Image
 from safetensors.numpy import save_file
+
+
+# Set by reference_taps.py from --taps: glob patterns of the taps to keep
+# (None keeps all). Real-size references are large (a Mask R-CNN image's
+# pasted mask probabilities alone are hundreds of MB); keeping a few stages
+# makes a small file, and `tog parity` lists the others as "no reference".
+KEEP = None
+
+
+def kept(name):
+    """Whether the tap `name` is written (see KEEP)."""
+    return KEEP is None or any(fnmatch.fnmatchcase(name, pat) for pat in KEEP)
 
 
 def read_images(paths):
@@ -40,13 +53,14 @@ def to_numpy(x):
     return np.ascontiguousarray(x)
 
 
-def write_reference(out, model, images, taps, inputs=None, config=None, reference=""):
+def write_reference(out, model, images, taps, inputs=None, config=None, reference="", metadata=None):
     """Writes the reference file `out`.
 
     images: list of uint8 [H, W, 3] arrays (stored as input.image.<i>);
     taps: list of (name, tensor) in the order the network computes them;
     inputs: dict name -> tensor of further inputs (points, boxes, token ids …);
-    config: tog's JSON configuration (dict) of the network, or None.
+    config: tog's JSON configuration (dict) of the network, or None;
+    metadata: further string entries (e.g. CLIP's prompts).
     """
     tensors = {}
     for i, img in enumerate(images):
@@ -55,6 +69,8 @@ def write_reference(out, model, images, taps, inputs=None, config=None, referenc
         tensors[f"input.{name}"] = to_numpy(v)
     order = []
     for name, v in taps:
+        if not kept(name):
+            continue
         key = f"tap.{name}"
         if key in tensors:
             raise ValueError(f"tap {name} written twice")
@@ -63,5 +79,8 @@ def write_reference(out, model, images, taps, inputs=None, config=None, referenc
     meta = {"tog_parity": "1", "model": model, "taps": ",".join(order), "reference": reference}
     if config is not None:
         meta["config"] = json.dumps(config)
+    meta.update(metadata or {})
+    if not order:
+        raise SystemExit(f"no tap matches --taps {' '.join(KEEP or [])}; nothing written")
     save_file(tensors, out, metadata=meta)
     print(f"wrote {out}: {len(order)} taps, {len(images)} images")
