@@ -38,6 +38,23 @@ fn reference(path: &Path, model: &str, image: &image::RgbImage) {
     safetensors::serialize_to_file(tensors, Some(meta), path).unwrap();
 }
 
+/// `tog parity MODEL --weights W --reference R EXTRA…`.
+fn parity(model: &str, weights: &Path, reference: &Path, extra: &[&Path]) -> std::process::Output {
+    let mut args = vec![
+        "parity",
+        model,
+        "--weights",
+        p(weights),
+        "--reference",
+        p(reference),
+    ];
+    if !extra.is_empty() {
+        args.push("--image");
+        args.extend(extra.iter().map(|e| p(e)));
+    }
+    tog(&args)
+}
+
 fn image(seed: u8) -> image::RgbImage {
     image::RgbImage::from_fn(8, 6, |x, y| {
         image::Rgb([x as u8 * 7 + seed, y as u8 * 11, seed])
@@ -47,28 +64,14 @@ fn image(seed: u8) -> image::RgbImage {
 #[test]
 fn refuses_files_that_are_not_references() {
     let weights = fixture_path("resnet/bottleneck.safetensors");
-    let out = tog(&[
-        "parity",
-        "resnet",
-        "--weights",
-        p(&weights),
-        "--reference",
-        p(&weights),
-    ]);
+    let out = parity("resnet", &weights, &weights, &[]);
     fails_with(
         &out,
         &["is not a tog parity reference", "reference_taps.py"],
     );
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("nothing.safetensors");
-    let out = tog(&[
-        "parity",
-        "resnet",
-        "--weights",
-        p(&weights),
-        "--reference",
-        p(&missing),
-    ]);
+    let out = parity("resnet", &weights, &missing, &[]);
     fails_with(&out, &["reading the reference file", "nothing.safetensors"]);
 }
 
@@ -78,20 +81,13 @@ fn refuses_a_reference_of_another_model_and_missing_weights() {
     let r = dir.path().join("ref.safetensors");
     reference(&r, "sam", &image(0));
     let weights = fixture_path("resnet/bottleneck.safetensors");
-    let out = tog(&[
-        "parity",
-        "resnet",
-        "--weights",
-        p(&weights),
-        "--reference",
-        p(&r),
-    ]);
+    let out = parity("resnet", &weights, &r, &[]);
     fails_with(
         &out,
         &["holds taps of `sam`, not `resnet`", "tog parity sam"],
     );
     let none = dir.path().join("none.pth");
-    let out = tog(&["parity", "sam", "--weights", p(&none), "--reference", p(&r)]);
+    let out = parity("sam", &none, &r, &[]);
     fails_with(&out, &["weights file", "none.pth", "not found"]);
 }
 
@@ -103,16 +99,7 @@ fn refuses_images_other_than_the_references() {
     let other = dir.path().join("other.png");
     image(1).save(&other).unwrap();
     let weights = fixture_path("resnet/bottleneck.safetensors");
-    let out = tog(&[
-        "parity",
-        "resnet",
-        "--weights",
-        p(&weights),
-        "--reference",
-        p(&r),
-        "--image",
-        p(&other),
-    ]);
+    let out = parity("resnet", &weights, &r, &[&other]);
     fails_with(
         &out,
         &[
@@ -122,16 +109,6 @@ fn refuses_images_other_than_the_references() {
     );
     let same = dir.path().join("same.png");
     image(0).save(&same).unwrap();
-    let out = tog(&[
-        "parity",
-        "resnet",
-        "--weights",
-        p(&weights),
-        "--reference",
-        p(&r),
-        "--image",
-        p(&same),
-        p(&same),
-    ]);
+    let out = parity("resnet", &weights, &r, &[&same, &same]);
     fails_with(&out, &["made from 1 image(s), 2 given"]);
 }

@@ -9,7 +9,6 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device};
 use common::fixture_path;
 use common::parity::{assert_all_pass, assert_diverges_at, parity, perturbed, row};
 
@@ -41,20 +40,12 @@ fn expected_taps() -> Vec<String> {
     t
 }
 
-/// The tiny (f16) weights as an f32 safetensors file in `dir`, so that one
-/// tensor can be shifted.
+/// The tiny (f16) weights as an f32 safetensors file under `dir`, so that
+/// one tensor can be shifted.
 fn f32_weights(dir: &Path) -> PathBuf {
-    let tensors =
-        candle_core::safetensors::load(fixture_path("dino/model.safetensors"), &Device::Cpu)
-            .unwrap();
-    let f32s: std::collections::HashMap<String, candle_core::Tensor> = tensors
-        .into_iter()
-        .map(|(k, v)| (k, v.to_dtype(DType::F32).unwrap()))
-        .collect();
-    let out = dir.join("f32").join("model.safetensors");
-    std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    candle_core::safetensors::save(&f32s, &out).unwrap();
-    out
+    let sub = dir.join("f32");
+    std::fs::create_dir_all(&sub).unwrap();
+    common::parity::f32_copy(&fixture_path("dino/model.safetensors"), &sub)
 }
 
 #[test]

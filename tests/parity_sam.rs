@@ -49,14 +49,7 @@ fn expected() -> Vec<String> {
 /// The tiny checkpoint is stored in F16; `perturbed` shifts f32 tensors,
 /// so the perturbed copies start from an f32 copy (the same values).
 fn f32_copy(dir: &Path) -> PathBuf {
-    let t = candle_core::safetensors::load(weights(), &candle_core::Device::Cpu).unwrap();
-    let t: std::collections::HashMap<String, candle_core::Tensor> = t
-        .into_iter()
-        .map(|(k, v)| (k, v.to_dtype(candle_core::DType::F32).unwrap()))
-        .collect();
-    let out = dir.join("tiny_sam.safetensors");
-    candle_core::safetensors::save(&t, &out).unwrap();
-    out
+    common::parity::f32_copy(&weights(), dir)
 }
 
 #[test]

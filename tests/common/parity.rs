@@ -117,6 +117,19 @@ pub fn perturbed(src: &Path, tensor: &str, delta: f32, dir: &Path) -> PathBuf {
     out
 }
 
+/// An f32 copy of the safetensors file `src` in `dir` (same name): the
+/// tiny checkpoints are stored in f16, and [`perturbed`] shifts f32 tensors.
+pub fn f32_copy(src: &Path, dir: &Path) -> PathBuf {
+    let tensors = candle_core::safetensors::load(src, &candle_core::Device::Cpu).unwrap();
+    let f32s: std::collections::HashMap<String, candle_core::Tensor> = tensors
+        .into_iter()
+        .map(|(k, v)| (k, v.to_dtype(candle_core::DType::F32).unwrap()))
+        .collect();
+    let out = dir.join(src.file_name().unwrap());
+    candle_core::safetensors::save(&f32s, &out).unwrap();
+    out
+}
+
 /// The report's row for `tap`.
 pub fn row<'a>(run: &'a ParityRun, tap: &str) -> &'a Value {
     run.report["taps"]

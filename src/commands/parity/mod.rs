@@ -199,6 +199,33 @@ pub struct Context<'a> {
 }
 
 impl Context<'_> {
+    /// The weight files as one line, for messages.
+    pub fn weight_names(&self) -> String {
+        self.weights
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// Warns on stderr when the checkpoint holds tensors the network does
+    /// not use (other than those `expected` accepts, e.g. buffers): a
+    /// checkpoint of another architecture would leave some of its layers out.
+    pub fn warn_unused<'n>(
+        &self,
+        unused: impl IntoIterator<Item = &'n String>,
+        expected: impl Fn(&str) -> bool,
+        network: &str,
+    ) {
+        let unused: Vec<&String> = unused.into_iter().filter(|n| !expected(n)).collect();
+        if let Some(first) = unused.first() {
+            eprintln!(
+                "warning: {} checkpoint tensors are not part of {network} (e.g. {first})",
+                unused.len()
+            );
+        }
+    }
+
     /// The images, or an error when the reference stores none.
     pub fn images(&self) -> anyhow::Result<&[RgbImage]> {
         if self.images.is_empty() {

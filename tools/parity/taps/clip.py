@@ -21,6 +21,7 @@ import os
 import sys
 
 from .common import read_images, write_reference
+from .common import load_state_dict as common_load_state_dict
 
 DEFAULT_TEXTS = ["a photo of a mug", "a hammer with a long wooden handle", "the spatula's blade"]
 MEAN = (0.48145466, 0.4578275, 0.40821073)
@@ -54,20 +55,7 @@ def add_arguments(p):
 
 
 def load_state_dict(paths):
-    import torch
-    from safetensors.torch import load_file
-
-    sd = {}
-    for path in paths:
-        if path.endswith((".pth", ".pt", ".bin", ".ckpt")):
-            obj = torch.load(path, map_location="cpu", weights_only=True)
-            for key in ("state_dict", "model"):
-                if isinstance(obj, dict) and key in obj and isinstance(obj[key], dict):
-                    obj = obj[key]
-            sd.update(obj)
-        else:
-            sd.update(load_file(path))
-    return sd
+    return common_load_state_dict(paths)
 
 
 def vit_b32_config():

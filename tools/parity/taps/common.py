@@ -28,6 +28,32 @@ def kept(name):
     return KEEP is None or any(fnmatch.fnmatchcase(name, pat) for pat in KEEP)
 
 
+def load_state_dict(paths, weights_only=True, nested=("state_dict", "model")):
+    """The tensors of one checkpoint spread over `paths` (safetensors, or
+    torch.save files: a state dict, or one under `state_dict` / `model` as
+    training scripts save it; `nested` names those keys), merged into one
+    name -> tensor dict.
+    `weights_only=False` for checkpoints that pickle other objects beside
+    the tensors (mmcv's `meta`); only tensors are kept."""
+    import torch
+    from safetensors.torch import load_file
+
+    sd = {}
+    for path in paths:
+        if str(path).endswith(".safetensors"):
+            part = load_file(path)
+        else:
+            part = torch.load(path, map_location="cpu", weights_only=weights_only)
+            for key in nested:
+                if isinstance(part, dict) and isinstance(part.get(key), dict):
+                    part = part[key]
+                    break
+        if not isinstance(part, dict):
+            raise SystemExit(f"{path}: not a state dict (a flat name -> tensor mapping)")
+        sd.update({k: v for k, v in part.items() if isinstance(v, torch.Tensor)})
+    return sd
+
+
 def read_images(paths):
     """RGB uint8 arrays [H, W, 3] of the given image files (PIL, as tog's reader)."""
     return [np.asarray(Image.open(p).convert("RGB"), dtype=np.uint8).copy() for p in paths]

@@ -42,6 +42,7 @@ import io
 import numpy as np
 
 from .common import read_images, write_reference
+from .common import load_state_dict as common_load_state_dict
 
 DINO_COMMIT = "7c446df5b9f45747937fb0d72314eb9f7b66930a"
 AFFCORRS_COMMIT = "7ce9060180f7420bb77bd4bee612cddf9d677f9b"
@@ -129,19 +130,8 @@ def _reference(args):
 
 
 def _load_state_dict(paths):
-    import torch
-    from safetensors.torch import load_file
-
-    sd = {}
-    for path in paths:
-        if path.endswith((".pth", ".pt", ".bin", ".ckpt")):
-            obj = torch.load(path, map_location="cpu", weights_only=True)
-            for key in ("state_dict", "model", "teacher"):
-                if isinstance(obj, dict) and key in obj and isinstance(obj[key], dict):
-                    obj = obj[key]
-            sd.update(obj)
-        else:
-            sd.update(load_file(path))
+    # DINO's training checkpoints hold the network under `teacher`
+    sd = common_load_state_dict(paths, nested=("state_dict", "model", "teacher"))
     return {k: v.float() for k, v in sd.items()}
 
 

@@ -45,6 +45,7 @@ from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from taps.common import read_images, write_reference
+from taps.common import load_state_dict as common_load_state_dict
 from taps.resnet import ConfigResNet
 
 CLASS_TENSOR = "roi_heads.box_predictor.cls_score.weight"
@@ -119,18 +120,7 @@ def rename(k):
 
 
 def load_state_dict(paths):
-    sd = {}
-    for path in paths:
-        if path.endswith(".safetensors"):
-            from safetensors.torch import load_file
-
-            part = load_file(path)
-        else:
-            part = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(part, dict):
-            raise SystemExit(f"{path}: not a state dict (a flat name -> tensor mapping)")
-        sd.update(part)
-    return {rename(k): v for k, v in sd.items()}
+    return {rename(k): v for k, v in common_load_state_dict(paths).items()}
 
 
 def build(cfg):

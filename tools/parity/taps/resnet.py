@@ -28,6 +28,7 @@ from PIL import Image
 from torchvision.models.resnet import BasicBlock, Bottleneck, ResNet
 
 from taps.common import read_images, write_reference
+from taps.common import load_state_dict as common_load_state_dict
 
 NORM_MEAN = (0.485, 0.456, 0.406)  # os_tog/config.py OSTOGConfig.NORM_MEAN (ImageNet)
 NORM_STD = (0.229, 0.224, 0.225)
@@ -52,18 +53,7 @@ def add_arguments(p):
 
 
 def load_state_dict(paths):
-    sd = {}
-    for path in paths:
-        if path.endswith(".safetensors"):
-            from safetensors.torch import load_file
-
-            part = load_file(path)
-        else:
-            part = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(part, dict):
-            raise SystemExit(f"{path}: not a state dict (a flat name -> tensor mapping)")
-        sd.update(part)
-    return {rename(k): v for k, v in sd.items()}
+    return {rename(k): v for k, v in common_load_state_dict(paths).items()}
 
 
 def rename(k):

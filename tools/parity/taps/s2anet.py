@@ -35,6 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import s2anet as ref  # noqa: E402  (tools/parity/s2anet.py)
 from taps.common import read_images, write_reference  # noqa: E402
+from taps.common import load_state_dict as common_load_state_dict
 
 
 def add_arguments(p):
@@ -43,20 +44,8 @@ def add_arguments(p):
 
 
 def load_state_dict(paths):
-    sd = {}
-    for path in paths:
-        if path.endswith(".safetensors"):
-            from safetensors.torch import load_file
-
-            part = load_file(path)
-        else:
-            part = torch.load(path, map_location="cpu", weights_only=False)
-            for key in ("state_dict", "model"):
-                if isinstance(part, dict) and key in part and isinstance(part[key], dict):
-                    part = part[key]
-                    break
-        sd.update({k: v for k, v in part.items() if isinstance(v, torch.Tensor)})
-    return sd
+    # mmcv checkpoints pickle a `meta` dict beside the state dict
+    return common_load_state_dict(paths, weights_only=False)
 
 
 def depth(sd, prefix):

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from taps.common import read_images, write_reference
+from taps.common import load_state_dict as common_load_state_dict
 
 PRESETS = {
     "vit_b": dict(embed_dim=768, depth=12, num_heads=12, global_attn_indexes=[2, 5, 8, 11]),
@@ -112,20 +113,7 @@ def add_arguments(p):
 
 
 def load_state_dict(paths):
-    sd = {}
-    for path in paths:
-        if path.endswith(".safetensors"):
-            from safetensors.torch import load_file
-
-            part = load_file(path)
-        else:
-            part = torch.load(path, map_location="cpu", weights_only=True)
-            for key in ("state_dict", "model"):
-                if isinstance(part, dict) and key in part and isinstance(part[key], dict):
-                    part = part[key]
-        if not isinstance(part, dict):
-            raise SystemExit(f"{path}: not a state dict (a flat name -> tensor mapping)")
-        sd.update(part)
+    sd = common_load_state_dict(paths)
     if any(k.startswith("vision_encoder.") for k in sd):
         raise SystemExit("transformers-named SAM checkpoint: the reference is Meta's segment-anything; "
                          "give Meta's checkpoint (sam_vit_*.pth) with the same weights")

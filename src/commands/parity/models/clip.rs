@@ -98,25 +98,10 @@ pub fn taps(ctx: &Context) -> anyhow::Result<Taps> {
             cfg.vision_config.num_hidden_layers,
             cfg.vision_config.hidden_size,
             cfg.vision_config.image_size,
-            ctx.weights
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            ctx.weight_names()
         )
     })?;
-    let unused: Vec<&String> = report
-        .unused
-        .iter()
-        .filter(|n| !n.ends_with("position_ids"))
-        .collect();
-    if !unused.is_empty() {
-        eprintln!(
-            "warning: {} checkpoint tensors are not part of CLIPModel (e.g. {})",
-            unused.len(),
-            unused[0]
-        );
-    }
+    ctx.warn_unused(&report.unused, |n| n.ends_with("position_ids"), "CLIPModel");
     let processor = ClipImageProcessor::new(cfg.vision_config.image_size);
     let prompts: Vec<&str> = texts.iter().map(String::as_str).collect();
     Ok(parity_taps(

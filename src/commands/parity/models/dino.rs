@@ -82,25 +82,10 @@ pub fn taps(ctx: &Context) -> anyhow::Result<Taps> {
             cfg.embed_dim,
             cfg.num_heads,
             cfg.patch_size,
-            ctx.weights
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            ctx.weight_names()
         )
     })?;
-    let unused: Vec<&String> = report
-        .unused
-        .iter()
-        .filter(|n| !n.starts_with("head."))
-        .collect();
-    if !unused.is_empty() {
-        eprintln!(
-            "warning: {} checkpoint tensors are not part of DINO's ViT (e.g. {})",
-            unused.len(),
-            unused[0]
-        );
-    }
+    ctx.warn_unused(&report.unused, |n| n.starts_with("head."), "DINO's ViT");
     let ac = AffCorrs::new(dino, settings).context("AffCorrs' settings do not fit this DINO")?;
     let images = ctx.images()?;
     let mut parts = Vec::new();

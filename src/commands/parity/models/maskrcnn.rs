@@ -87,11 +87,7 @@ pub fn taps(ctx: &Context) -> anyhow::Result<Taps> {
         format!(
             "loading Mask R-CNN from {}; give the checkpoint the reference was made from, or its \
              configuration with --config",
-            ctx.weights
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            ctx.weight_names()
         )
     })?;
     let mut out = Taps::new();

@@ -53,25 +53,14 @@ pub fn taps(ctx: &Context) -> anyhow::Result<Taps> {
             cfg.layers,
             cfg.num_classes
                 .map_or_else(|| "no".to_string(), |n| n.to_string()),
-            ctx.weights
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            ctx.weight_names()
         )
     })?;
-    let unused: Vec<&String> = report
-        .unused
-        .iter()
-        .filter(|n| !n.ends_with("num_batches_tracked") && !n.starts_with("fc."))
-        .collect();
-    if !unused.is_empty() {
-        eprintln!(
-            "warning: {} checkpoint tensors are not part of the network (e.g. {})",
-            unused.len(),
-            unused[0]
-        );
-    }
+    ctx.warn_unused(
+        &report.unused,
+        |n| n.ends_with("num_batches_tracked") || n.starts_with("fc."),
+        "the network",
+    );
     let mut out = Taps::new();
     for (i, image) in ctx.images()?.iter().enumerate() {
         let taps = tog_engine::adapters::resnet::taps(&net, &[image])

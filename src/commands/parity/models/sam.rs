@@ -72,11 +72,7 @@ pub fn taps(ctx: &Context) -> anyhow::Result<Taps> {
             cfg.encoder.embed_dim,
             cfg.encoder.depth,
             cfg.encoder.img_size,
-            ctx.weights
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            ctx.weight_names()
         )
     })?;
     let points = prompt_points(ctx)?;
