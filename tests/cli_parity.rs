@@ -86,6 +86,18 @@ fn refuses_a_reference_of_another_model_and_missing_weights() {
         &out,
         &["holds taps of `sam`, not `resnet`", "tog parity sam"],
     );
+    let report = dir.path().join("no/such/folder/report.json");
+    let out = tog(&[
+        "parity",
+        "sam",
+        "--weights",
+        p(&weights),
+        "--reference",
+        p(&r),
+        "--json",
+        p(&report),
+    ]);
+    fails_with(&out, &["--json", "does not exist"]);
     let none = dir.path().join("none.pth");
     let out = parity("sam", &none, &r, &[]);
     fails_with(&out, &["weights file", "none.pth", "not found"]);

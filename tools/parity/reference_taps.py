@@ -38,12 +38,19 @@ def main(argv=None):
             help="keep only the taps matching these patterns (e.g. 'image0.layer*'): real-size "
             "references are large; tog parity lists the others as 'no reference'",
         )
+        sp.add_argument(
+            "--no-noise-floor",
+            action="store_true",
+            help="do not run the reference again in float64 to store its own f32 rounding "
+            "error per tap (tog parity then applies the bare tiers)",
+        )
         mod.add_arguments(sp)
         sp.set_defaults(run=mod.run)
     args = p.parse_args(argv)
     from taps import common
 
     common.KEEP = args.taps
+    common.NOISE_FLOOR = not args.no_noise_floor
     import torch
 
     torch.manual_seed(0)

@@ -25,7 +25,7 @@ use candle_core::{DType, Device};
 use image::RgbImage;
 use tog_kernels::BitMask;
 /// The detector's configuration (`tog parity maskrcnn` reads it from the reference).
-pub use tog_maskrcnn::MaskRcnnConfig;
+pub use tog_maskrcnn::{BoxDetections, MaskRcnnConfig, StageInputs};
 use tog_maskrcnn::{MaskRcnn, MaskRcnnOutput};
 use tog_weights::{KeyMap, LoadReport};
 

@@ -41,4 +41,5 @@ pub mod rpn;
 
 pub use config::{MaskRcnnConfig, RpnConfig};
 pub use error::{MaskRcnnError, Result};
-pub use model::{Detection, MaskRcnn, MaskRcnnOutput, MaskRcnnTimes};
+pub use model::{Detection, MaskRcnn, MaskRcnnOutput, MaskRcnnTimes, StageInputs};
+pub use roi_heads::BoxDetections;

@@ -10,10 +10,11 @@ use tog_nn::taps::{Taps, Tier};
 use tog_resnet::ResNet;
 
 use crate::config::MaskRcnnConfig;
+use crate::error::MaskRcnnError;
 use crate::error::Result;
 use crate::fpn::Fpn;
 use crate::processor::{boxes_to_original, paste_mask, paste_mask_probs, transform};
-use crate::roi_heads::RoiHeads;
+use crate::roi_heads::{BoxDetections, RoiHeads};
 use crate::rpn::{Proposals, Rpn};
 
 /// One detection in the original image.
@@ -59,6 +60,17 @@ pub struct MaskRcnnOutput {
     pub resized: (usize, usize),
     /// Stage wall times.
     pub times: MaskRcnnTimes,
+}
+
+/// Inputs [`MaskRcnn::taps_given`] gives the heads instead of the
+/// network's own (resized frame).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StageInputs {
+    /// Proposals for the box head instead of the RPN's.
+    pub proposals: Option<Vec<[f32; 4]>>,
+    /// Detections for the mask head and the pasting instead of the box
+    /// head's (labels 1-based, as torchvision's).
+    pub detections: Option<BoxDetections>,
 }
 
 /// torchvision's `MaskRCNN` (v1) at inference.
@@ -115,9 +127,9 @@ impl MaskRcnn {
     /// | `roi_heads.boxes`, `roi_heads.scores` (resized frame) | `[D, 4]`, `[D]` | `ENCODER` |
     /// | `roi_heads.labels` | `[D]` | `EXACT` |
     /// | `roi_heads.mask_roi_pool`, `mask_head` | `[D, C, 14, 14]` | `ENCODER` |
-    /// | `roi_heads.mask_logits`, `mask_probs` (own class) | `[D, 28, 28]` | `ENCODER` |
+    /// | `roi_heads.mask_logits`, `mask_probs` (own class) | `[D, 28, 28]` | `ENCODER`, [`PROBABILITY`](crate::roi_heads::PROBABILITY) |
     /// | `boxes` (original frame) | `[D, 4]` | `ENCODER` |
-    /// | `masks.probabilities` (pasted, before thresholding) | `[D, H, W]` | `ENCODER` |
+    /// | `masks.probabilities` (pasted, before thresholding) | `[D, H, W]` | [`PROBABILITY`](crate::roi_heads::PROBABILITY) |
     /// | `masks` (`probability > mask_threshold`, 0/1) | `[D, H, W]` | `MASK` |
     ///
     /// Boxes are pixel coordinates derived from whole-network outputs, hence
@@ -135,7 +147,54 @@ impl MaskRcnn {
         Ok(self.detect_with_taps(image)?.1)
     }
 
-    fn run(&self, image: &RgbImage, mut taps: Option<&mut Taps>) -> Result<MaskRcnnOutput> {
+    /// The taps of [`Self::detect_with_taps`], the heads run on the inputs
+    /// `given` instead of the network's own where it names them: the box
+    /// head on given proposals, the mask head and the pasting on given
+    /// detections (both in the resized frame, as the `rpn.proposals` and
+    /// `roi_heads.*` taps are). So a stage-by-stage comparison checks each
+    /// head on the reference's own inputs: RoIAlign samples the maps at the
+    /// boxes' coordinates, and proposals that agree within their tier
+    /// (hundredths of a pixel on a full-size network) still move the
+    /// pooled features beyond theirs. The network's own proposals and
+    /// detections are still tapped.
+    pub fn taps_given(&self, image: &RgbImage, given: &StageInputs) -> Result<Taps> {
+        if let Some(d) = &given.detections {
+            let k = self.cfg.num_classes;
+            if d.labels.len() != d.boxes.len() || d.scores.len() != d.boxes.len() {
+                return Err(MaskRcnnError::Input {
+                    message: format!(
+                        "given detections: {} boxes, {} labels, {} scores; give one of each per \
+                         detection",
+                        d.boxes.len(),
+                        d.labels.len(),
+                        d.scores.len()
+                    ),
+                });
+            }
+            if let Some(bad) = d.labels.iter().find(|&&l| l == 0 || l >= k) {
+                return Err(MaskRcnnError::Input {
+                    message: format!(
+                        "given detections: label {bad} is not a class of this network (1..{k}, \
+                         0 is the background)"
+                    ),
+                });
+            }
+        }
+        let mut taps = Taps::new();
+        self.run_given(image, Some(&mut taps), Some(given))?;
+        Ok(taps)
+    }
+
+    fn run(&self, image: &RgbImage, taps: Option<&mut Taps>) -> Result<MaskRcnnOutput> {
+        self.run_given(image, taps, None)
+    }
+
+    fn run_given(
+        &self,
+        image: &RgbImage,
+        mut taps: Option<&mut Taps>,
+        given: Option<&StageInputs>,
+    ) -> Result<MaskRcnnOutput> {
         let mut times = MaskRcnnTimes::default();
         let t = Instant::now();
         let x = transform(image, &self.cfg)?;
@@ -179,12 +238,19 @@ impl MaskRcnn {
         }
         let t = Instant::now();
         let pooled_levels = &levels[..4];
+        let head_proposals = given
+            .and_then(|g| g.proposals.as_deref())
+            .unwrap_or(&proposals.boxes);
         let det = self.heads.detect_tapped(
             pooled_levels,
-            &proposals.boxes,
+            head_proposals,
             x.resized,
             taps.as_deref_mut(),
         )?;
+        let det = match given.and_then(|g| g.detections.clone()) {
+            Some(d) => d,
+            None => det,
+        };
         times.box_head = t.elapsed();
         let t = Instant::now();
         let probs = self
@@ -221,7 +287,12 @@ impl MaskRcnn {
                     }
                 }
             }
-            tp.push("masks.probabilities", vec![d, h, w], pasted, Tier::ENCODER);
+            tp.push(
+                "masks.probabilities",
+                vec![d, h, w],
+                pasted,
+                crate::roi_heads::PROBABILITY,
+            );
             tp.push("masks", vec![d, h, w], masks, Tier::MASK);
         }
         Ok(MaskRcnnOutput {

@@ -13,6 +13,16 @@ use crate::config::MaskRcnnConfig;
 use crate::error::Result;
 use crate::pooler::MultiScaleRoiAlign;
 
+/// The tier of mask probabilities (`sigmoid` of the mask logits, and their
+/// pasted interpolation): 1e-3 absolute. The logits are compared in the
+/// scaled `ENCODER` tier, 1e-4 of their range; a full-size network's
+/// logits span hundreds, and the sigmoid's slope (up to 1/4) turns a logit
+/// within that tier into a probability up to ~1e-2 off, beyond `ENCODER`'s
+/// 1e-4 on a range of 1 (measured: 6.2e-4 on a random full-size R50-FPN,
+/// logits within 1.1e-5 of their range). 1e-3 is what logits within
+/// `ENCODER` of a ±10 range give at most (`(1e-3 + 1e-2) / 4`), tightened.
+pub const PROBABILITY: Tier = Tier::close("PROBABILITY", 1e-3, 0.0);
+
 /// Box-head output for one image, before the mask branch (resized frame).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct BoxDetections {
@@ -263,12 +273,7 @@ impl RoiHeads {
                     vec![],
                     Tier::ENCODER,
                 );
-                t.push(
-                    "roi_heads.mask_probs",
-                    vec![0, 28, 28],
-                    vec![],
-                    Tier::ENCODER,
-                );
+                t.push("roi_heads.mask_probs", vec![0, 28, 28], vec![], PROBABILITY);
             }
             return Ok(Vec::new());
         }
@@ -319,7 +324,7 @@ impl RoiHeads {
             logits.concat(),
             Tier::ENCODER,
         );
-        t.push("roi_heads.mask_probs", shape, maps.concat(), Tier::ENCODER);
+        t.push("roi_heads.mask_probs", shape, maps.concat(), PROBABILITY);
         Ok(maps)
     }
 }

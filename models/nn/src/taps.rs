@@ -257,6 +257,20 @@ fn iou(a: &[f32], b: &[f32]) -> f64 {
 
 /// Compares `ours` with the reference's values of the same tap.
 pub fn compare(ours: &Tap, reference_shape: &[usize], reference: &[f32]) -> TapComparison {
+    compare_with_floor(ours, reference_shape, reference, 0.0)
+}
+
+/// [`compare`] with the reference's own f32 rounding error for this tap
+/// (`floor`: max |its f32 − its f64 values|): an element-wise bound widens
+/// by `2·floor`, since two f32 computations each as close to the exact
+/// values as the reference's may differ by twice its error. Mask tiers are
+/// unchanged.
+pub fn compare_with_floor(
+    ours: &Tap,
+    reference_shape: &[usize],
+    reference: &[f32],
+    floor: f64,
+) -> TapComparison {
     let mut out = TapComparison {
         name: ours.name.clone(),
         shape: ours.shape.clone(),
@@ -294,7 +308,7 @@ pub fn compare(ours: &Tap, reference_shape: &[usize], reference: &[f32]) -> TapC
             } else {
                 1.0
             };
-            (abs as f64 * scale, rel as f64)
+            (abs as f64 * scale + 2.0 * floor.max(0.0), rel as f64)
         }
         Tier::MaskIou { .. } => (f64::INFINITY, 0.0),
     };
@@ -405,6 +419,19 @@ mod tests {
         assert!(!compare(&tap(vec![0.009, 100.0], unscaled), &[2], &near_zero).pass);
         let small = [0.0f32, 0.5];
         assert!(!compare(&tap(vec![2e-4, 0.5], Tier::ENCODER), &[2], &small).pass);
+    }
+
+    #[test]
+    fn a_floor_widens_element_bounds_by_twice_itself() {
+        let r = [0.0f32, 0.5];
+        let t = tap(vec![2.9e-4, 0.5], Tier::ENCODER);
+        assert!(!compare(&t, &[2], &r).pass);
+        assert!(!compare_with_floor(&t, &[2], &r, 5e-5).pass);
+        assert!(compare_with_floor(&t, &[2], &r, 1e-4).pass);
+        // masks are compared by IoU whatever the floor
+        let mut m = tap(vec![1.0, 0.0], Tier::MASK);
+        m.shape = vec![2];
+        assert!(!compare_with_floor(&m, &[2], &[0.0, 1.0], 10.0).pass);
     }
 
     #[test]

@@ -21,7 +21,7 @@ use anyhow::{bail, Context as _};
 use candle_core::{DType, Tensor};
 use image::RgbImage;
 use serde::Serialize;
-use tog_nn::taps::{compare, TapComparison, Taps};
+use tog_nn::taps::{compare_with_floor, TapComparison, Taps};
 
 use super::common::write_json;
 use super::out;
@@ -95,6 +95,9 @@ pub struct Reference {
     pub inputs: BTreeMap<String, Tensor>,
     /// `tap.*` tensors, by name without the prefix.
     pub taps: BTreeMap<String, Tensor>,
+    /// `floor.*` scalars: the reference's own f32 rounding error per tap
+    /// (max |its f32 − its f64 values|), where it measured one.
+    pub floors: BTreeMap<String, f64>,
 }
 
 impl Reference {
@@ -124,12 +127,24 @@ impl Reference {
             .with_context(|| format!("{}: no `model` in its metadata", path.display()))?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &candle_core::Device::Cpu)
             .with_context(not_ref)?;
-        let (mut inputs, mut taps) = (BTreeMap::new(), BTreeMap::new());
+        let (mut inputs, mut taps, mut floors) =
+            (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
         for (name, t) in tensors {
             if let Some(n) = name.strip_prefix("input.") {
                 inputs.insert(n.to_string(), t);
             } else if let Some(n) = name.strip_prefix("tap.") {
                 taps.insert(n.to_string(), t);
+            } else if let Some(n) = name.strip_prefix("floor.") {
+                let v = t
+                    .to_dtype(DType::F64)
+                    .and_then(|t| t.flatten_all())
+                    .and_then(|t| t.to_vec1::<f64>())
+                    .ok()
+                    .filter(|v| v.len() == 1 && v[0].is_finite() && v[0] >= 0.0)
+                    .with_context(|| {
+                        format!("{}: floor.{n} is not one finite value ≥ 0", path.display())
+                    })?;
+                floors.insert(n.to_string(), v[0]);
             }
         }
         if taps.is_empty() {
@@ -140,6 +155,7 @@ impl Reference {
             metadata,
             inputs,
             taps,
+            floors,
         })
     }
 
@@ -255,6 +271,9 @@ pub struct Row {
     pub rel: Option<f64>,
     /// Smallest IoU (mask taps).
     pub min_iou: Option<f64>,
+    /// The reference's own f32 rounding error for this tap, when it stores
+    /// one (the bound widens by twice it).
+    pub floor: Option<f64>,
     /// The tier, in words.
     pub tier: String,
     /// Why it failed.
@@ -289,8 +308,9 @@ fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-fn row(c: TapComparison) -> Row {
+fn row(c: TapComparison, floor: Option<f64>) -> Row {
     Row {
+        floor,
         tap: c.name,
         status: if c.pass { "pass" } else { "FAIL" },
         shape: c.shape,
@@ -312,7 +332,11 @@ pub fn compare_taps(ours: &Taps, reference: &Reference) -> anyhow::Result<Vec<Ro
             Some(r) => {
                 let shape = r.dims().to_vec();
                 let data = r.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
-                rows.push(row(compare(tap, &shape, &data)));
+                let floor = reference.floors.get(&tap.name).copied();
+                rows.push(row(
+                    compare_with_floor(tap, &shape, &data, floor.unwrap_or(0.0)),
+                    floor,
+                ));
             }
             None => rows.push(Row {
                 tap: tap.name.clone(),
@@ -323,6 +347,7 @@ pub fn compare_taps(ours: &Taps, reference: &Reference) -> anyhow::Result<Vec<Ro
                 mean_abs: None,
                 rel: None,
                 min_iou: None,
+                floor: None,
                 tier: tap.tier.describe(),
                 reason: String::new(),
             }),
@@ -339,6 +364,7 @@ pub fn compare_taps(ours: &Taps, reference: &Reference) -> anyhow::Result<Vec<Ro
                 mean_abs: None,
                 rel: None,
                 min_iou: None,
+                floor: None,
                 tier: String::new(),
                 reason: String::new(),
             });
@@ -374,7 +400,7 @@ pub fn table(rows: &[Row]) -> String {
         "tier",
         "result",
     ];
-    let cells: Vec<[String; 7]> = rows
+    let cells: Vec<[String; 8]> = rows
         .iter()
         .map(|r| {
             let shape = if r.reference_shape.is_empty() || r.shape == r.reference_shape {
@@ -400,6 +426,7 @@ pub fn table(rows: &[Row]) -> String {
                 fmt_opt(r.max_abs),
                 fmt_opt(r.mean_abs),
                 rel,
+                fmt_opt(r.floor),
                 r.tier.clone(),
                 r.status.to_string(),
             ]
@@ -444,6 +471,20 @@ pub fn run(args: ParityArgs) -> anyhow::Result<ExitCode> {
             reference.model,
             args.model.name()
         );
+    }
+    if let Some(json) = &args.json {
+        // checked before the (for real networks, long) run
+        let dir = match json.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        if !dir.is_dir() {
+            bail!(
+                "--json {}: the folder {} does not exist; create it or name another file",
+                json.display(),
+                dir.display()
+            );
+        }
     }
     for w in &args.weights {
         if !w.is_file() {

@@ -22,6 +22,11 @@ from safetensors.numpy import save_file
 # makes a small file, and `tog parity` lists the others as "no reference".
 KEEP = None
 
+# Set by reference_taps.py (--no-noise-floor turns it off): whether the
+# modules also run the reference in float64 and store, per tap, PyTorch's own
+# f32 rounding error (see noise_floors).
+NOISE_FLOOR = True
+
 
 def kept(name):
     """Whether the tap `name` is written (see KEEP)."""
@@ -79,14 +84,51 @@ def to_numpy(x):
     return np.ascontiguousarray(x)
 
 
-def write_reference(out, model, images, taps, inputs=None, config=None, reference="", metadata=None):
+def noise_floors(taps32, taps64, exclude=()):
+    """PyTorch's own f32 rounding error per tap: max |f32 − f64| of the same
+    reference run in float64 (weights and inputs converted), as a dict
+    name -> float. A full-size network's f32 outputs differ from its f64
+    outputs by about 1e-4 of their range (more after RoIAlign or deformable
+    sampling), so tog's f32 and PyTorch's f32 differ by up to about twice
+    that while both are as exact as f32 allows; `tog parity` widens a tap's
+    bound by 2× its floor. Taps whose f64 values do not line up with the
+    f32 ones row by row (sets ordered by score: proposals, detections,
+    generated masks; a different count) must be left out (`exclude`: glob
+    patterns), or their floor would be the distance between different rows.
+    Taps of another shape in the f64 run are left out too."""
+    by64 = dict(taps64)
+    floors = {}
+    for name, v in taps32:
+        if any(fnmatch.fnmatchcase(name, pat) for pat in exclude) or name not in by64:
+            continue
+        a = to_numpy(v).astype(np.float64)
+        b = by64[name]
+        try:
+            import torch
+
+            if isinstance(b, torch.Tensor):
+                b = b.detach().cpu().double().numpy()
+        except ImportError:  # pragma: no cover
+            pass
+        b = np.asarray(b, dtype=np.float64)
+        if a.shape != b.shape or a.size == 0:
+            continue
+        finite = np.isfinite(a) & np.isfinite(b)
+        floors[name] = float(np.abs(a[finite] - b[finite]).max()) if finite.any() else 0.0
+    return floors
+
+
+def write_reference(out, model, images, taps, inputs=None, config=None, reference="", metadata=None,
+                    floors=None):
     """Writes the reference file `out`.
 
     images: list of uint8 [H, W, 3] arrays (stored as input.image.<i>);
     taps: list of (name, tensor) in the order the network computes them;
     inputs: dict name -> tensor of further inputs (points, boxes, token ids …);
     config: tog's JSON configuration (dict) of the network, or None;
-    metadata: further string entries (e.g. CLIP's prompts).
+    metadata: further string entries (e.g. CLIP's prompts);
+    floors: dict tap name -> PyTorch's f32 rounding error (noise_floors),
+    stored as `floor.<name>` f32 scalars.
     """
     tensors = {}
     for i, img in enumerate(images):
@@ -102,7 +144,10 @@ def write_reference(out, model, images, taps, inputs=None, config=None, referenc
             raise ValueError(f"tap {name} written twice")
         tensors[key] = to_numpy(v)
         order.append(name)
-    meta = {"tog_parity": "1", "model": model, "taps": ",".join(order), "reference": reference}
+        if floors and name in floors:
+            tensors[f"floor.{name}"] = np.asarray(floors[name], dtype=np.float32).reshape(())
+    meta = {"tog_parity": "1", "model": model, "taps": ",".join(order), "reference": reference,
+            "noise_floor": "f64" if floors else "none"}
     if config is not None:
         meta["config"] = json.dumps(config)
     meta.update(metadata or {})

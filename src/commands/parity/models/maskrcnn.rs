@@ -18,10 +18,19 @@
 //! | `roi_heads.boxes` `[D, 4]`, `roi_heads.scores` `[D]` (resized frame) | `ENCODER` |
 //! | `roi_heads.labels` `[D]` | `EXACT` |
 //! | `roi_heads.mask_roi_pool`, `mask_head` `[D, C, 14, 14]` | `ENCODER` |
-//! | `roi_heads.mask_logits`, `mask_probs` `[D, 28, 28]` (each detection's class) | `ENCODER` |
+//! | `roi_heads.mask_logits`, `mask_probs` `[D, 28, 28]` (each detection's class) | `ENCODER`, `PROBABILITY` (1e-3) |
 //! | `boxes` `[D, 4]` (original frame) | `ENCODER` |
-//! | `masks.probabilities` `[D, H, W]`: pasted, before thresholding | `ENCODER` |
+//! | `masks.probabilities` `[D, H, W]`: pasted, before thresholding | `PROBABILITY` (1e-3) |
 //! | `masks` `[D, H, W]`: thresholded | `MASK` (IoU ≥ 0.99 per mask) |
+//!
+//! Each head runs on the reference's inputs when the reference has them
+//! (`tog_maskrcnn::MaskRcnn::taps_given`): the box head on the reference's
+//! `rpn.proposals`, the mask head and the pasting on its `roi_heads.boxes`,
+//! `labels` and `scores`. So each stage is compared on its own inputs:
+//! RoIAlign samples the maps at the boxes' coordinates, and on a full-size
+//! R50-FPN proposals 0.02 px apart (well within their tier) moved the pooled
+//! features 2.6× beyond theirs, and the masks after them further. The
+//! network's own proposals and detections are tapped and compared too.
 //!
 //! Proposals and detections are compared as sets, in the reference's order:
 //! each reference proposal is paired with our nearest unpaired one (each
@@ -38,7 +47,7 @@
 
 use anyhow::{bail, Context as _};
 use candle_core::DType;
-use tog_engine::adapters::maskrcnn::{MaskRcnnConfig, MaskRcnnModel};
+use tog_engine::adapters::maskrcnn::{BoxDetections, MaskRcnnConfig, MaskRcnnModel, StageInputs};
 use tog_nn::conv::FeatureMap;
 use tog_nn::roi_align::{roi_align, RoiAlignSpec};
 use tog_nn::taps::{Tap, Taps, Tier};
@@ -92,16 +101,45 @@ pub fn taps(ctx: &Context) -> anyhow::Result<Taps> {
     })?;
     let mut out = Taps::new();
     for (i, image) in ctx.images()?.iter().enumerate() {
+        let prefix = format!("image{i}.");
+        let given = stage_inputs(ctx.reference, &prefix)?;
         let taps = model
             .network()
-            .taps(image)
+            .taps_given(image, &given)
             .with_context(|| format!("running Mask R-CNN on image {i}"))?;
-        let prefix = format!("image{i}.");
-        let taps = in_reference_order(taps, ctx.reference, &prefix)?;
+        let taps = in_reference_order(taps, ctx.reference, &prefix, &given)?;
         out.extend_prefixed(&prefix, taps);
     }
     out.extend_prefixed("", roi_align_taps(ctx.reference)?);
     Ok(out)
+}
+
+/// The reference's proposals and detections of one image, where it has them.
+fn stage_inputs(reference: &Reference, prefix: &str) -> anyhow::Result<StageInputs> {
+    let boxes = |name: &str| -> anyhow::Result<Option<Vec<[f32; 4]>>> {
+        Ok(reference_rows(reference, &format!("{prefix}{name}"), 4)?
+            .map(|rows| rows.iter().map(|r| [r[0], r[1], r[2], r[3]]).collect()))
+    };
+    let column = |name: &str| -> anyhow::Result<Option<Vec<f32>>> {
+        Ok(reference_rows(reference, &format!("{prefix}{name}"), 1)?
+            .map(|rows| rows.into_iter().flatten().collect()))
+    };
+    let detections = match (
+        boxes("roi_heads.boxes")?,
+        column("roi_heads.labels")?,
+        column("roi_heads.scores")?,
+    ) {
+        (Some(boxes), Some(labels), Some(scores)) => Some(BoxDetections {
+            boxes,
+            labels: labels.iter().map(|&l| l.max(0.0) as usize).collect(),
+            scores,
+        }),
+        _ => None,
+    };
+    Ok(StageInputs {
+        proposals: boxes("rpn.proposals")?,
+        detections,
+    })
 }
 
 /// The rows of `name` in the reference (`prefix` + name), as f32.
@@ -179,15 +217,32 @@ fn reorder(tap: &mut Tap, order: &[usize]) {
 
 /// Puts the proposal and detection sets of one image's taps in the
 /// reference's order (see the module docs).
-fn in_reference_order(taps: Taps, reference: &Reference, prefix: &str) -> anyhow::Result<Taps> {
+/// Taps computed from the reference's own proposals or detections (see
+/// [`stage_inputs`]) are in its order already and stay as they are.
+fn in_reference_order(
+    taps: Taps,
+    reference: &Reference,
+    prefix: &str,
+    given: &StageInputs,
+) -> anyhow::Result<Taps> {
     let mut taps = taps.into_vec();
     let find = |taps: &[Tap], name: &str| taps.iter().position(|t| t.name == name);
+    let proposal_group = if given.proposals.is_some() {
+        &PROPOSAL_TAPS[..2]
+    } else {
+        &PROPOSAL_TAPS[..]
+    };
+    let detection_group = if given.detections.is_some() {
+        &DETECTION_TAPS[..3]
+    } else {
+        &DETECTION_TAPS[..]
+    };
     for (key, label, group, what) in [
-        ("rpn.proposals", None, &PROPOSAL_TAPS[..], "proposals"),
+        ("rpn.proposals", None, proposal_group, "proposals"),
         (
             "roi_heads.boxes",
             Some("roi_heads.labels"),
-            &DETECTION_TAPS[..],
+            detection_group,
             "detections",
         ),
     ] {
