@@ -27,13 +27,25 @@ call. Taps per image `i` (`image<i>.` prefix), in computing order:
 and, once, `roi_align.<j>`: torchvision.ops.roi_align with non-square output
 sizes on a seeded random map and boxes stored as inputs (`input.roi_align.*`;
 params rows: out_h, out_w, spatial_scale, sampling_ratio, aligned).
+
+Unless --no-noise-floor, everything runs a second time in float64 (the
+network converted, the input computed in float64 from the same uint8 image,
+the RoIAlign map and boxes converted) and each tap's max |f32 − f64| is
+stored as `floor.<tap>`. As tog runs its heads on the reference's own
+proposals and detections, so does the float64 run: its `filter_proposals`
+returns the f32 run's proposals (and scores), converted, and its
+`postprocess_detections` the f32 run's detections, so the floors of the box
+head (box_roi_pool … box_regression), the mask head, the pasting and the
+original-frame boxes are those stages' own rounding on the same rows.
+rpn.proposals, rpn.scores and roi_heads.boxes/scores/labels are sets ordered
+by score (in the float64 run the f32 values, given): no floor; nor `masks`
+(thresholded: its tier is an IoU, which a floor does not widen).
 """
 
 import json
 
 import torch
 import torch.nn as nn
-import torchvision.transforms.functional as TF
 from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
@@ -44,9 +56,10 @@ from torchvision.ops import roi_align
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-from taps.common import read_images, write_reference
+from taps import common
+from taps.common import noise_floors, read_images, write_reference
 from taps.common import load_state_dict as common_load_state_dict
-from taps.resnet import ConfigResNet
+from taps.resnet import ConfigResNet, to_tensor
 
 CLASS_TENSOR = "roi_heads.box_predictor.cls_score.weight"
 
@@ -167,8 +180,16 @@ def build(cfg):
     return model.eval()
 
 
-def detect_with_taps(model, x, mask_threshold):
-    """model([x]) with every stage copied out by hooks; returns (taps, output)."""
+# taps with no noise floor (see the module docs), per image
+NO_FLOOR = ["rpn.proposals", "rpn.scores", "roi_heads.boxes", "roi_heads.scores", "roi_heads.labels", "masks"]
+
+
+def detect_with_taps(model, x, mask_threshold, given=None):
+    """model([x]) with every stage copied out by hooks; returns (taps, output).
+    `given`: the taps of another run of the same image (the f32 one, for the
+    float64 run): its `rpn.proposals`/`rpn.scores` replace this run's
+    filtered proposals and its `roi_heads.boxes/scores/labels` this run's
+    detections, converted to x's dtype, so the heads run on the same rows."""
     cap = {}
     hooks = []
 
@@ -191,11 +212,16 @@ def detect_with_taps(model, x, mask_threshold):
 
     def filter_proposals(*a, **kw):
         boxes, scores = orig_filter(*a, **kw)
+        if given is not None:
+            boxes, scores = [given["rpn.proposals"].to(x.dtype)], [given["rpn.scores"].to(x.dtype)]
         cap["proposals"], cap["proposal_scores"] = boxes[0].clone(), scores[0].clone()
         return boxes, scores
 
     def postprocess_detections(*a, **kw):
         boxes, scores, labels = orig_post_det(*a, **kw)
+        if given is not None:
+            boxes, scores = [given["roi_heads.boxes"].to(x.dtype)], [given["roi_heads.scores"].to(x.dtype)]
+            labels = [given["roi_heads.labels"].to(labels[0].dtype)]
         cap["det"] = (boxes[0].clone(), scores[0].clone(), labels[0].clone())
         return boxes, scores, labels
 
@@ -243,14 +269,15 @@ def detect_with_taps(model, x, mask_threshold):
     return taps, out
 
 
-def roi_align_taps():
+def roi_align_taps(dtype=torch.float32):
+    """The RoIAlign cases, on the f32 map and boxes converted to `dtype`; (taps, inputs)."""
     g = torch.Generator().manual_seed(20260527)
     feats = torch.randn(2, 5, 13, 17, generator=g)
     rois = torch.tensor(ROI_ALIGN_ROIS, dtype=torch.float32)
     params = torch.tensor([[h, w, s, sr, float(a)] for h, w, s, sr, a in ROI_ALIGN_CASES], dtype=torch.float32)
     taps = []
     for j, (h, w, s, sr, a) in enumerate(ROI_ALIGN_CASES):
-        taps.append((f"roi_align.{j}", roi_align(feats, rois, (h, w), s, sr, a)))
+        taps.append((f"roi_align.{j}", roi_align(feats.to(dtype), rois.to(dtype), (h, w), s, sr, a)))
     return taps, {"roi_align.features": feats, "roi_align.rois": rois, "roi_align.params": params}
 
 
@@ -271,14 +298,28 @@ def run(args):
     if not args.image:
         raise SystemExit("give the images to run on with --image")
     images = read_images(args.image)
-    taps = []
-    for i, img in enumerate(images):
-        t, out = detect_with_taps(model, TF.to_tensor(img), cfg["mask_threshold"])
-        taps += [(f"image{i}.{n}", v) for n, v in t]
-        print(f"image {i}: {img.shape[1]}x{img.shape[0]}, {dict(t)['rpn.proposals'].shape[0]} proposals, "
-              f"{out['boxes'].shape[0]} detections")
-    ra, inputs = roi_align_taps()
-    taps += ra
+
+    def all_taps(dtype, given=None):
+        """Every tap with the network and inputs in `dtype`; `given`: the f32
+        run's taps, whose proposals and detections the heads then run on."""
+        taps = []
+        for i, img in enumerate(images):
+            p = f"image{i}."
+            own = None if given is None else {n[len(p):]: v for n, v in given if n.startswith(p)}
+            t, out = detect_with_taps(model, to_tensor(img, dtype), cfg["mask_threshold"], own)
+            taps += [(p + n, v) for n, v in t]
+            print(f"image {i}{' (float64)' if dtype == torch.float64 else ''}: {img.shape[1]}x{img.shape[0]}, "
+                  f"{dict(t)['rpn.proposals'].shape[0]} proposals, {out['boxes'].shape[0]} detections")
+        ra, inputs = roi_align_taps(dtype)
+        return taps + ra, inputs
+
+    taps, inputs = all_taps(torch.float32)
+    floors = None
+    if common.NOISE_FLOOR:
+        model.double()
+        taps64, _ = all_taps(torch.float64, given=taps)
+        floors = noise_floors(taps, taps64, exclude=[f"image*.{n}" for n in NO_FLOOR])
     write_reference(args.out, "maskrcnn", images, taps, inputs=inputs, config=cfg,
                     reference="torchvision.models.detection.MaskRCNN (eval) on ToTensor(img), one image per "
-                              "call, stages copied by forward hooks; torchvision.ops.roi_align")
+                              "call, stages copied by forward hooks; torchvision.ops.roi_align",
+                    floors=floors)

@@ -16,18 +16,24 @@ reference) and runs as a batch of one, preprocessed as os_tog does:
 (NCHW), pooled ([1, C5], flatten(avgpool)), embedding (F.normalize(pooled,
 p=2), os_tog's FeatureExtractor), and with a head logits (fc) and
 probabilities (softmax).
+
+Unless --no-noise-floor, the network runs a second time in float64 (weights
+converted, the input computed in float64 from the same uint8 image) and each
+tap's max |f32 − f64| is stored as `floor.<tap>`; every tap has one (a
+classifier's rows are the image's, one to one).
 """
 
 import json
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import torchvision.transforms as T
-from PIL import Image
 from torchvision.models.resnet import BasicBlock, Bottleneck, ResNet
 
-from taps.common import read_images, write_reference
+from taps import common
+from taps.common import noise_floors, read_images, write_reference
 from taps.common import load_state_dict as common_load_state_dict
 
 NORM_MEAN = (0.485, 0.456, 0.406)  # os_tog/config.py OSTOGConfig.NORM_MEAN (ImageNet)
@@ -50,6 +56,12 @@ def add_arguments(p):
     p.add_argument("--config", default=None,
                    help="tog's ResNetConfig JSON (block, layers, widths, stem_width, width_per_group, "
                         "num_classes, bn_eps) instead of --arch")
+
+
+def to_tensor(img, dtype=torch.float32):
+    """torchvision's ToTensor of a uint8 [H, W, 3] image ([3, H, W] in [0, 1],
+    the same operations: uint8 -> `dtype`, / 255) in `dtype`."""
+    return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).to(dtype).div(255)
 
 
 def load_state_dict(paths):
@@ -121,28 +133,39 @@ def run(args):
     if not args.image:
         raise SystemExit("give the images to run on with --image")
     images = read_images(args.image)
-    transform = T.Compose([T.ToTensor(), T.Normalize(NORM_MEAN, NORM_STD)])
-    taps = []
-    with torch.no_grad():
-        for i, img in enumerate(images):
-            p = f"image{i}."
-            x = transform(Image.fromarray(img))[None]
-            taps.append((p + "input", x))
-            y = model.relu(model.bn1(model.conv1(x)))
-            taps.append((p + "stem.conv_bn_relu", y))
-            y = model.maxpool(y)
-            taps.append((p + "stem.maxpool", y))
-            for s in range(1, 5):
-                y = getattr(model, f"layer{s}")(y)
-                taps.append((p + f"layer{s}", y))
-            pooled = torch.flatten(model.avgpool(y), 1)
-            taps.append((p + "pooled", pooled))
-            taps.append((p + "embedding", F.normalize(pooled, p=2)))
-            if cfg["num_classes"] is not None:
-                logits = model.fc(pooled)
-                assert torch.equal(logits, model(x))
-                taps.append((p + "logits", logits))
-                taps.append((p + "probabilities", torch.softmax(logits, dim=1)))
+    normalize = T.Normalize(NORM_MEAN, NORM_STD)
+
+    def all_taps(dtype):
+        """The taps of every image with the network and input in `dtype`."""
+        taps = []
+        with torch.no_grad():
+            for i, img in enumerate(images):
+                p = f"image{i}."
+                x = normalize(to_tensor(img, dtype))[None]
+                taps.append((p + "input", x))
+                y = model.relu(model.bn1(model.conv1(x)))
+                taps.append((p + "stem.conv_bn_relu", y))
+                y = model.maxpool(y)
+                taps.append((p + "stem.maxpool", y))
+                for s in range(1, 5):
+                    y = getattr(model, f"layer{s}")(y)
+                    taps.append((p + f"layer{s}", y))
+                pooled = torch.flatten(model.avgpool(y), 1)
+                taps.append((p + "pooled", pooled))
+                taps.append((p + "embedding", F.normalize(pooled, p=2)))
+                if cfg["num_classes"] is not None:
+                    logits = model.fc(pooled)
+                    assert torch.equal(logits, model(x))
+                    taps.append((p + "logits", logits))
+                    taps.append((p + "probabilities", torch.softmax(logits, dim=1)))
+        return taps
+
+    taps = all_taps(torch.float32)
+    floors = None
+    if common.NOISE_FLOOR:
+        model.double()
+        floors = noise_floors(taps, all_taps(torch.float64))
     write_reference(args.out, "resnet", images, taps, config=cfg,
                     reference="torchvision.models.resnet.ResNet (eval), input Normalize(ToTensor(img)) "
-                              "with the ImageNet mean/std, one image per batch")
+                              "with the ImageNet mean/std, one image per batch",
+                    floors=floors)
