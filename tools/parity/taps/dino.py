@@ -26,6 +26,13 @@ crf_unary.<k> per part. The saliency is extract_saliency_maps' formula
 (CLS row of block `layer`'s attention, heads `saliency_heads` averaged, min-max
 normalized); with block 11 and heads 0, 2, 4, 5 it is extract_saliency_maps itself.
 
+Unless --no-noise-floor, the reference runs a second time in float64 (the
+ViT converted, its input batch converted) and stores each tap's max
+|f32 − f64| as `floor.<tap>`. The crf_unary taps come after k-means, where a
+near tie may fall the other way: they get a floor only when the float64
+run's k-means labels, target foreground and segment map equal the float32
+run's.
+
 `--config FILE`: tog's JSON {"dino": DinoConfig, "affcorrs": AffCorrsConfig}
 (default: ViT-S/8 and AffCorrs' settings with first_rows_init).
 """
@@ -41,7 +48,8 @@ import io
 
 import numpy as np
 
-from .common import read_images, write_reference
+from . import common
+from .common import noise_floors, read_images, write_reference
 from .common import load_state_dict as common_load_state_dict
 
 DINO_COMMIT = "7c446df5b9f45747937fb0d72314eb9f7b66930a"
@@ -188,59 +196,99 @@ def run(args):
     if args.part and len(images) != 2:
         raise SystemExit("--part needs two images: the source (the parts' image) and the target")
     layer = a["layer"]
-    taps = []
-
-    def features(prefix, loaded, batch, descs):
-        grabbed = {}
-        hooks = [vit.patch_embed.register_forward_hook(lambda _m, _i, o: grabbed.__setitem__("patch_embed", o)),
-                 vit.pos_drop.register_forward_hook(lambda _m, _i, o: grabbed.__setitem__("tokens", o))]
-        for i in range(layer + 1):
-            hooks.append(vit.blocks[i].register_forward_hook(
-                lambda _m, _i, o, i=i: grabbed.__setitem__(f"blocks.{i}", o)))
-        with torch.no_grad():
-            key = ext._extract_features(batch, [layer], "key")[0]
-        for h in hooks:
-            h.remove()
-        with torch.no_grad():
-            attn = ext._extract_features(batch, [layer], "attn")[0]
-            if layer == 11 and a["saliency_heads"] == [0, 2, 4, 5] and d["depth"] == 12:
-                sal = ext.extract_saliency_maps(batch)
-            else:  # extract_saliency_maps' formula, for another block or heads
-                c = attn[:, a["saliency_heads"], 0, 1:].mean(dim=1)
-                sal = (c - c.min(dim=1)[0]) / (c.max(dim=1)[0] - c.min(dim=1)[0])
-        taps.append((f"{prefix}loaded", np.asarray(loaded, dtype=np.float32)))
-        taps.append((f"{prefix}input", batch))
-        taps.append((f"{prefix}patch_embed", grabbed["patch_embed"]))
-        taps.append((f"{prefix}tokens", grabbed["tokens"]))
-        for i in range(layer + 1):
-            taps.append((f"{prefix}blocks.{i}", grabbed[f"blocks.{i}"]))
-        taps.append((f"{prefix}key", key))
-        taps.append((f"{prefix}descriptors", descs))
-        taps.append((f"{prefix}cls_attention", attn[:, :, 0, :]))
-        taps.append((f"{prefix}saliency", sal))
-
-    inputs = {}
     parts = [_mask(p) for p in args.part]
-    src = Image.fromarray(images[0])
-    m.set_source(src, [p.copy() for p in parts] if parts else [])
-    features("source.", m.src_img_resized, m.src_img_batch, m.src_descs)
-    if len(images) > 1:
-        tgt = Image.fromarray(images[1])
-        tmask = _mask(args.target_mask) if args.target_mask else None
-        if parts:
-            m.generate_source_clusters(N_Kq=mc["n_kq"])
-        m.set_target(tgt, tmask)
-        features("target.", m.tgt_img_resized, m.tgt_img_batch, m.tgt_descs)
-        if parts:
-            m.generate_target_clusters(N_Kt=mc["n_kt"], N_Kt_bg=mc["n_kt_bg"])
-            unaries.clear()
-            m.find_part_correspondences(temp_ts=mc["temp_ts"], temp_qt=mc["temp_qt"])
-            for k, u in enumerate(unaries):
-                taps.append((f"crf_unary.{k}", u))
-        if tmask is not None:
-            inputs["target_mask"] = tmask.astype(np.uint8)
+    tmask = _mask(args.target_mask) if args.target_mask and len(images) > 1 else None
+
+    # What the k-means decided (their labels, the target's segment map and
+    # foreground): the crf_unary taps of two runs only line up when these agree.
+    clustering = []
+    kmeans = ac.get_K_means_v2
+
+    def recording_kmeans(*args_, **kwargs):
+        centroids, labels = kmeans(*args_, **kwargs)
+        clustering.append(np.asarray(labels.cpu() if torch.is_tensor(labels) else labels).copy())
+        return centroids, labels
+
+    ac.get_K_means_v2 = recording_kmeans
+
+    def compute():
+        """The taps of one run of the reference (in the dtype vit and its input are in)."""
+        taps = []
+        clustering.clear()
+
+        def features(prefix, loaded, batch, descs):
+            grabbed = {}
+            hooks = [vit.patch_embed.register_forward_hook(lambda _m, _i, o: grabbed.__setitem__("patch_embed", o)),
+                     vit.pos_drop.register_forward_hook(lambda _m, _i, o: grabbed.__setitem__("tokens", o))]
+            for i in range(layer + 1):
+                hooks.append(vit.blocks[i].register_forward_hook(
+                    lambda _m, _i, o, i=i: grabbed.__setitem__(f"blocks.{i}", o)))
+            with torch.no_grad():
+                key = ext._extract_features(batch, [layer], "key")[0]
+            for h in hooks:
+                h.remove()
+            with torch.no_grad():
+                attn = ext._extract_features(batch, [layer], "attn")[0]
+                if layer == 11 and a["saliency_heads"] == [0, 2, 4, 5] and d["depth"] == 12:
+                    sal = ext.extract_saliency_maps(batch)
+                else:  # extract_saliency_maps' formula, for another block or heads
+                    c = attn[:, a["saliency_heads"], 0, 1:].mean(dim=1)
+                    sal = (c - c.min(dim=1)[0]) / (c.max(dim=1)[0] - c.min(dim=1)[0])
+            taps.append((f"{prefix}loaded", np.asarray(loaded, dtype=np.float32)))
+            taps.append((f"{prefix}input", batch))
+            taps.append((f"{prefix}patch_embed", grabbed["patch_embed"]))
+            taps.append((f"{prefix}tokens", grabbed["tokens"]))
+            for i in range(layer + 1):
+                taps.append((f"{prefix}blocks.{i}", grabbed[f"blocks.{i}"]))
+            taps.append((f"{prefix}key", key))
+            taps.append((f"{prefix}descriptors", descs))
+            taps.append((f"{prefix}cls_attention", attn[:, :, 0, :]))
+            taps.append((f"{prefix}saliency", sal))
+
+        src = Image.fromarray(images[0])
+        m.set_source(src, [p.copy() for p in parts] if parts else [])
+        features("source.", m.src_img_resized, m.src_img_batch, m.src_descs)
+        if len(images) > 1:
+            tgt = Image.fromarray(images[1])
+            if parts:
+                m.generate_source_clusters(N_Kq=mc["n_kq"])
+            m.set_target(tgt, None if tmask is None else tmask.copy())
+            features("target.", m.tgt_img_resized, m.tgt_img_batch, m.tgt_descs)
+            if parts:
+                m.generate_target_clusters(N_Kt=mc["n_kt"], N_Kt_bg=mc["n_kt_bg"])
+                clustering.append(np.asarray(m.tgt_saliency_mask).copy())
+                clustering.append(np.asarray(m.K_target_mapped).copy())
+                unaries.clear()
+                m.find_part_correspondences(temp_ts=mc["temp_ts"], temp_qt=mc["temp_qt"])
+                for k, u in enumerate(unaries):
+                    taps.append((f"crf_unary.{k}", u))
+        return taps, [c.copy() for c in clustering]
+
+    taps, clusters32 = compute()
+    floors = None
+    if common.NOISE_FLOOR:
+        # float64: the ViT converted, its input the f32 batch converted
+        # (AffCorrs' own code keeps the log-binned descriptors and what
+        # follows them, k-means included, in float32).
+        vit.double()
+        prep = ext.preprocess_image
+        ext.preprocess_image = lambda *a_, **k_: (lambda r: (r[0].double(), *r[1:]))(prep(*a_, **k_))
+        try:
+            taps64, clusters64 = compute()
+        finally:
+            ext.preprocess_image = prep
+        same = len(clusters32) == len(clusters64) and all(
+            x.shape == y.shape and np.array_equal(x, y) for x, y in zip(clusters32, clusters64))
+        if not same:
+            print("the float64 run's k-means clusters differ from the float32 run's: "
+                  "no noise floor for the crf_unary taps", file=sys.stderr)
+        floors = noise_floors(taps, taps64, exclude=[] if same else ["crf_unary.*"])
+    inputs = {}
+    if tmask is not None:
+        inputs["target_mask"] = tmask.astype(np.uint8)
     for k, p in enumerate(parts):
         inputs[f"part.{k}"] = p.astype(np.uint8)
     write_reference(args.out, "dino", images, taps, inputs=inputs, config=cfg,
                     reference=f"facebookresearch/dino@{DINO_COMMIT[:7]} ViT + UCL-AffCorrs@{AFFCORRS_COMMIT[:7]} "
-                              f"ViTExtractor/AffCorrs_V1 (k-means from the first rows), torch {torch.__version__}")
+                              f"ViTExtractor/AffCorrs_V1 (k-means from the first rows), torch {torch.__version__}",
+                    floors=floors)

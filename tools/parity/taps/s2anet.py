@@ -21,6 +21,13 @@ on all levels before the next; L = p3..p7):
   odm.L.or_feat, odm.L.pooled   ORConv2d output, RotationInvariantPooling of it
   odm.L.cls, odm.L.reg       ODM logits and deltas
   dets.boxes (n,5), dets.scores (n), dets.labels (n)   after rotated NMS
+
+Unless --no-noise-floor, the reference runs a second time in float64 (the
+network converted, the f32 network input converted) and stores each tap's
+max |f32 − f64| as `floor.<tap>`; the detections are a set ordered by score
+(their f64 rows need not be the f32 rows), so they have no floor. The FAM
+rois' f64 angles are taken modulo π to the f32 ones first (an angle at the
+edge of the le135 range may wrap in one run only).
 """
 
 import json
@@ -34,7 +41,8 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import s2anet as ref  # noqa: E402  (tools/parity/s2anet.py)
-from taps.common import read_images, write_reference  # noqa: E402
+from taps import common  # noqa: E402
+from taps.common import noise_floors, read_images, write_reference  # noqa: E402
 from taps.common import load_state_dict as common_load_state_dict
 
 
@@ -96,8 +104,9 @@ def build(cfg, sd):
     return model.eval()
 
 
-def image_taps(model, cfg, rgb):
-    """(taps) of one image, in compute order."""
+def image_taps(model, cfg, rgb, dtype=torch.float32):
+    """(taps) of one image, in compute order; `dtype`: the network input's
+    (the model must be in it too), float64 for the noise floor."""
     rec = {"c": [], "fpn": None, "fam": [], "or": [], "pooled": []}
     hooks = []
     for s in range(1, 5):
@@ -110,6 +119,7 @@ def image_taps(model, cfg, rgb):
         lambda _m, i: rec["pooled"].append(i[0])))
     try:
         _resized, x, img_shape, sf = ref.prepare(rgb, cfg["test_scale"], cfg["pad_divisor"])
+        x = x.to(dtype)
         with torch.no_grad():
             levels = model.forward_levels(x)
             dets, scores, labels = model.get_bboxes(levels, img_shape, sf)
@@ -134,6 +144,16 @@ def image_taps(model, cfg, rgb):
     return taps
 
 
+def unwrapped_angles(rois64, rois32):
+    """`rois64` with each angle moved by a multiple of π to the nearest of
+    the f32 run's: an angle at the edge of the le135 range may wrap in one
+    run and not the other, and the floor is meant to be the rounding, not π."""
+    r = rois64.clone()
+    a32 = rois32[:, 4].to(r.dtype)
+    r[:, 4] = a32 + torch.remainder(r[:, 4] - a32 + np.pi / 2, np.pi) - np.pi / 2
+    return r
+
+
 def run(args):
     if not args.image:
         raise SystemExit("reference_taps.py s2anet: give at least one --image")
@@ -145,16 +165,31 @@ def run(args):
         cfg = config_from_checkpoint(sd)
     model = build(cfg, sd)
     images = read_images(args.image)
-    taps = []
-    for i, rgb in enumerate(images):
-        t = image_taps(model, cfg, rgb)
-        n_det = int(t[-1][1].numel())
-        print(f"image {i}: {rgb.shape[1]}x{rgb.shape[0]}, input {tuple(t[0][1].shape)}, {n_det} detections")
-        taps += [(f"image{i}.{name}", v) for name, v in t]
+
+    def all_taps(dtype):
+        taps = []
+        for i, rgb in enumerate(images):
+            t = image_taps(model, cfg, rgb, dtype)
+            n_det = int(t[-1][1].numel())
+            print(f"image {i}{' (float64)' if dtype == torch.float64 else ''}: {rgb.shape[1]}x{rgb.shape[0]}, "
+                  f"input {tuple(t[0][1].shape)}, {n_det} detections")
+            taps += [(f"image{i}.{name}", v) for name, v in t]
+        return taps
+
+    taps = all_taps(torch.float32)
+    floors = None
+    if common.NOISE_FLOOR:
+        model.double()
+        # the detections are a set ordered by score: no row-by-row floor
+        by32 = dict(taps)
+        taps64 = [(name, unwrapped_angles(v, by32[name]) if name.endswith(".rois") else v)
+                  for name, v in all_taps(torch.float64)]
+        floors = noise_floors(taps, taps64, exclude=["image*.dets.*"])
     has_indices = "odm_head.or_conv.indices" in sd
     write_reference(
         args.out, "s2anet", images, taps, config=cfg,
         reference="tools/parity/s2anet.py (torch port of mmrotate 0.3.4 S2ANet + mmcv 1.7 CPU ARF/NMS; "
                   f"torch {torch.__version__}); or_conv.indices "
                   + ("from the checkpoint" if has_indices else "as ORConv2d registers it"),
+        floors=floors,
     )
