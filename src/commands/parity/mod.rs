@@ -397,6 +397,7 @@ pub fn table(rows: &[Row]) -> String {
         "max |Δ|",
         "mean |Δ|",
         "rel",
+        "ref f32 err",
         "tier",
         "result",
     ];
@@ -578,4 +579,57 @@ pub fn run(args: ParityArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::FAILURE
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_has_a_column_per_field_and_the_result_last() {
+        let rows = vec![
+            Row {
+                tap: "a".into(),
+                status: "pass",
+                shape: vec![2],
+                reference_shape: vec![2],
+                max_abs: Some(1e-6),
+                mean_abs: Some(5e-7),
+                rel: Some(1e-6),
+                min_iou: None,
+                floor: Some(2e-6),
+                tier: "ENCODER".into(),
+                reason: String::new(),
+            },
+            Row {
+                tap: "b".into(),
+                status: "no reference",
+                shape: vec![3],
+                reference_shape: Vec::new(),
+                max_abs: None,
+                mean_abs: None,
+                rel: None,
+                min_iou: None,
+                floor: None,
+                tier: "LAYER".into(),
+                reason: String::new(),
+            },
+        ];
+        let t = table(&rows);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines.len(), 3);
+        assert!(
+            lines[0].starts_with("tap") && lines[0].ends_with("result"),
+            "{t}"
+        );
+        assert!(lines[0].contains("ref f32 err"), "{t}");
+        assert!(
+            lines[1].ends_with("pass") && lines[1].contains("2.00e-6"),
+            "{t}"
+        );
+        assert!(lines[2].ends_with("no reference"), "{t}");
+        // the result column starts at the same character in every line
+        let col = |line: &str, word: &str| line.find(word).map(|b| line[..b].chars().count());
+        assert_eq!(col(lines[1], "pass"), col(lines[0], "result"), "{t}");
+    }
 }
