@@ -20,7 +20,8 @@ import json
 import os
 import sys
 
-from .common import read_images, write_reference
+from . import common
+from .common import noise_floors, read_images, write_reference
 from .common import load_state_dict as common_load_state_dict
 
 DEFAULT_TEXTS = ["a photo of a mug", "a hammer with a long wooden handle", "the spatula's blade"]
@@ -82,9 +83,84 @@ def _out(o):
     return o[0] if isinstance(o, (tuple, list)) else o
 
 
-def run(args):
+def to_tensor(tf, image, dtype=None):
+    """`tf(image)`; with `dtype`, torchvision's ToTensor (which makes the
+    default float dtype) and Normalize compute in `dtype`."""
+    import torch
+
+    if dtype is None:
+        return tf(image)
+    saved = torch.get_default_dtype()
+    torch.set_default_dtype(dtype)
+    try:
+        return tf(image)
+    finally:
+        torch.set_default_dtype(saved)
+
+
+def reference_taps(model, tok, texts, images, dtype=None):
+    """The taps of `model` (in float32, or float64 with `dtype`
+    torch.float64: the images' ToTensor + Normalize then compute in float64
+    too) on `texts` and `images`, in compute order."""
     import torch
     from PIL import Image
+
+    cfg = model.config
+    taps = []
+    hooks = []
+
+    def tap(name):
+        def hook(_module, _inputs, output):
+            taps.append((name, _out(output).detach().clone()))
+        return hook
+
+    tm, vm = model.text_model, model.vision_model
+    hooks.append(tm.embeddings.register_forward_hook(tap("text.embeddings")))
+    for i, layer in enumerate(tm.encoder.layers):
+        hooks.append(layer.register_forward_hook(tap(f"text.layers.{i}")))
+    hooks.append(vm.embeddings.register_forward_hook(tap("image.embeddings")))
+    hooks.append(vm.pre_layrnorm.register_forward_hook(tap("image.pre_layrnorm")))
+    for i, layer in enumerate(vm.encoder.layers):
+        hooks.append(layer.register_forward_hook(tap(f"image.layers.{i}")))
+
+    with torch.no_grad():
+        text_embeds = image_embeds = None
+        if texts:
+            enc = tok(texts, padding=True, truncation=True, max_length=77, return_tensors="pt")
+            ids = enc["input_ids"].to(torch.int64)
+            taps.append(("text.input_ids", ids))
+            # transformers' text tower (causal mask only, as CLIPModel runs it for features)
+            out = tm(input_ids=ids)
+            taps.append(("text.last_hidden_state", out.last_hidden_state))
+            taps.append(("text.pooled", out.pooler_output))
+            text_embeds = model.text_projection(out.pooler_output)
+            taps.append(("text.embeds", text_embeds))
+        if images:
+            size = cfg.vision_config.image_size
+            tf = openai_transform(size)
+            px = torch.stack([to_tensor(tf, Image.fromarray(im), dtype) for im in images])
+            taps.append(("image.pixel_values", px))
+            out = vm(pixel_values=px)
+            taps.append(("image.pooled", out.pooler_output))
+            image_embeds = model.visual_projection(out.pooler_output)
+            taps.append(("image.embeds", image_embeds))
+        for h in hooks:
+            h.remove()
+        if texts and images:
+            o = model(input_ids=ids, pixel_values=px)
+            taps.append(("logits_per_image", o.logits_per_image))
+    # The hooks fire in compute order within each tower; put the inputs first.
+    order = (["text.input_ids", "text.embeddings"] + [f"text.layers.{i}" for i in range(len(tm.encoder.layers))]
+             + ["text.last_hidden_state", "text.pooled", "text.embeds", "image.pixel_values", "image.embeddings",
+                "image.pre_layrnorm"] + [f"image.layers.{i}" for i in range(len(vm.encoder.layers))]
+             + ["image.pooled", "image.embeds", "logits_per_image"])
+    by_name = dict(taps)
+    taps = [(n, by_name[n]) for n in order if n in by_name]
+    return taps
+
+
+def run(args):
+    import torch
 
     CLIPConfig, CLIPModel, CLIPTokenizer = _import_transformers()
     here = os.path.dirname(os.path.abspath(args.weights[0]))
@@ -117,59 +193,15 @@ def run(args):
     if not texts and not images:
         raise SystemExit("give --text or --image (or both)")
 
-    taps = []
-    hooks = []
-
-    def tap(name):
-        def hook(_module, _inputs, output):
-            taps.append((name, _out(output).detach().clone()))
-        return hook
-
-    tm, vm = model.text_model, model.vision_model
-    hooks.append(tm.embeddings.register_forward_hook(tap("text.embeddings")))
-    for i, layer in enumerate(tm.encoder.layers):
-        hooks.append(layer.register_forward_hook(tap(f"text.layers.{i}")))
-    hooks.append(vm.embeddings.register_forward_hook(tap("image.embeddings")))
-    hooks.append(vm.pre_layrnorm.register_forward_hook(tap("image.pre_layrnorm")))
-    for i, layer in enumerate(vm.encoder.layers):
-        hooks.append(layer.register_forward_hook(tap(f"image.layers.{i}")))
-
+    taps = reference_taps(model, tok, texts, images)
+    floors = None
+    if common.NOISE_FLOOR:
+        # Every tap is dense (the token ids are the same integers): all get a floor.
+        taps64 = reference_taps(model.double(), tok, texts, images, torch.float64)
+        floors = noise_floors(taps, taps64)
     inputs = {}
-    with torch.no_grad():
-        text_embeds = image_embeds = None
-        if texts:
-            enc = tok(texts, padding=True, truncation=True, max_length=77, return_tensors="pt")
-            ids = enc["input_ids"].to(torch.int64)
-            taps.append(("text.input_ids", ids))
-            # transformers' text tower (causal mask only, as CLIPModel runs it for features)
-            out = tm(input_ids=ids)
-            taps.append(("text.last_hidden_state", out.last_hidden_state))
-            taps.append(("text.pooled", out.pooler_output))
-            text_embeds = model.text_projection(out.pooler_output)
-            taps.append(("text.embeds", text_embeds))
-        if images:
-            size = cfg.vision_config.image_size
-            tf = openai_transform(size)
-            px = torch.stack([tf(Image.fromarray(im)) for im in images])
-            taps.append(("image.pixel_values", px))
-            out = vm(pixel_values=px)
-            taps.append(("image.pooled", out.pooler_output))
-            image_embeds = model.visual_projection(out.pooler_output)
-            taps.append(("image.embeds", image_embeds))
-        for h in hooks:
-            h.remove()
-        if texts and images:
-            o = model(input_ids=ids, pixel_values=px)
-            taps.append(("logits_per_image", o.logits_per_image))
-    # The hooks fire in compute order within each tower; put the inputs first.
-    order = (["text.input_ids", "text.embeddings"] + [f"text.layers.{i}" for i in range(len(tm.encoder.layers))]
-             + ["text.last_hidden_state", "text.pooled", "text.embeds", "image.pixel_values", "image.embeddings",
-                "image.pre_layrnorm"] + [f"image.layers.{i}" for i in range(len(vm.encoder.layers))]
-             + ["image.pooled", "image.embeds", "logits_per_image"])
-    by_name = dict(taps)
-    taps = [(n, by_name[n]) for n in order if n in by_name]
     config = json.loads(cfg.to_json_string())
     write_reference(args.out, "clip", images, taps, inputs=inputs, config=config,
                     reference=f"transformers CLIPModel + CLIPTokenizer, OpenAI transform (torchvision), "
                               f"transformers {__import__('transformers').__version__}",
-                    metadata={"texts": json.dumps(texts, ensure_ascii=False)})
+                    metadata={"texts": json.dumps(texts, ensure_ascii=False)}, floors=floors)

@@ -27,6 +27,14 @@ Per image `i` (`image<i>.` prefix), as `SamPredictor` runs it:
 Inputs stored: input.points [P, 2] (image pixels, f32; the reference runs
 on exactly these values) and input.labels [P]. The generator's parameters
 are stored with tog's network configuration, under its `amg` key.
+
+Noise floors (unless --no-noise-floor): the predictor's taps are computed a
+second time with the network in float64 (`to_float64`; the image, points and
+labels as before, the points' coordinates in float64), and each stores
+max |f32 − f64| as `floor.<tap>`, but for `masks` (thresholded, compared
+by IoU: a floor does not apply). The generator's taps (`amg.*`) are a set
+ordered by score, thresholded and filtered, whose float64 rows need not be
+the float32 ones: they get no floor, and the generator runs in float32 only.
 """
 
 import json
@@ -35,7 +43,8 @@ from functools import partial
 import numpy as np
 import torch
 
-from taps.common import read_images, write_reference
+from taps import common
+from taps.common import noise_floors, read_images, write_reference
 from taps.common import load_state_dict as common_load_state_dict
 
 PRESETS = {
@@ -212,7 +221,12 @@ def block_indices(spec, cfg):
     return idx
 
 
-def predictor_taps(sam, img, points, labels, blocks):
+def predictor_taps(sam, img, points, labels, blocks, dtype=torch.float32):
+    """The predictor's taps: `SamPredictor.predict(points, labels,
+    multimask_output=True, return_logits=True)` as its body runs it
+    (`apply_coords`, the coordinates as `dtype`, `predict_torch`), so that
+    the float64 run keeps its coordinates in float64 (`predict` makes them
+    float32)."""
     from segment_anything import SamPredictor
 
     got = {}
@@ -229,8 +243,11 @@ def predictor_taps(sam, img, points, labels, blocks):
     try:
         pred = SamPredictor(sam)
         pred.set_image(img)
-        logits, iou, low = pred.predict(point_coords=points, point_labels=labels,
-                                        multimask_output=True, return_logits=True)
+        coords = torch.as_tensor(pred.transform.apply_coords(points, pred.original_size), dtype=dtype)
+        labels_t = torch.as_tensor(labels, dtype=torch.int)
+        logits, iou, low = pred.predict_torch(coords[None, :, :], labels_t[None, :],
+                                              multimask_output=True, return_logits=True)
+        logits, iou, low = logits[0], iou[0], low[0]
     finally:
         for h in hooks:
             h.remove()
@@ -239,10 +256,9 @@ def predictor_taps(sam, img, points, labels, blocks):
     taps.append(("encoder.embedding", got["encoder.embedding"]))
     sparse, dense = got["prompt"]
     taps += [("prompt.sparse", sparse), ("prompt.dense", dense), ("prompt.dense_pe", sam.prompt_encoder.get_dense_pe())]
-    logits = torch.as_tensor(logits)
     taps += [
-        ("decoder.low_res", torch.as_tensor(low)),
-        ("decoder.iou", torch.as_tensor(iou)),
+        ("decoder.low_res", low),
+        ("decoder.iou", iou),
         ("masks.logits", logits),
         ("masks", logits > sam.mask_threshold),
     ]
@@ -266,15 +282,43 @@ def amg_taps(sam, img, amg):
     masks = np.zeros((n, h, w), np.uint8)
     for k, a in enumerate(anns):
         masks[k] = a["segmentation"]
-    f = lambda key: np.array([a[key] for a in anns], np.float64).reshape(n, -1)
+    # (shapes spelled out: with no mask kept, n = 0)
+    f = lambda key, *shape: np.array([a[key] for a in anns], np.float64).reshape(n, *shape)
     return [
         ("amg.masks", masks),
-        ("amg.boxes", f("bbox").reshape(n, 4)),
-        ("amg.predicted_iou", f("predicted_iou").reshape(n)),
-        ("amg.stability_score", f("stability_score").reshape(n)),
+        ("amg.boxes", f("bbox", 4)),
+        ("amg.predicted_iou", f("predicted_iou")),
+        ("amg.stability_score", f("stability_score")),
         ("amg.points", np.array([a["point_coords"][0] for a in anns], np.float64).reshape(n, 2)),
-        ("amg.crop_boxes", f("crop_box").reshape(n, 4)),
+        ("amg.crop_boxes", f("crop_box", 4)),
     ]
+
+
+def to_float64(sam):
+    """`sam` in float64. segment-anything's random position encoding casts
+    its normalised coordinates to float32 (`forward_with_coords`, and
+    `forward`'s grid is float32) before multiplying them with its (now
+    float64) Gaussian matrix; they are cast back to that matrix's dtype, so
+    only that one rounding of coordinates in [0, 1] (relative 6e-8) stays
+    float32 in the float64 run."""
+    sam = sam.double()
+    pe = sam.prompt_encoder.pe_layer
+    encode = pe._pe_encoding
+    pe._pe_encoding = lambda coords: encode(coords.to(pe.positional_encoding_gaussian_matrix.dtype))
+    return sam
+
+
+def reference_taps(sam, images, points, labels, blocks, amg, dtype=torch.float32):
+    """Every image's taps (`image<i>.` prefix) with `sam` in `dtype`; `amg`
+    None leaves out the automatic mask generator."""
+    taps = []
+    with torch.no_grad():
+        for i, img in enumerate(images):
+            per = predictor_taps(sam, img, points, labels, blocks, dtype)
+            if amg is not None:
+                per += amg_taps(sam, img, amg)
+            taps += [(f"image{i}.{n}", v) for n, v in per]
+    return taps
 
 
 def run(args):
@@ -299,13 +343,16 @@ def run(args):
     # The reference runs on the stored f32 coordinates.
     points64 = points.astype(np.float64)
     amg = None if args.no_amg else {k: getattr(args, "amg_" + k) for k in AMG_DEFAULTS}
-    taps = []
-    with torch.no_grad():
-        for i, img in enumerate(images):
-            per = predictor_taps(sam, img, points64, labels, blocks)
-            if amg is not None:
-                per += amg_taps(sam, img, amg)
-            taps += [(f"image{i}.{n}", v) for n, v in per]
+    taps = reference_taps(sam, images, points64, labels, blocks, amg)
+    floors = None
+    if common.NOISE_FLOOR:
+        # The generator's masks are a set ordered by score, thresholded and
+        # filtered (their f64 count and order may differ): no floor, so it
+        # does not run in float64. The predictor's taps are dense; its
+        # thresholded `masks` are compared by IoU, which a floor does not
+        # widen (one logit near the threshold would make it 1).
+        taps64 = reference_taps(to_float64(sam), images, points64, labels, blocks, None, torch.float64)
+        floors = noise_floors(taps, taps64, exclude=["image*.amg.*", "image*.masks"])
     stored = dict(cfg)
     if amg is not None:
         stored["amg"] = amg
@@ -320,4 +367,5 @@ def run(args):
         config=stored,
         reference=f"segment-anything {getattr(segment_anything, '__version__', '1.0')} "
                   f"SamPredictor + SamAutomaticMaskGenerator, torch {torch.__version__}",
+        floors=floors,
     )
