@@ -24,10 +24,15 @@ on all levels before the next; L = p3..p7):
 
 Unless --no-noise-floor, the reference runs a second time in float64 (the
 network converted, the f32 network input converted) and stores each tap's
-max |f32 − f64| as `floor.<tap>`; the detections are a set ordered by score
-(their f64 rows need not be the f32 rows), so they have no floor. The FAM
-rois' f64 angles are taken modulo π to the f32 ones first (an angle at the
-edge of the le135 range may wrap in one run only).
+max |f32 − f64| as `floor.<tap>`. The FAM rois' f64 angles are taken modulo
+π to the f32 ones first (an angle at the edge of the le135 range may wrap in
+one run only). The detections are a set ordered by score (their f64 rows need
+not be the f32 rows): each f32 detection is paired one to one with an f64
+detection of the same label, largest rotated IoU first (pair_detections);
+when the counts are equal and every f32 detection has a partner with IoU ≥
+0.9, dets.boxes (the f64 angles taken modulo π to the partner's) and
+dets.scores get floors over the paired rows; otherwise they get none and a
+note on stderr says why. dets.labels never has one (labels are exact).
 """
 
 import json
@@ -154,6 +159,70 @@ def unwrapped_angles(rois64, rois32):
     return r
 
 
+PAIR_IOU = 0.9
+
+
+def pair_detections(boxes32, labels32, boxes64, labels64, min_iou=PAIR_IOU):
+    """One-to-one pairing of the f32 run's detections with the f64 run's:
+    same label, largest rotated IoU first (greedy over all same-label pairs,
+    ties by row order). Returns (perm, None) with perm[i] the f64 row of f32
+    row i when the counts are equal and every f32 row has a distinct partner
+    with IoU ≥ min_iou, else (None, reason)."""
+    b32 = boxes32.detach().double().cpu().numpy()
+    b64 = boxes64.detach().double().cpu().numpy()
+    l32 = labels32.detach().cpu().numpy()
+    l64 = labels64.detach().cpu().numpy()
+    n32, n64 = len(b32), len(b64)
+    if n32 != n64:
+        return None, f"{n32} f32 detections, {n64} f64 detections"
+    # rotated boxes whose centres are further apart than the sum of their
+    # half-diagonals do not meet: skip them (IoU 0) before shapely
+    r32 = np.hypot(b32[:, 2], b32[:, 3]) / 2
+    r64 = np.hypot(b64[:, 2], b64[:, 3]) / 2
+    cand = []
+    for i in range(n32):
+        for j in np.nonzero(l64 == l32[i])[0]:
+            if np.hypot(*(b32[i, :2] - b64[j, :2])) > r32[i] + r64[j]:
+                continue
+            iou = ref.rotated_iou(b32[i], b64[j])
+            if iou > 0:
+                cand.append((-iou, i, int(j)))
+    cand.sort()
+    perm = [-1] * n32
+    iou_of = [0.0] * n32
+    used = set()
+    for neg, i, j in cand:
+        if perm[i] < 0 and j not in used:
+            perm[i], iou_of[i] = j, -neg
+            used.add(j)
+    bad = [i for i in range(n32) if perm[i] < 0 or iou_of[i] < min_iou]
+    if bad:
+        i = bad[0]
+        what = "no partner" if perm[i] < 0 else f"best distinct partner IoU {iou_of[i]:.4f}"
+        return None, (f"{len(bad)} of {n32} f32 detections without a distinct same-label f64 partner "
+                      f"of IoU >= {min_iou} (row {i}, label {int(l32[i])}: {what})")
+    return torch.tensor(perm, dtype=torch.long), None
+
+
+def paired_detections(taps, taps64, n_images):
+    """taps64 with each image's f64 dets.boxes / dets.scores reordered to the
+    f32 rows they pair with (boxes' angles taken modulo π to the partner's),
+    and the glob patterns of the detection taps that get no floor."""
+    by32, by64 = dict(taps), dict(taps64)
+    replace, exclude = {}, ["image*.dets.labels"]
+    for i in range(n_images):
+        p = f"image{i}.dets."
+        perm, why = pair_detections(by32[p + "boxes"], by32[p + "labels"], by64[p + "boxes"], by64[p + "labels"])
+        if perm is None:
+            print(f"image {i}: dets.boxes / dets.scores get no noise floor: {why}", file=sys.stderr)
+            exclude += [p + "boxes", p + "scores"]
+            continue
+        replace[p + "boxes"] = unwrapped_angles(by64[p + "boxes"][perm], by32[p + "boxes"])
+        replace[p + "scores"] = by64[p + "scores"][perm]
+        print(f"image {i}: {len(perm)} detections paired with the float64 run's")
+    return [(name, replace.get(name, v)) for name, v in taps64], exclude
+
+
 def run(args):
     if not args.image:
         raise SystemExit("reference_taps.py s2anet: give at least one --image")
@@ -180,11 +249,16 @@ def run(args):
     floors = None
     if common.NOISE_FLOOR:
         model.double()
-        # the detections are a set ordered by score: no row-by-row floor
         by32 = dict(taps)
         taps64 = [(name, unwrapped_angles(v, by32[name]) if name.endswith(".rois") else v)
                   for name, v in all_taps(torch.float64)]
-        floors = noise_floors(taps, taps64, exclude=["image*.dets.*"])
+        # the detections are a set ordered by score: pair the rows first
+        taps64, exclude = paired_detections(taps, taps64, len(images))
+        floors = noise_floors(taps, taps64, exclude=exclude)
+        for i in range(len(images)):
+            for t in ("boxes", "scores"):
+                if f"image{i}.dets.{t}" in floors:
+                    print(f"image {i}: floor.dets.{t} = {floors[f'image{i}.dets.{t}']:.3g}")
     has_indices = "odm_head.or_conv.indices" in sd
     write_reference(
         args.out, "s2anet", images, taps, config=cfg,
