@@ -161,24 +161,25 @@ impl Reference {
 
     /// The stored input `name` as f32 values and its shape.
     pub fn input_f32(&self, name: &str) -> anyhow::Result<(Vec<usize>, Vec<f32>)> {
-        let t = self
-            .inputs
-            .get(name)
-            .with_context(|| format!("the reference has no input `{name}`"))?;
-        let shape = t.dims().to_vec();
-        let data = t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
-        Ok((shape, data))
+        self.input_as(name, DType::F32)
     }
 
     /// The stored input `name` as integers (e.g. point labels).
     pub fn input_i64(&self, name: &str) -> anyhow::Result<(Vec<usize>, Vec<i64>)> {
+        self.input_as(name, DType::I64)
+    }
+
+    fn input_as<T: candle_core::WithDType>(
+        &self,
+        name: &str,
+        dtype: DType,
+    ) -> anyhow::Result<(Vec<usize>, Vec<T>)> {
         let t = self
             .inputs
             .get(name)
             .with_context(|| format!("the reference has no input `{name}`"))?;
-        let shape = t.dims().to_vec();
-        let data = t.to_dtype(DType::I64)?.flatten_all()?.to_vec1::<i64>()?;
-        Ok((shape, data))
+        let data = t.to_dtype(dtype)?.flatten_all()?.to_vec1::<T>()?;
+        Ok((t.dims().to_vec(), data))
     }
 
     /// The stored images `input.image.0`, `input.image.1`, …
