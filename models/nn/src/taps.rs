@@ -212,6 +212,55 @@ impl IntoIterator for Taps {
     }
 }
 
+/// The order of our rows of a set (proposals, detections, generated masks)
+/// that puts each beside its partner in the reference's order, so that the
+/// set's taps compare element-wise: for each reference row `j` in turn, the
+/// unpaired row `i` of ours with the largest `key(i, j)` (compared
+/// lexicographically; `None`: not a partner, e.g. another label), ties to
+/// the row nearest `j`. A reference row without a partner takes the next
+/// unpaired row of ours (whose values then differ, so the comparison fails
+/// there); rows of ours left over follow in order. The result is a
+/// permutation of `0..ours`.
+pub fn reference_order(
+    ours: usize,
+    theirs: usize,
+    mut key: impl FnMut(usize, usize) -> Option<(f64, f64)>,
+) -> Vec<usize> {
+    let better = |a: (f64, f64), b: (f64, f64)| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1));
+    let mut used = vec![false; ours];
+    let mut slots: Vec<Option<usize>> = Vec::with_capacity(theirs);
+    for j in 0..theirs {
+        let mut best: Option<(usize, (f64, f64))> = None;
+        for i in (0..ours).filter(|&i| !used[i]) {
+            let Some(k) = key(i, j) else { continue };
+            let wins = match best {
+                None => true,
+                Some((b, bk)) => match better(k, bk) {
+                    std::cmp::Ordering::Greater => true,
+                    std::cmp::Ordering::Less => false,
+                    std::cmp::Ordering::Equal => i.abs_diff(j) < b.abs_diff(j),
+                },
+            };
+            if wins {
+                best = Some((i, k));
+            }
+        }
+        if let Some((i, _)) = best {
+            used[i] = true;
+        }
+        slots.push(best.map(|b| b.0));
+    }
+    let mut rest: Vec<usize> = (0..ours).filter(|&i| !used[i]).collect();
+    rest.reverse();
+    let mut order: Vec<usize> = slots
+        .into_iter()
+        .filter_map(|s| s.or_else(|| rest.pop()))
+        .collect();
+    rest.reverse();
+    order.extend(rest);
+    order
+}
+
 /// What comparing one tap found.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TapComparison {
@@ -464,6 +513,24 @@ mod tests {
         let c = compare(&t, &[2, 100], &b);
         assert!(c.pass, "{c:?}");
         assert_eq!(c.min_iou, Some(0.99));
+    }
+
+    #[test]
+    fn reference_order_pairs_best_first_and_keeps_every_row() {
+        // ours 0 and 1 both fit reference row 0 equally: the nearer index wins
+        let key = |i: usize, j: usize| {
+            let ours = [5.0f64, 5.0, 9.0];
+            let theirs = [5.0, 9.0, 5.0];
+            Some((-(ours[i] - theirs[j]).abs(), 0.0))
+        };
+        assert_eq!(reference_order(3, 3, key), vec![0, 2, 1]);
+        // a reference row without a partner takes the next row left; extras follow
+        let none_for_1 = |i: usize, j: usize| (j != 1).then_some((-(i.abs_diff(j) as f64), 0.0));
+        assert_eq!(reference_order(4, 2, none_for_1), vec![0, 1, 2, 3]);
+        assert_eq!(reference_order(2, 3, |_, _| None), vec![0, 1]);
+        // the second key decides between equal first keys
+        let second = |i: usize, _j: usize| Some((1.0, i as f64));
+        assert_eq!(reference_order(3, 1, second), vec![2, 0, 1]);
     }
 
     #[test]

@@ -198,10 +198,11 @@ pub struct ReferenceDetections {
 
 /// `ours` reordered to pair with the reference's detections: for each
 /// reference detection in its order, the unpaired one of ours with the same
-/// label and the largest rotated IoU (ties: the closer score). Ours left
-/// unpaired fill the reference's unpaired places in our order, then follow
-/// it, so an element-wise comparison of the result with the reference fails
-/// exactly when the two sets differ (a different count is a different shape).
+/// label and the largest rotated IoU (ties: the closer score), by
+/// [`tog_nn::taps::reference_order`]: ours left unpaired fill the
+/// reference's unpaired places in our order, then follow it, so an
+/// element-wise comparison of the result with the reference fails exactly
+/// when the two sets differ (a different count is a different shape).
 pub fn in_reference_order(ours: &[Detection], reference: &ReferenceDetections) -> Vec<Detection> {
     let rect = |b: &RBox| {
         RotatedRect::new(
@@ -212,38 +213,21 @@ pub fn in_reference_order(ours: &[Detection], reference: &ReferenceDetections) -
             f64::from(b[4]),
         )
     };
-    let mut used = vec![false; ours.len()];
-    let mut slots: Vec<Option<usize>> = Vec::with_capacity(reference.boxes.len());
-    for ((rb, &rs), &rl) in reference
+    let n = reference
         .boxes
-        .iter()
-        .zip(&reference.scores)
-        .zip(&reference.labels)
-    {
-        let r = rect(rb);
-        let best = ours
-            .iter()
-            .enumerate()
-            .filter(|(k, d)| !used[*k] && d.label == rl)
-            .map(|(k, d)| {
-                let iou = rotated_iou(&rect(&d.rbox), &r).unwrap_or(0.0);
-                (k, iou, (d.score - rs).abs())
-            })
-            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.2.total_cmp(&a.2)));
-        let slot = best.filter(|b| b.1 > 0.0).map(|b| b.0);
-        if let Some(k) = slot {
-            used[k] = true;
+        .len()
+        .min(reference.scores.len())
+        .min(reference.labels.len());
+    let theirs: Vec<RotatedRect> = reference.boxes[..n].iter().map(rect).collect();
+    let mine: Vec<RotatedRect> = ours.iter().map(|d| rect(&d.rbox)).collect();
+    let order = tog_nn::taps::reference_order(ours.len(), theirs.len(), |k, j| {
+        if ours[k].label != reference.labels[j] {
+            return None;
         }
-        slots.push(slot);
-    }
-    let mut rest = (0..ours.len()).filter(|&k| !used[k]);
-    let mut out: Vec<Detection> = slots
-        .into_iter()
-        .filter_map(|s| s.or_else(|| rest.next()))
-        .map(|k| ours[k])
-        .collect();
-    out.extend(rest.map(|k| ours[k]));
-    out
+        let iou = rotated_iou(&mine[k], &theirs[j]).unwrap_or(0.0);
+        (iou > 0.0).then(|| (iou, -f64::from((ours[k].score - reference.scores[j]).abs())))
+    });
+    order.into_iter().map(|k| ours[k]).collect()
 }
 
 /// Tier of the detections' scores (sigmoids after the whole network).

@@ -193,28 +193,23 @@ pub fn amg_taps(
     Ok(taps)
 }
 
-/// For each reference mask in turn (`n × h × w`, values > 0.5 set), the
-/// index of the unmatched mask of `ours` with the highest IoU.
+/// Our masks in the reference's order (`n × h × w`, values > 0.5 set): for
+/// each reference mask in turn, the unpaired one of ours with the highest
+/// IoU ([`tog_nn::taps::reference_order`]).
 fn match_order(ours: &[BitMask], reference: &[f32], h: usize, w: usize) -> Result<Vec<usize>> {
-    let mut used = vec![false; ours.len()];
-    let mut order = Vec::with_capacity(ours.len());
+    let mut iou = Vec::with_capacity(ours.len());
     for plane in reference.chunks_exact(h * w) {
         let bits: Vec<u8> = plane.iter().map(|&v| u8::from(v > 0.5)).collect();
         let r = BitMask::from_u8(w, h, &bits)?;
-        let mut best: Option<(usize, f64)> = None;
-        for (j, m) in ours.iter().enumerate() {
-            if used[j] {
-                continue;
-            }
-            let iou = m.iou(&r)?;
-            if best.is_none_or(|(_, b)| iou > b) {
-                best = Some((j, iou));
-            }
-        }
-        if let Some((j, _)) = best {
-            used[j] = true;
-            order.push(j);
-        }
+        let row = ours
+            .iter()
+            .map(|m| m.iou(&r))
+            .collect::<std::result::Result<Vec<f64>, _>>()?;
+        iou.push(row);
     }
-    Ok(order)
+    Ok(tog_nn::taps::reference_order(
+        ours.len(),
+        iou.len(),
+        |i, j| Some((iou[j][i], 0.0)),
+    ))
 }

@@ -50,7 +50,7 @@ use candle_core::DType;
 use tog_engine::adapters::maskrcnn::{BoxDetections, MaskRcnnConfig, MaskRcnnModel, StageInputs};
 use tog_nn::conv::FeatureMap;
 use tog_nn::roi_align::{roi_align, RoiAlignSpec};
-use tog_nn::taps::{Tap, Taps, Tier};
+use tog_nn::taps::{reference_order, Tap, Taps, Tier};
 
 use crate::commands::parity::{Context, Reference};
 
@@ -168,38 +168,25 @@ fn rows(tap: &Tap) -> Vec<&[f32]> {
     tap.data.chunks_exact(tap.data.len() / n).collect()
 }
 
-/// For each reference row in order, the nearest unpaired row of ours (by
-/// the largest coordinate difference; with `labels`, only rows of the same
-/// label; ties to the closest index), then our unpaired rows in order.
 /// Our rows and the reference's of a set's labels.
 type LabelRows<'a> = (&'a [&'a [f32]], &'a [Vec<f32>]);
 
+/// Our rows of a set in the reference's order
+/// ([`tog_nn::taps::reference_order`]): each reference row pairs with the
+/// nearest unpaired row of ours (by the largest coordinate difference; with
+/// `labels`, only rows of the same label).
 fn pairing(ours: &[&[f32]], theirs: &[Vec<f32>], labels: Option<LabelRows<'_>>) -> Vec<usize> {
-    let mut used = vec![false; ours.len()];
-    let mut order = Vec::with_capacity(ours.len());
-    for (j, r) in theirs.iter().enumerate() {
-        let best = (0..ours.len())
-            .filter(|&i| !used[i])
-            .filter(|&i| labels.is_none_or(|(ol, tl)| ol[i] == tl[j].as_slice()))
-            .map(|i| {
-                let d = ours[i]
-                    .iter()
-                    .zip(r)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
-                (i, d)
-            })
-            .min_by(|a, b| {
-                a.1.total_cmp(&b.1)
-                    .then(a.0.abs_diff(j).cmp(&b.0.abs_diff(j)))
-            });
-        if let Some((i, _)) = best {
-            used[i] = true;
-            order.push(i);
+    reference_order(ours.len(), theirs.len(), |i, j| {
+        if labels.is_some_and(|(ol, tl)| ol[i] != tl[j].as_slice()) {
+            return None;
         }
-    }
-    order.extend((0..ours.len()).filter(|&i| !used[i]));
-    order
+        let d = ours[i]
+            .iter()
+            .zip(&theirs[j])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        Some((-f64::from(d), 0.0))
+    })
 }
 
 fn reorder(tap: &mut Tap, order: &[usize]) {
